@@ -1,0 +1,26 @@
+# Set-up and entry points. `make demo` and `make test` are the two commands a fresh machine needs.
+
+PY ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test bench
+
+venv: $(STAMP)
+
+# Re-installs whenever pyproject.toml changes; a deleted .venv takes the stamp with it.
+$(STAMP): pyproject.toml
+	test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
+	$(VENV)/bin/pip install -e '.[test]'
+	touch $@
+
+demo: venv
+	$(VENV)/bin/targetmotion demo
+
+# Default suite, then the slow tests; "no tests collected" (exit 5) is fine for the slow run only.
+test: venv
+	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -m slow; rc=$$?; if [ $$rc -eq 5 ]; then echo "no slow tests collected"; exit 0; fi; exit $$rc
+
+bench: venv
+	$(VENV)/bin/python scripts/bench_fem.py

@@ -1,0 +1,1 @@
+"""Forward FE models of skin-surface indentation of soft-tissue phantoms, and the records they exchange."""

@@ -1,0 +1,174 @@
+"""Unilateral frictional contact between a rigid flat-ended indentor and the skin, on the condensed system.
+
+The indentor is an analytic rigid body: a flat face normal to its axis ``a``, of radius ``R``, advancing by
+``delta`` along ``a``. Candidate nodes are the outer-surface nodes within ``R`` of the axis; node ``j``
+starts ``g0_j`` behind the face's first-contact plane. With ``w = C f`` the nodes' displacement under the
+contact forces ``f`` (``C`` the compliance condensed onto the candidates, exact for the linear body), each
+load step solves, in the local frame (normal ``n = a``, tangents ``t1, t2``):
+
+- non-penetration: ``g_j = g0_j + w_nj - delta >= 0``, ``p_j >= 0``, ``p_j g_j = 0``;
+- Coulomb friction on the slip increment ``s_j = w_tj - w_tj(previous step)``: ``|f_tj| <= mu p_j``, with
+  ``s_j = 0`` while ``|f_tj| < mu p_j`` (stick) and ``f_tj = -mu p_j s_j/|s_j|`` when slipping;
+  ``mu = 0`` is frictionless and ``mu = inf`` bonded (no slip once in contact).
+
+These are written as Alart-Curnier's augmented-Lagrangian equations and solved by a semi-smooth (generalised)
+Newton method (Alart & Curnier 1991, doi:10.1016/0045-7825(91)90022-X), dense because the condensed
+system has only a few hundred unknowns. The contact zone, the stick zone and the pressures come out of the
+solve; nothing about them is assumed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fem.errors import SolverError
+
+logger = logging.getLogger(__name__)
+
+MAX_ITERATIONS = 60
+TOLERANCE = 1e-10
+"""Convergence: the residual's largest entry relative to the load scale ``r * delta``."""
+
+
+def local_frame(axis: np.ndarray) -> np.ndarray:
+    """Rows ``(n, t1, t2)``: the indentor axis and two tangents, right-handed."""
+    n = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1)
+    return np.stack([n, t1, np.cross(n, t1)])
+
+
+@dataclass(frozen=True)
+class ContactStep:
+    """The converged state of one load step: local forces and displacements at the candidate nodes."""
+
+    force: np.ndarray
+    """(n_c, 3) contact force on the body, local ``(p, f_t1, f_t2)``."""
+    displacement: np.ndarray
+    """(n_c, 3) node displacement, local ``(w_n, w_t1, w_t2)``."""
+    active: np.ndarray
+    stick: np.ndarray
+    iterations: int
+
+    @property
+    def normal_force(self) -> float:
+        return float(self.force[:, 0].sum())
+
+
+class ContactProblem:
+    """The condensed contact problem of one run: compliance, initial gaps and the friction law."""
+
+    def __init__(self, compliance: np.ndarray, gap0: np.ndarray, friction: float) -> None:
+        n = gap0.size
+        if compliance.shape != (3 * n, 3 * n):
+            raise ValueError(f"compliance: expected shape {(3 * n, 3 * n)}, got {compliance.shape}")
+        if friction < 0:
+            raise ValueError(f"friction: got {friction!r}; allowed: >= 0 (inf for bonded)")
+        self.C = compliance
+        self.gap0 = np.asarray(gap0, dtype=float)
+        self.mu = float(friction)
+        # Augmentation parameter: the stiffness scale of the condensed system, so p and r*g compare.
+        self.r = 1.0 / float(np.mean(np.diag(compliance)[0::3]))
+        self.n = n
+
+    def solve_step(self, delta: float, previous: ContactStep | None, guess: np.ndarray | None = None) -> ContactStep:
+        """Contact forces at indentation ``delta`` given the previous converged step (for the slip)."""
+        n, C, r, mu = self.n, self.C, self.r, self.mu
+        w_prev_t = previous.displacement[:, 1:] if previous is not None else np.zeros((n, 2))
+        f = np.zeros(3 * n) if guess is None else np.asarray(guess, dtype=float).ravel().copy()
+        scale = r * max(abs(delta), 1e-12)
+        history: list[float] = []
+        sets_before = None
+        for it in range(1, MAX_ITERATIONS + 1):
+            F, J, sets = self._residual(f, delta, w_prev_t, jacobian=True)
+            norm = float(np.max(np.abs(F))) / scale
+            history.append(norm)
+            if norm < TOLERANCE and sets == sets_before:
+                break
+            sets_before = sets
+            try:
+                step = np.linalg.solve(J, -F)
+            except np.linalg.LinAlgError as exc:
+                raise SolverError(f"contact Newton: singular Jacobian at delta={delta:g} mm ({exc})") from exc
+            f = self._line_search(f, step, delta, w_prev_t, norm * scale)
+        else:
+            raise SolverError(
+                f"contact Newton did not converge at indentation {delta:g} mm in {MAX_ITERATIONS} iterations; "
+                f"residual history {', '.join(f'{h:.1e}' for h in history[-8:])}. "
+                "Hint: more load steps make each step's contact change smaller."
+            )
+        f3 = f.reshape(n, 3)
+        w = (C @ f).reshape(n, 3)
+        active, stick = sets
+        return ContactStep(f3.copy(), w, np.array(active), np.array(stick), it)
+
+    def _line_search(self, f: np.ndarray, step: np.ndarray, delta: float, w_prev_t: np.ndarray, norm0: float) -> np.ndarray:
+        t = 1.0
+        for _ in range(12):
+            trial = f + t * step
+            F, _, _ = self._residual(trial, delta, w_prev_t, jacobian=False)
+            if np.max(np.abs(F)) <= (1.0 - 1e-4 * t) * norm0 or norm0 == 0.0:
+                return trial
+            t *= 0.5
+        return f + step  # a semi-smooth step may raise the residual before the sets settle: take it
+
+    def _residual(self, f: np.ndarray, delta: float, w_prev_t: np.ndarray, jacobian: bool):  # noqa: ANN202
+        n, C, r, mu = self.n, self.C, self.r, self.mu
+        w = C @ f
+        fl = f.reshape(n, 3)
+        wl = w.reshape(n, 3)
+        p, ft = fl[:, 0], fl[:, 1:]
+        g = self.gap0 + wl[:, 0] - delta
+        s = wl[:, 1:] - w_prev_t
+        phat = p - r * g
+        active = phat > 0.0
+        F = np.empty((n, 3))
+        F[:, 0] = np.where(active, r * g, p)
+        rows_n = 3 * np.arange(n)
+        J = np.zeros((3 * n, 3 * n)) if jacobian else None
+        if jacobian:
+            J[rows_n[active]] = r * C[rows_n[active]]
+            J[rows_n[~active], rows_n[~active]] = 1.0
+        stick = np.zeros(n, dtype=bool)
+        if mu == 0.0:
+            F[:, 1:] = ft
+            if jacobian:
+                for k in (1, 2):
+                    J[rows_n + k, rows_n + k] = 1.0
+        else:
+            z = ft - r * s
+            znorm = np.linalg.norm(z, axis=1)
+            bound = mu * np.maximum(phat, 0.0) if math.isfinite(mu) else np.full(n, np.inf)
+            stick = active & (znorm <= bound)
+            slip = active & ~stick
+            free = ~active
+            F[stick, 1:] = r * s[stick]
+            F[free, 1:] = ft[free]
+            zhat = np.zeros_like(z)
+            zhat[slip] = z[slip] / znorm[slip, None]
+            F[slip, 1:] = ft[slip] - bound[slip, None] * zhat[slip]
+            if jacobian:
+                for k in (1, 2):
+                    J[rows_n[stick] + k] = r * C[rows_n[stick] + k]
+                    J[rows_n[free] + k, rows_n[free] + k] = 1.0
+                js = np.flatnonzero(slip)
+                if js.size:
+                    m = js.size
+                    rows = (3 * js[:, None] + np.array([1, 2])).ravel()  # (2m,)
+                    # d(phat) = e_p - r C_n ; d(z) = e_t - r C_t ; slip rows: e_t - mu zhat d(phat) - bound P d(z)
+                    dphat = -r * C[3 * js]
+                    dphat[np.arange(m), 3 * js] += 1.0
+                    dz = (-r * C[rows]).reshape(m, 2, -1)
+                    dz[np.repeat(np.arange(m), 2), np.tile([0, 1], m), rows] += 1.0
+                    zh = zhat[js]
+                    proj = (np.eye(2)[None] - zh[:, :, None] * zh[:, None, :]) / znorm[js, None, None]
+                    block = -mu * zh[:, :, None] * dphat[:, None, :] - bound[js, None, None] * np.einsum("mab,mbn->man", proj, dz)
+                    block[np.repeat(np.arange(m), 2), np.tile([0, 1], m), rows] += 1.0
+                    J[rows] = block.reshape(2 * m, -1)
+        sets = (tuple(active), tuple(stick))
+        return F.ravel(), J, sets

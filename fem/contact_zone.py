@@ -1,0 +1,91 @@
+"""The candidate contact zone under the indentor face, and its mortar weights.
+
+Non-penetration is enforced in the weak (mortar) sense: one piecewise-linear multiplier per surface vertex
+``i`` of the zone, with the *weighted* gap ``g_i = sum_a W_ia g_a``, ``W_ia = int phi_i N_a ds / int phi_i ds``
+(``phi_i`` the linear hat function of vertex ``i`` on the surface, ``N_a`` the displacement basis). The
+contact forces on the body are ``f_a = sum_i W_ia lambda_i``. Collocating the constraint at every node
+instead fails for quadratic elements: a uniform pressure has zero consistent load at a P2 triangle's
+vertices, so the vertex nodes sink behind the indentor face and the force is wrong. (Wohlmuth, "Variationally
+consistent discretization schemes and numerical algorithms for contact problems", Acta Numerica 2011,
+doi:10.1017/S0962492911000079.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from skfem import Basis
+
+from fem.errors import SolverError
+from fem.mesh import PhantomMesh
+
+# int over a triangle of area A of phi_i (linear hat of vertex i) times a displacement basis function, / A
+_P1_SAME, _P1_OTHER = 1.0 / 6.0, 1.0 / 12.0
+_P2_VERTEX_SAME, _P2_VERTEX_OTHER = 1.0 / 30.0, -1.0 / 60.0
+_P2_EDGE_TOUCHING, _P2_EDGE_OPPOSITE = 2.0 / 15.0, 1.0 / 15.0
+
+
+@dataclass(frozen=True)
+class ContactZone:
+    dofs: np.ndarray
+    """(n_c,) scalar DOFs of the zone's facets: where the contact forces act (the Schur set)."""
+    vertices: np.ndarray
+    """(n_v,) mesh vertices of the zone: one multiplier each."""
+    weights: np.ndarray
+    """(n_v, n_c) mortar weights ``W``; each row sums to 1."""
+    gap0: np.ndarray
+    """(n_v,) weighted initial gap along the indentor axis."""
+    facets: np.ndarray
+    vertex_areas: np.ndarray
+    """(n_v,) tributary surface area of each vertex (a third of each facet around it): the contact area
+    is the sum over the vertices in contact."""
+
+
+def _triangle_areas(p: np.ndarray) -> np.ndarray:
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], axis=0), axis=0)
+
+
+def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: float) -> ContactZone:
+    """The outer-surface facets under the indentor face that it can reach, with their mortar weights."""
+    g, mesh = pm.geometry, pm.mesh
+    verts = mesh.facets[:, pm.surface_facets]  # (3, n_surface)
+    x = mesh.p[:, verts].reshape(3, -1).T
+    inside = (g.radial_distance(x) <= g.indentor_radius_mm * (1.0 + 1e-9) + 1e-9).reshape(verts.shape)
+    gap = g.initial_gap(x).reshape(verts.shape)
+    keep = inside.all(axis=0) & (gap >= -1e-9).all(axis=0) & (gap.min(axis=0) < indentation_mm)
+    if not keep.any():
+        raise SolverError("no facet of the skin surface lies under the indentor face: is the mesh too coarse?")
+    facets = pm.surface_facets[keep]
+    fverts = verts[:, keep]
+    areas = _triangle_areas(mesh.p[:, fverts])
+    vertices, facet_vertices = np.unique(fverts, return_inverse=True)
+    facet_vertices = facet_vertices.reshape(fverts.shape)
+
+    rows, cols, vals = [], [], []
+    corner_dofs = basis.nodal_dofs[0][fverts]  # (3, n_f)
+    for i in range(3):
+        for a in range(3):
+            rows.append(facet_vertices[i])
+            cols.append(corner_dofs[a])
+            same = _P1_SAME if order == 1 else _P2_VERTEX_SAME
+            other = _P1_OTHER if order == 1 else _P2_VERTEX_OTHER
+            vals.append(areas * (same if i == a else other))
+    if order == 2:
+        edges = mesh.f2e[:, facets]  # (3, n_f)
+        edge_dofs = basis.edge_dofs[0][edges]
+        edge_verts = mesh.edges[:, edges]  # (2, 3, n_f)
+        for i in range(3):
+            touching = (edge_verts == fverts[i][None, None, :]).any(axis=0)  # (3, n_f)
+            for e in range(3):
+                rows.append(facet_vertices[i])
+                cols.append(edge_dofs[e])
+                vals.append(areas * np.where(touching[e], _P2_EDGE_TOUCHING, _P2_EDGE_OPPOSITE))
+    rows, cols, vals = (np.concatenate(v) for v in (rows, cols, vals))
+    dofs, col_index = np.unique(cols, return_inverse=True)
+    M = np.zeros((vertices.size, dofs.size))
+    np.add.at(M, (rows, col_index), vals)
+    W = M / M.sum(axis=1, keepdims=True)
+    gap_dofs = np.maximum(g.initial_gap(basis.doflocs[:, dofs].T), 0.0)
+    vertex_areas = np.bincount(facet_vertices.ravel(), weights=np.tile(areas / 3.0, 3), minlength=vertices.size)
+    return ContactZone(dofs, vertices, W, W @ gap_dofs, facets, vertex_areas)

@@ -1,0 +1,180 @@
+"""Sparse factorisations that also condense the stiffness onto the contact DOFs.
+
+The contact problem lives on a few hundred DOFs under the indentor; everything else is linear. So the
+solver factorises the (support-constrained) stiffness once and hands back the Schur complement
+``S = K_cc - K_ci K_ii^-1 K_ic`` on the contact DOFs, plus full solves for the tracked points and the
+field. With MKL PARDISO the Schur complement comes out of the factorisation itself (``iparm[35]``, the
+contact DOFs ordered last), at almost no extra cost; the SuperLU fallback (SciPy) gets it column by column
+and is the slow reference.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import logging
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg as la
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from fem.errors import SolverError
+
+logger = logging.getLogger(__name__)
+
+
+class Factorization(Protocol):
+    schur: np.ndarray
+    """Dense stiffness condensed onto the Schur DOFs, in the order they were given."""
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """``K^-1 b`` for ``b`` of shape (n,) or (n, k)."""
+
+    def close(self) -> None:
+        """Release the factor."""
+
+
+@functools.lru_cache(maxsize=1)
+def _mkl_pardiso():  # noqa: ANN202 - a ctypes function
+    """MKL's ``pardiso`` entry point, found once per process the way pypardiso finds it."""
+    import pypardiso  # MKL; only on x86_64
+
+    fn = pypardiso.PyPardisoSolver().libmkl.pardiso
+    fn.restype = None
+    return fn
+
+
+class PardisoSchur:
+    """MKL PARDISO Cholesky (SPD, METIS ordering) with the Schur complement on ``schur_dofs``."""
+
+    def __init__(self, K: sp.csr_matrix, schur_dofs: np.ndarray) -> None:
+        self._lib = _mkl_pardiso()
+        self._pt = np.zeros(64, dtype=np.int64)
+        self._iparm = np.zeros(64, dtype=np.int32)
+        for one_based, value in {
+            1: 1,  # supply all iparm values
+            2: 2,  # METIS nested dissection
+            8: 0,  # no iterative refinement (SPD factor, direct)
+            10: 8,  # pivot perturbation 1e-8 (unused for SPD)
+            11: 0,
+            13: 0,
+            36: 2,  # Schur complement, and keep the factor for later solves
+        }.items():
+            self._iparm[one_based - 1] = value
+        self._upper = sp.triu(K, format="csr")
+        self._upper.sort_indices()
+        self._n = K.shape[0]
+        self._ia = (self._upper.indptr + 1).astype(np.int32)
+        self._ja = (self._upper.indices + 1).astype(np.int32)
+        self._dofs = np.asarray(schur_dofs, dtype=np.int64)
+        order = np.argsort(self._dofs)
+        self._perm = np.zeros(self._n, dtype=np.int32)
+        self._perm[self._dofs] = 1
+        ns = self._dofs.size
+        buffer = np.zeros(max(ns * ns, 1))
+        self._call(12, np.zeros(1), buffer, nrhs=1)
+        # PARDISO returns the Schur block row-major in increasing DOF order; put it in the caller's order.
+        s_sorted = buffer[: ns * ns].reshape(ns, ns)
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(ns)
+        self.schur = s_sorted[np.ix_(inverse, inverse)]
+        self._sorted_dofs = self._dofs[order]
+        try:
+            self._schur_factor = la.cho_factor(s_sorted) if ns else None
+        except la.LinAlgError as exc:
+            raise SolverError(f"the condensed contact stiffness is not positive definite: {exc}") from exc
+
+    def _call(self, phase: int, b: np.ndarray, x: np.ndarray, nrhs: int, in_place: bool = False) -> None:
+        err = ctypes.c_int32(0)
+        self._iparm[5] = 1 if in_place else 0
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        f64 = ctypes.POINTER(ctypes.c_double)
+        self._lib(
+            self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)),
+            ctypes.byref(ctypes.c_int32(1)),
+            ctypes.byref(ctypes.c_int32(1)),
+            ctypes.byref(ctypes.c_int32(2)),  # real symmetric positive definite
+            ctypes.byref(ctypes.c_int32(phase)),
+            ctypes.byref(ctypes.c_int32(self._n)),
+            self._upper.data.ctypes.data_as(f64),
+            self._ia.ctypes.data_as(i32),
+            self._ja.ctypes.data_as(i32),
+            self._perm.ctypes.data_as(i32),
+            ctypes.byref(ctypes.c_int32(nrhs)),
+            self._iparm.ctypes.data_as(i32),
+            ctypes.byref(ctypes.c_int32(0)),
+            b.ctypes.data_as(f64),
+            x.ctypes.data_as(f64),
+            ctypes.byref(err),
+        )
+        if err.value != 0:
+            hint = " (matrix not positive definite: is the phantom held by its support?)" if err.value == -4 else ""
+            raise SolverError(f"PARDISO phase {phase} failed with error {err.value}{hint}")
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        vector = b.ndim == 1
+        rhs = np.asfortranarray(b.reshape(self._n, -1), dtype=float).copy(order="F")
+        x = np.zeros_like(rhs, order="F")
+        k = rhs.shape[1]
+        # Forward substitution on the interior, the dense Schur solve, then back substitution (in place).
+        self._call(331, rhs, x, nrhs=k)
+        if self._schur_factor is not None:
+            x[self._sorted_dofs] = la.cho_solve(self._schur_factor, x[self._sorted_dofs])
+        work = np.zeros_like(x, order="F")
+        self._call(333, x, work, nrhs=k, in_place=True)
+        return x[:, 0] if vector else np.ascontiguousarray(x)
+
+    def close(self) -> None:
+        if self._pt.any():
+            try:
+                self._call(-1, np.zeros(1), np.zeros(1), nrhs=1)
+            finally:
+                self._pt[:] = 0
+
+    def __del__(self) -> None:  # release MKL's memory even if the caller forgot
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - never raise from a finaliser
+            pass
+
+
+class SuperLUSchur:
+    """SciPy's SuperLU with the Schur complement from one solve per Schur DOF (the naive reference)."""
+
+    def __init__(self, K: sp.csr_matrix, schur_dofs: np.ndarray) -> None:
+        try:
+            self._lu = spla.splu(K.tocsc())
+        except RuntimeError as exc:
+            raise SolverError(f"SuperLU factorisation failed: {exc}") from exc
+        dofs = np.asarray(schur_dofs)
+        e = np.zeros((K.shape[0], dofs.size))
+        e[dofs, np.arange(dofs.size)] = 1.0
+        compliance = self._lu.solve(e)[dofs]
+        self.schur = la.inv(0.5 * (compliance + compliance.T))
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self._lu.solve(b)
+
+    def close(self) -> None:
+        self._lu = None
+
+
+def pardiso_available() -> bool:
+    try:
+        import pypardiso  # noqa: F401
+    except (ImportError, OSError):
+        return False
+    return True
+
+
+def factorize(K: sp.csr_matrix, schur_dofs: np.ndarray, solver: str = "pardiso") -> Factorization:
+    """Factorise the SPD ``K`` and condense it onto ``schur_dofs`` with the named solver."""
+    if solver == "pardiso":
+        if not pardiso_available():
+            raise SolverError("solver 'pardiso' needs MKL (pypardiso), which is not installed here; use solver 'superlu'")
+        return PardisoSchur(K, schur_dofs)
+    if solver == "superlu":
+        return SuperLUSchur(K, schur_dofs)
+    raise ValueError(f"solver: got {solver!r}; allowed: 'pardiso', 'superlu'")

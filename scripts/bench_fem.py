@@ -1,0 +1,110 @@
+"""Benchmark of one FE run on the production mesh, against the naive pipeline on the same mesh.
+
+    .venv/bin/python scripts/bench_fem.py [--case cube_full|cube_partial|hemisphere] [--repeats 3] [--skip-naive]
+
+Prints the wall time per run split into meshing, assembly, factorisation (with the Schur complement on the
+contact DOFs), tracking, contact and total (median of ``--repeats`` runs), the cost of a moduli-only change
+(no reassembly), and ratios against the naive pipeline measured in the same process: scikit-fem's generic
+form assembly and ``scipy.sparse.linalg.spsolve`` (SuperLU) for the linear system with the indentor's
+displacement prescribed. A contact solve needs at least one linear solve per load step, so the naive
+pipeline's per-run time is also given for ``load_steps`` solves (the measured single solve times the count:
+marked as extrapolated). Times are machine- and load-dependent; the ratios are what to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+import scipy.sparse.linalg as spla
+
+from fem.assembly import elastic_operator, lame_parameters, naive_stiffness
+from fem.cases import paper_cases
+from fem.contact_zone import contact_zone
+from fem.mesh import mesh_phantom
+from fem.model import solve
+from fem.params import ModelConfig
+
+
+def _ours(params, config, repeats):
+    runs = [solve(params, config, keep_field=False).result for _ in range(repeats)]
+    keys = runs[0].timings_s.keys()
+    return runs[0], {k: statistics.median(r.timings_s[k] for r in runs) for k in keys}
+
+
+def _naive(params, config):
+    pm = mesh_phantom(params, config.mesh_refinement)
+    E = np.array([params.skin_modulus_mpa, 1e-3 * params.gel_modulus_kpa, params.target_modulus_mpa])
+    tic = time.perf_counter()
+    K, basis = naive_stiffness(pm.mesh, E[pm.material], params.poisson_ratio, config.element_order)
+    t_asm = time.perf_counter() - tic
+    # The same linear system as one contact iteration: support fixed, the zone pushed along the axis.
+    sbasis = elastic_operator(pm.mesh, pm.material, 3, config.element_order).basis
+    zone = contact_zone(pm, sbasis, config.element_order, config.indentation_mm)
+    fixed_s = sbasis.get_dofs(pm.support_facets).all()
+    fixed = (3 * fixed_s[:, None] + np.arange(3)).ravel()
+    axis = int(np.argmax(np.abs(pm.geometry.axis)))
+    pushed = 3 * zone.dofs + axis
+    x = np.zeros(K.shape[0])
+    x[pushed] = pm.geometry.axis[axis] * config.indentation_mm
+    D = np.concatenate([fixed, pushed])
+    I = np.setdiff1d(np.arange(K.shape[0]), D)
+    rhs = -K[I][:, D] @ x[D]
+    tic = time.perf_counter()
+    spla.spsolve(K[I][:, I].tocsc(), rhs)
+    t_solve = time.perf_counter() - tic
+    return t_asm, t_solve, K.shape[0]
+
+
+def main(case="cube_full", repeats=3, skip_naive=False) -> dict:
+    params = paper_cases()[case]
+    config = ModelConfig()
+    result, t = _ours(params, config, repeats)
+    pm = mesh_phantom(params, config.mesh_refinement)
+    op = elastic_operator(pm.mesh, pm.material, 3, config.element_order)
+    tic = time.perf_counter()
+    for k in range(5):
+        op.stiffness(*lame_parameters(np.array([0.5 * (k + 1), 0.01, 0.5]), 0.3))
+    t_moduli = (time.perf_counter() - tic) / 5
+    out = {
+        "case": case,
+        "dofs": result.dofs,
+        "elements": result.elements,
+        "load_steps": config.load_steps,
+        "ours_s": t,
+        "moduli_only_stiffness_s": t_moduli,
+        "moduli_only_vs_assembly": t_moduli / t["assembly"],
+    }
+    if not skip_naive:
+        t_asm, t_solve, n = _naive(params, config)
+        per_step = t_asm + config.load_steps * t_solve
+        out.update(
+            naive_assembly_s=t_asm,
+            naive_spsolve_s=t_solve,
+            assembly_speedup=t_asm / t["assembly"],
+            speedup_vs_naive_one_solve=(t_asm + t_solve) / t["total"],
+            naive_per_run_s_extrapolated=per_step,
+            speedup_vs_naive_per_step_extrapolated=per_step / t["total"],
+        )
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--case", default="cube_full", choices=sorted(paper_cases()))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-naive", action="store_true")
+    a = ap.parse_args()
+    r = main(a.case, a.repeats, a.skip_naive)
+    t = r["ours_s"]
+    print(f"case {r['case']}: {r['dofs']:,} DOFs, {r['elements']:,} elements, {r['load_steps']} load steps")
+    print("ours (median of %d): " % a.repeats + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
+    print(f"moduli-only change: stiffness in {r['moduli_only_stiffness_s']:.3f} s = {r['moduli_only_vs_assembly']:.3f} x assembly")
+    if "naive_assembly_s" in r:
+        print(f"naive assembly {r['naive_assembly_s']:.2f} s ({r['assembly_speedup']:.1f} x ours); naive spsolve {r['naive_spsolve_s']:.1f} s")
+        print(f"speedup vs naive, one solve:          {r['speedup_vs_naive_one_solve']:.1f} x")
+        print(f"speedup vs naive, one solve per step: {r['speedup_vs_naive_per_step_extrapolated']:.1f} x (extrapolated)")
+    print(json.dumps(r))

@@ -1,0 +1,1 @@
+"""Neural surrogate of the FE model: a placeholder for a later stage, not yet implemented."""

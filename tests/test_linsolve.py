@@ -1,0 +1,55 @@
+"""Factorisations with the Schur complement on the contact DOFs."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from skfem import MeshTet
+
+from fem.assembly import elastic_operator, lame_parameters
+from fem.errors import SolverError
+from fem.linsolve import factorize, pardiso_available
+
+needs_mkl = pytest.mark.skipif(not pardiso_available(), reason="MKL PARDISO (pypardiso) not available")
+
+
+def _clamped_block():
+    m = MeshTet.init_tensor(*(np.linspace(0.0, 4.0, 5),) * 3)
+    op = elastic_operator(m, np.zeros(m.t.shape[1], dtype=int), 1, 2)
+    K = op.stiffness(*lame_parameters(np.array([1.0]), 0.3))
+    fixed_s = op.basis.get_dofs(lambda x: x[2] < 1e-9).all()
+    fixed = (3 * fixed_s[:, None] + np.arange(3)).ravel()
+    free = np.setdiff1d(np.arange(K.shape[0]), fixed)
+    return K[free][:, free].tocsr(), K
+
+
+@pytest.mark.parametrize("solver", [pytest.param("pardiso", marks=needs_mkl), "superlu"])
+def test_schur_complement_and_solves(solver):
+    K, _ = _clamped_block()
+    rng = np.random.default_rng(0)
+    dofs = rng.choice(K.shape[0], 30, replace=False)  # unsorted on purpose
+    f = factorize(K, dofs, solver)
+    # Reference Schur complement: the inverse of the compliance block.
+    e = np.zeros((K.shape[0], dofs.size))
+    e[dofs, np.arange(dofs.size)] = 1.0
+    compliance = np.linalg.solve(K.toarray(), e)[dofs]
+    assert np.allclose(f.schur, np.linalg.inv(compliance), rtol=1e-9, atol=1e-9 * np.abs(f.schur).max())
+    b = rng.standard_normal((K.shape[0], 4))
+    x = f.solve(b)
+    assert np.linalg.norm(K @ x - b) <= 1e-10 * np.linalg.norm(b)
+    x1 = f.solve(b[:, 0])
+    assert x1.shape == (K.shape[0],)
+    assert np.allclose(x1, x[:, 0])
+    f.close()
+
+
+@needs_mkl
+def test_unsupported_body_is_a_solver_error():
+    _, K_free_floating = _clamped_block()
+    with pytest.raises(SolverError, match="PARDISO"):
+        factorize(K_free_floating.tocsr() + 0.0 * sp.eye(K_free_floating.shape[0]), np.arange(3), "pardiso")
+
+
+def test_unknown_solver_named():
+    K, _ = _clamped_block()
+    with pytest.raises(ValueError, match="solver: got 'cg'"):
+        factorize(K, np.arange(3), "cg")
