@@ -25,40 +25,40 @@ SKIN, GEL, TARGET = 0, 1, 2
 # Mesh sizes at refinement 1; every size below is divided by the refinement, except three caps: the skin
 # size by its thickness (no slivers), the target's and the hemisphere's surface sizes by their radii (so
 # that the volume checks hold at any refinement). R is the indentor radius, t the skin thickness.
-PUNCH_SIZE_PER_RADIUS = 0.25
+PUNCH_SIZE_PER_RADIUS = 0.5
 """Size on the outer surface within ``PUNCH_ZONE_FACTOR * R`` of the indentor axis, per mm of R: 0.25 mm
 for the paper's 2 mm indentor, eight elements across its face for any indentor."""
 PUNCH_ZONE_FACTOR = 1.5
-RIM_SIZE_PER_RADIUS = 0.2
+RIM_SIZE_PER_RADIUS = 0.4
 """Size along the punch's rim circle r = R (where the contact pressure is singular), per mm of R."""
-PUNCH_GRADING = 0.35
+PUNCH_GRADING = 0.7
 """Growth of the size (mm per mm) away from the punch zone and the rim, into the skin and the gel."""
 SKIN_NEAR_FACTOR = 0.5
 """Size in the skin near the indentor, as a fraction of the skin thickness (0.5: two elements through it)."""
 SKIN_NEAR_MARGIN_MM = 3.0
 """The skin keeps its near size out to this far beyond the rim (about the bending length of a 1.5 mm skin
 20-50 times stiffer than the gel)."""
-SKIN_FAR_FACTOR = 1.5
+SKIN_FAR_FACTOR = 3.0
 """Size in the skin far from the indentor, as a multiple of the skin thickness ..."""
-SKIN_FAR_MIN_MM = 1.0
+SKIN_FAR_MIN_MM = 2.0
 """... but never finer than this (a 0.3 mm skin would otherwise need millions of elements)."""
-SKIN_MAX_ASPECT = 2.0
+SKIN_MAX_ASPECT = 3.0
 """Whatever the refinement, the skin size is at most this multiple of the skin thickness (or the
 refined ``SKIN_FAR_MIN_MM``, if larger): a much coarser element in the layer is a sliver."""
-SKIN_GRADING = 0.2
+SKIN_GRADING = 0.4
 """Lateral growth of the skin size from near to far (mm per mm of radial distance)."""
-TARGET_SIZE_MM = 1.0
+TARGET_SIZE_MM = 2.0
 """On the target's surface ..."""
 TARGET_MAX_REL = 0.2
 """... and, whatever the refinement, at most this fraction of the target radius (keeps its volume)."""
-TARGET_GRADING = 0.5
+TARGET_GRADING = 1.0
 """Growth away from the target surface, inside and outside it."""
-GEL_GRADING = 0.5
+GEL_GRADING = 1.0
 """Growth of the size with depth below the skin."""
 SPHERE_MAX_REL = 0.15
 """Whatever the refinement, the hemisphere's skin size is at most this fraction of its radius (keeps its
 volume, as ``TARGET_MAX_REL`` does the target's)."""
-FAR_SIZE_MM = {"cube": 5.0, "hemisphere": 8.0}
+FAR_SIZE_MM = {"cube": 10.0, "hemisphere": 16.0}
 """Largest size, reached far from the indentor, the skin and the target."""
 
 

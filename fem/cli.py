@@ -272,15 +272,8 @@ def format_steps(result: FEResult) -> str:
 
 
 def value_at(result: FEResult, indentation_mm: float, quantity: str = "target_motion_mm") -> float:
-    """A per-step ``quantity`` at ``indentation_mm``, linear between load steps (zero at zero indentation);
-    NaN beyond the last step or for a run without steps."""
-    if not result.steps:
-        return math.nan
-    depth = [0.0] + [s.indentation_mm for s in result.steps]
-    if indentation_mm > depth[-1] * (1 + 1e-9):
-        return math.nan
-    values = [0.0] + [float(getattr(s, quantity)) for s in result.steps]
-    return float(np.interp(indentation_mm, depth, values))
+    """``result.value_at`` (kept for the CLI's callers)."""
+    return result.value_at(indentation_mm, quantity)
 
 
 # --- commands -------------------------------------------------------------------------------------------
@@ -352,7 +345,7 @@ def _demo(args: argparse.Namespace) -> int:
     config = ModelConfig() if args.refinement is None else ModelConfig(mesh_refinement=args.refinement)
     cases = paper_cases()
     from fem.figures import plot_motion_curves
-    from fem.model import solve
+    from fem.model import simulate
 
     out = Path(args.out)
     results: dict[str, FEResult] = {}
@@ -363,7 +356,7 @@ def _demo(args: argparse.Namespace) -> int:
         result = None
         try:
             with _stdout_to_stderr():
-                result = solve(params, config).result
+                result = simulate(params, config)
         except FEError as exc:
             failure = str(exc)
         if result is not None:

@@ -22,7 +22,10 @@ class Richardson:
     value: float
     """The extrapolated (mesh-independent) estimate."""
     order: float
-    """The observed order of convergence in the mesh size."""
+    """The observed order of convergence in the mesh size (``nan`` when the sequence oscillates)."""
+    uncertainty: float = 0.0
+    """Half-width of the band the mesh-independent value lies in, as far as the sequence tells."""
+    method: str = "richardson"
 
 
 def richardson(coarse: float, medium: float, fine: float, ratio: float) -> Richardson:
@@ -42,7 +45,8 @@ def richardson(coarse: float, medium: float, fine: float, ratio: float) -> Richa
             f"richardson: the sequence {coarse:.6g}, {medium:.6g}, {fine:.6g} does not converge monotonically"
         )
     p = math.log(d1 / d2) / math.log(ratio)
-    return Richardson(fine + (fine - medium) / (ratio**p - 1.0), p)
+    value = fine + (fine - medium) / (ratio**p - 1.0)
+    return Richardson(value, p, abs(value - fine))
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,12 @@ def extrapolate(rows: Sequence[ConvergenceRow], order: int, quantity: str) -> Ri
         raise ValueError(f"extrapolate: need at least 3 meshes of order {order}, got {len(mine)}")
     c, m, f = mine[-3:]
     ratios = (m.refinement / c.refinement, f.refinement / m.refinement)
-    if not np.isclose(*ratios, rtol=1e-6):
+    if not np.isclose(*ratios, rtol=1e-3):
         raise ValueError(f"extrapolate: refinements {c.refinement}, {m.refinement}, {f.refinement} are not geometric")
-    return richardson(getattr(c, quantity), getattr(m, quantity), getattr(f, quantity), ratios[0])
+    values = [getattr(r, quantity) for r in (c, m, f)]
+    try:
+        return richardson(*values, ratios[0])
+    except ValueError:
+        # Oscillatory convergence (Roache): no order can be fitted; the finest value stands, with the
+        # range of the three finest as its uncertainty.
+        return Richardson(values[-1], math.nan, max(values) - min(values), "oscillatory: finest value, range of the finest three")

@@ -9,6 +9,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from fem.params import SCHEMA_VERSION, ModelConfig, PhantomParams
 from fem.validation import check_choice, check_known_fields, check_schema
 
@@ -47,6 +49,10 @@ class StepResult:
     stick_nodes: int
 
     def __post_init__(self) -> None:
+        for name in ("indentation_mm", "force_n", "target_motion_mm", "target_motion_3d_mm", "centroid_motion_mm", "contact_area_mm2"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("contact_nodes", "stick_nodes"):
+            object.__setattr__(self, name, int(getattr(self, name)))
         object.__setattr__(self, "target_displacement_mm", _vec3("target_displacement_mm", self.target_displacement_mm))
         object.__setattr__(self, "centroid_displacement_mm", _vec3("centroid_displacement_mm", self.centroid_displacement_mm))
 
@@ -73,6 +79,8 @@ class FEResult:
 
     def __post_init__(self) -> None:
         check_choice("FEResult", "status", self.status, STATUSES)
+        object.__setattr__(self, "dofs", int(self.dofs))
+        object.__setattr__(self, "elements", int(self.elements))
         object.__setattr__(self, "steps", tuple(s if isinstance(s, StepResult) else StepResult(**s) for s in self.steps))
         object.__setattr__(self, "timings_s", {k: float(v) for k, v in dict(self.timings_s).items()})
         object.__setattr__(self, "contact_iterations", tuple(int(i) for i in self.contact_iterations))
@@ -94,6 +102,17 @@ class FEResult:
     @property
     def force_n(self) -> float:
         return self.final.force_n
+
+    def value_at(self, indentation_mm: float, quantity: str = "target_motion_mm") -> float:
+        """A per-step scalar ``quantity`` at ``indentation_mm``, linear between load steps and zero at zero
+        indentation; NaN beyond the last step or for a run without steps."""
+        if not self.steps:
+            return math.nan
+        depth = [0.0] + [s.indentation_mm for s in self.steps]
+        if indentation_mm > depth[-1] * (1 + 1e-9):
+            return math.nan
+        values = [0.0] + [float(getattr(s, quantity)) for s in self.steps]
+        return float(np.interp(indentation_mm, depth, values))
 
     @property
     def wall_s(self) -> float:

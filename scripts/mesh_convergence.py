@@ -1,6 +1,6 @@
 """Mesh-convergence study of the baseline cube (paper's case 1): target motion and force against DOFs.
 
-    .venv/bin/python scripts/mesh_convergence.py [--out runs/convergence] [--refinements 0.5 0.707 1 1.414]
+    .venv/bin/python scripts/mesh_convergence.py [--out runs/convergence] [--refinements 0.7071 1 1.4142 2 2.8284]
 
 Writes ``mesh_convergence.csv`` (one row per mesh), ``mesh_convergence.json`` (the rows, the Richardson
 estimates and the production mesh's error against them) and ``mesh_convergence.png``.
@@ -26,7 +26,7 @@ from fem.params import ModelConfig, PhantomParams
 PRODUCTION = 1.0
 
 
-def main(refinements=(0.5, 0.7071, 1.0, 1.4142), orders=(1, 2), out: Path = Path("runs/convergence")) -> dict:
+def main(refinements=(0.7071, 1.0, 1.4142, 2.0, 2.8284), orders=(1, 2), out: Path = Path("runs/convergence")) -> dict:
     params = PhantomParams()
     rows = convergence_study(params, refinements, orders, ModelConfig())
     table = pd.DataFrame([dataclasses.asdict(r) for r in rows])
@@ -40,7 +40,12 @@ def main(refinements=(0.5, 0.7071, 1.0, 1.4142), orders=(1, 2), out: Path = Path
                 summary[key] = {"error": str(exc)}
                 continue
             prod = table[(table.order == order) & (table.refinement == PRODUCTION)][quantity]
-            entry = {"extrapolated": est.value, "observed_order": est.order}
+            entry = {
+                "extrapolated": est.value,
+                "observed_order": None if est.order != est.order else est.order,
+                "uncertainty": est.uncertainty,
+                "method": est.method,
+            }
             if len(prod):
                 entry["production"] = float(prod.iloc[0])
                 entry["production_rel_error"] = float(prod.iloc[0] / est.value - 1.0)
@@ -80,7 +85,7 @@ def _figure(table: pd.DataFrame, summary: dict, path: Path) -> None:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/convergence"))
-    ap.add_argument("--refinements", type=float, nargs="+", default=[0.5, 0.7071, 1.0, 1.4142])
+    ap.add_argument("--refinements", type=float, nargs="+", default=[0.7071, 1.0, 1.4142, 2.0, 2.8284])
     ap.add_argument("--orders", type=int, nargs="+", default=[1, 2])
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")

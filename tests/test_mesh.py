@@ -19,7 +19,7 @@ from fem.errors import MeshGenerationError
 from fem.mesh import MATERIALS, PhantomMesh, analytic_volumes, check_phantom_mesh, mesh_phantom, mesh_summary
 from fem.params import CUBE_SIZE_MM, HEMISPHERE_RADIUS_MM, PhantomParams
 
-COARSE = 0.4
+COARSE = 0.8
 
 CASES = {
     "cube": dict(),

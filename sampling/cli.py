@@ -1,0 +1,141 @@
+"""``targetmotion campaign run|status``: FE campaigns over a design of the parameter space."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+from fem.io import dumps_json, read_json
+from fem.params import GEOMETRIES, SUPPORTS, ModelConfig
+from sampling.executors import EXECUTORS, make_executor
+from sampling.store import RESULTS, ResultStore
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_ROOT = Path("runs") / "campaigns"
+
+
+def campaign_design(args: argparse.Namespace):  # noqa: ANN201 - a sampling.designs.Design
+    from sampling.designs import make_design
+    from sampling.space import SPACES
+
+    if args.space not in SPACES:
+        raise ValueError(f"--space: got {args.space!r}; allowed: {', '.join(sorted(SPACES))}")
+    space = SPACES[args.space](geometry=args.geometry, support=args.support)
+    config = ModelConfig.from_dict(read_json(args.config)) if args.config else space.config
+    if args.mesh_refinement is not None:
+        config = config.replaced(mesh_refinement=args.mesh_refinement)
+    space = type(space)(space.dimensions, space.base, config)
+    return make_design(args.design, space, args.n, args.seed)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from sampling.campaign import run_points
+    from sampling.tracking import CampaignTracker
+
+    design = campaign_design(args)
+    store = ResultStore(Path(args.root) / args.name)
+    manifest = {
+        "design": args.design,
+        "seed": args.seed,
+        "space": design.space.to_dict(),
+        "config": design.space.config.to_dict(),
+        "unit": design.unit.tolist(),
+    }
+    executor = make_executor(args.executor, args.workers, args.scheduler)
+    tracker = None
+    try:
+        if not args.no_mlflow:
+            tracker = CampaignTracker(
+                args.name,
+                {
+                    "design": args.design,
+                    "n": design.n,
+                    "seed": args.seed,
+                    "space": args.space,
+                    "geometry": args.geometry,
+                    "support": args.support,
+                    "executor": repr(executor),
+                    "model_config": design.space.config.to_json(sort_keys=True),
+                },
+            )
+        summary = run_points(store, design.points(), manifest, executor, progress=not args.json, tracker=tracker)
+    except BaseException:
+        if tracker is not None:
+            tracker.finish(_NoSummary(), None, status="KILLED")
+        raise
+    finally:
+        executor.close()
+    if tracker is not None:
+        tracker.finish(summary, store.root / RESULTS)
+    out = {
+        "name": args.name,
+        "points": design.n,
+        "already_done": summary.already_done,
+        "ran": summary.ran,
+        "failed": summary.failed,
+        "mean_run_s": summary.mean_run_s,
+        "wall_s": summary.wall_s,
+        "store": str(store.root),
+    }
+    if args.json:
+        print(dumps_json(out))
+    else:
+        print(
+            f"campaign {args.name}: {design.n} points; {summary.already_done} were stored, {summary.ran} ran "
+            f"({summary.failed} failed) in {summary.wall_s:.0f} s, {summary.mean_run_s:.2f} s per run; store {store.root}"
+        )
+    return 0
+
+
+class _NoSummary:
+    already_done = ran = failed = 0
+    run_wall_s: list[float] = []
+    mean_run_s = 0.0
+
+
+def _status(args: argparse.Namespace) -> int:
+    from sampling.campaign import status
+
+    s = status(ResultStore(Path(args.root) / args.name))
+    if args.json:
+        print(dumps_json(s))
+        return 0
+    print(f"campaign {s['name']} ({s['design']}, {s['n']} points, model {s['model_version']})")
+    print(f"  done {s['done']}   failed {s['failed']}   pending {s['pending']}   mean wall {s['mean_wall_s']:.2f} s")
+    for f in s["failures"][:20]:
+        print(f"  failed point {f['design_index']}: {f['reason'][:200]}")
+    if len(s["failures"]) > 20:
+        print(f"  ... and {len(s['failures']) - 20} more (--json lists all)")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    camp = subparsers.add_parser("campaign", help="campaigns of FE runs over a design of the parameter space")
+    sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,status}")
+    run = sub.add_parser("run", help="evaluate (or resume) a campaign")
+    run.add_argument("--design", required=True, help="sobol, lhs, saltelli or oat")
+    run.add_argument("--n", type=int, required=True, help="number of points (Saltelli: base sample N, a power of 2)")
+    run.add_argument("--name", required=True, help="the campaign's name: its store is ROOT/NAME")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--space", default="table1")
+    run.add_argument("--geometry", choices=GEOMETRIES, default="cube")
+    run.add_argument("--support", choices=SUPPORTS, default="full")
+    run.add_argument("--config", help="a ModelConfig JSON file for every run")
+    run.add_argument("--mesh-refinement", type=float, default=None)
+    run.add_argument("--executor", choices=EXECUTORS, default="inprocess")
+    run.add_argument("--workers", type=int, default=2)
+    run.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
+    run.add_argument("--root", default=str(DEFAULT_ROOT))
+    run.add_argument("--no-mlflow", action="store_true", help="do not record the campaign as an MLflow run")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(func=_run)
+    st = sub.add_parser("status", help="done / failed / pending runs of a campaign, with the reasons")
+    st.add_argument("name")
+    st.add_argument("--root", default=str(DEFAULT_ROOT))
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=_status)
+
+

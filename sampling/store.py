@@ -1,0 +1,207 @@
+"""The result store of a campaign: Parquet under ``runs/campaigns/NAME/``, keyed by a hash of the inputs.
+
+Layout::
+
+    manifest.json        the campaign's design, space and model configuration (written once)
+    results.parquet      compacted results, one row per (run, load step); a failed run has one row, step -1
+    parts/KEY.parquet    results written since the last compaction, one file per run
+
+Every write is atomic (a temporary file renamed into place), and only the campaign's driver process
+writes, so a campaign killed at any point leaves whole files only. A run's key hashes its parameters, its
+model configuration and the FE model's version: a rerun skips every key already stored, and reading
+drops any duplicate a kill between compaction and cleanup may have left, so nothing is recorded twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from fem.io import atomic_write_text
+from fem.params import ModelConfig, PhantomParams
+from fem.result import MODEL_VERSION, FEResult
+
+logger = logging.getLogger(__name__)
+
+RESULTS = "results.parquet"
+PARTS = "parts"
+MANIFEST = "manifest.json"
+PARAM_FIELDS = tuple(PhantomParams.__dataclass_fields__)
+STEP_COLUMNS = (
+    "step",
+    "indentation_mm",
+    "force_n",
+    "target_motion_mm",
+    "target_motion_3d_mm",
+    "target_u_mm",
+    "target_v_mm",
+    "target_w_mm",
+    "centroid_motion_mm",
+    "centroid_u_mm",
+    "centroid_v_mm",
+    "centroid_w_mm",
+    "contact_nodes",
+    "contact_area_mm2",
+)
+
+
+def run_key(params: PhantomParams, config: ModelConfig, model_version: str = MODEL_VERSION) -> str:
+    """Hash of a run's inputs and the model version (hex, 20 characters)."""
+    doc = {"params": params.to_dict(), "config": config.to_dict(), "model_version": model_version}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def _common(key: str, index: int, params: PhantomParams, config: ModelConfig) -> dict[str, Any]:
+    row: dict[str, Any] = {"key": key, "design_index": int(index)}
+    row.update({f: getattr(params, f) for f in PARAM_FIELDS})
+    row["friction"] = str(config.friction)
+    row["config_json"] = config.to_json(sort_keys=True)
+    return row
+
+
+def result_rows(key: str, index: int, result: FEResult) -> pd.DataFrame:
+    """One row per load step of a successful run."""
+    common = _common(key, index, result.params, result.config)
+    common.update(
+        status=result.status,
+        failure_reason=result.failure_reason,
+        model_version=result.model_version,
+        dofs=result.dofs,
+        wall_s=result.wall_s,
+    )
+    rows = []
+    for k, s in enumerate(result.steps, 1):
+        u, v, w = s.target_displacement_mm
+        cu, cv, cw = s.centroid_displacement_mm
+        rows.append(
+            common
+            | {
+                "step": k,
+                "indentation_mm": s.indentation_mm,
+                "force_n": s.force_n,
+                "target_motion_mm": s.target_motion_mm,
+                "target_motion_3d_mm": s.target_motion_3d_mm,
+                "target_u_mm": u,
+                "target_v_mm": v,
+                "target_w_mm": w,
+                "centroid_motion_mm": s.centroid_motion_mm,
+                "centroid_u_mm": cu,
+                "centroid_v_mm": cv,
+                "centroid_w_mm": cw,
+                "contact_nodes": s.contact_nodes,
+                "contact_area_mm2": s.contact_area_mm2,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def failure_rows(key: str, index: int, params: PhantomParams, config: ModelConfig, reason: str, wall_s: float) -> pd.DataFrame:
+    """The single row of a failed run: its inputs and the reason."""
+    row = _common(key, index, params, config)
+    row.update(status="failed", failure_reason=reason, model_version=MODEL_VERSION, dofs=0, wall_s=wall_s)
+    row.update({c: float("nan") for c in STEP_COLUMNS})
+    row["step"] = -1
+    return pd.DataFrame([row])
+
+
+def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        df.to_parquet(tmp, index=False)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class ResultStore:
+    """The Parquet store of one campaign directory."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    # --- manifest -----------------------------------------------------------------------------------
+    def manifest(self) -> dict[str, Any] | None:
+        path = self.root / MANIFEST
+        return json.loads(path.read_text()) if path.exists() else None
+
+    def ensure_manifest(self, manifest: Mapping[str, Any]) -> None:
+        """Write the manifest of a new campaign, or check that a resumed one is the same campaign."""
+        existing = self.manifest()
+        if existing is None:
+            atomic_write_text(self.root / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
+            return
+        for field in ("design", "n", "seed", "space", "config"):
+            if existing.get(field) != manifest.get(field):
+                raise ValueError(
+                    f"campaign {self.name!r} exists with a different {field} "
+                    f"({existing.get(field)!r} there, {manifest.get(field)!r} asked); choose another --name"
+                )
+
+    # --- results ------------------------------------------------------------------------------------
+    def record(self, rows: pd.DataFrame) -> None:
+        """Store one run's rows (atomically, one part file)."""
+        keys = rows["key"].unique()
+        if len(keys) != 1:
+            raise ValueError(f"record: expected the rows of one run, got keys {list(keys)}")
+        _atomic_parquet(rows, self.root / PARTS / f"{keys[0]}.parquet")
+
+    def _parts(self) -> list[Path]:
+        d = self.root / PARTS
+        return sorted(d.glob("*.parquet")) if d.exists() else []
+
+    def table(self) -> pd.DataFrame:
+        """Every stored row, one copy per run key."""
+        frames = []
+        if (self.root / RESULTS).exists():
+            frames.append(pd.read_parquet(self.root / RESULTS))
+        frames.extend(pd.read_parquet(p) for p in self._parts())
+        if not frames:
+            return pd.DataFrame(columns=["key", "design_index", "status", "step"])
+        df = pd.concat(frames, ignore_index=True)
+        # A key stored twice (killed between compaction and cleanup) has identical rows: keep one copy.
+        return df.drop_duplicates(subset=["key", "step"], keep="first").reset_index(drop=True)
+
+    def done_keys(self) -> set[str]:
+        keys: set[str] = set()
+        if (self.root / RESULTS).exists():
+            keys.update(pd.read_parquet(self.root / RESULTS, columns=["key"])["key"])
+        keys.update(p.stem for p in self._parts())
+        return keys
+
+    def compact(self) -> int:
+        """Merge the part files into ``results.parquet`` (atomically), then remove them; return how many."""
+        parts = self._parts()
+        if not parts:
+            return 0
+        table = self.table()
+        _atomic_parquet(table.sort_values(["design_index", "step"], kind="stable"), self.root / RESULTS)
+        for p in parts:
+            p.unlink(missing_ok=True)
+        return len(parts)
+
+    def runs(self) -> pd.DataFrame:
+        """One row per run: key, design index, status, failure reason, wall time."""
+        t = self.table()
+        cols = [c for c in ("key", "design_index", "status", "failure_reason", "wall_s", "dofs") if c in t]
+        return t.drop_duplicates("key")[cols].sort_values("design_index").reset_index(drop=True)
+
+
+def keys_for(points: Iterable[tuple[PhantomParams, ModelConfig]]) -> list[str]:
+    return [run_key(p, c) for p, c in points]

@@ -1,0 +1,71 @@
+"""MLflow tracking of campaigns (and, later, trainings): the project's defaults in one place.
+
+The tracking URI defaults to ``sqlite:///runs/mlflow.db`` (relative to the working directory) with
+artifacts under ``runs/mlartifacts``; ``MLFLOW_TRACKING_URI`` overrides it, so a real MLflow server works
+unchanged. Experiments are created before any worker starts (SQLite would otherwise report a locked
+database).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_URI = "sqlite:///runs/mlflow.db"
+ARTIFACTS = Path("runs") / "mlartifacts"
+
+
+def tracking_uri() -> str:
+    return os.environ.get("MLFLOW_TRACKING_URI", DEFAULT_URI)
+
+
+def experiment(name: str) -> str:
+    """Set the tracking URI and return the id of experiment ``name``, creating it if needed."""
+    import mlflow
+
+    uri = tracking_uri()
+    if uri.startswith("sqlite:///"):
+        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    mlflow.set_tracking_uri(uri)
+    found = mlflow.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    location = None if "://" in uri and not uri.startswith("sqlite") else ARTIFACTS.resolve().as_uri()
+    return mlflow.create_experiment(name, artifact_location=location)
+
+
+class CampaignTracker:
+    """One MLflow run per campaign call: parameters up front, progress metrics, the table at the end."""
+
+    def __init__(self, campaign: str, params: dict[str, Any], every: int = 10) -> None:
+        import mlflow
+
+        self._mlflow = mlflow
+        exp = experiment("campaigns")
+        self.run = mlflow.start_run(experiment_id=exp, run_name=campaign)
+        mlflow.log_params({k: (str(v)[:500]) for k, v in params.items()})
+        self.every = every
+
+    def progress(self, summary: Any) -> None:
+        if summary.ran % self.every == 0:
+            self._log(summary)
+
+    def _log(self, summary: Any) -> None:
+        self._mlflow.log_metrics(
+            {
+                "runs_done": summary.already_done + summary.ran - summary.failed,
+                "failures": summary.failed,
+                "mean_wall_s": summary.mean_run_s if summary.run_wall_s else 0.0,
+            },
+            step=summary.ran,
+        )
+
+    def finish(self, summary: Any, table_path: Path | None, status: str = "FINISHED") -> None:
+        self._log(summary)
+        if table_path is not None and table_path.exists():
+            self._mlflow.log_artifact(str(table_path))
+        self._mlflow.end_run(status=status)

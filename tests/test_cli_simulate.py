@@ -1,0 +1,58 @@
+"""`targetmotion simulate` end to end, on a coarse mesh."""
+
+import json
+
+import pytest
+
+import fem.mesh
+import fem.model
+from planner.cli import main
+
+COARSE = ["--mesh-refinement", "0.7071", "--load-steps", "3"]
+
+
+def test_simulate_json_has_the_promised_fields(capsys):
+    assert main(["simulate", *COARSE, "--indentation-mm", "4", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("target_motion_mm", "target_displacement_mm", "force_n", "steps", "dofs", "wall_s"):
+        assert key in out
+    assert len(out["target_displacement_mm"]) == 3
+    assert len(out["steps"]) == 3
+    assert out["steps"][-1]["indentation_mm"] == pytest.approx(4.0)
+    assert out["target_motion_mm"] == out["steps"][-1]["target_motion_mm"] > 0
+
+
+def test_flags_override_files_and_reach_the_model(tmp_path, capsys):
+    (tmp_path / "p.json").write_text(json.dumps({"geometry": "cube", "skin_modulus_mpa": 0.5}))
+    assert main(["simulate", "--params", str(tmp_path / "p.json"), "--skin-modulus-mpa", "5", *COARSE, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["params"]["skin_modulus_mpa"] == 5.0
+
+
+def test_table_and_section_figure(tmp_path, capsys):
+    fig = tmp_path / "section.png"
+    assert main(["simulate", *COARSE, "--figure", str(fig)]) == 0
+    out = capsys.readouterr().out
+    assert "target motion mm" in out and "DOFs" in out
+    assert fig.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "flags, field",
+    [
+        (["--skin-modulus-mpa", "500"], "skin_modulus_mpa"),
+        (["--target-depth-mm", "3"], "target_depth_mm"),
+        (["--offset-mm", "15.9"], "offset_mm"),
+        (["--geometry", "hemisphere", "--offset-mm", "-17"], "offset_mm"),
+    ],
+    ids=["modulus-out-of-range", "target-too-shallow", "offset-outside-cube", "offset-below-base"],
+)
+def test_bad_input_is_refused_before_meshing(flags, field, capsys, monkeypatch):
+    def no_meshing(*args, **kwargs):
+        raise AssertionError("meshing started before the input was checked")
+
+    monkeypatch.setattr(fem.model, "mesh_phantom", no_meshing)
+    monkeypatch.setattr(fem.mesh, "mesh_phantom", no_meshing)
+    assert main(["simulate", *flags, "--json"]) == 2
+    err = capsys.readouterr().err
+    assert field in err and "got" in err
