@@ -27,8 +27,7 @@ def campaign_design(args: argparse.Namespace):  # noqa: ANN201 - a sampling.desi
     config = ModelConfig.from_dict(read_json(args.config)) if args.config else space.config
     if args.mesh_refinement is not None:
         config = config.replaced(mesh_refinement=args.mesh_refinement)
-    space = type(space)(space.dimensions, space.base, config)
-    return make_design(args.design, space, args.n, args.seed)
+    return make_design(args.design, space.with_config(config), args.n, args.seed)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -42,7 +41,7 @@ def _run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "space": design.space.to_dict(),
         "config": design.space.config.to_dict(),
-        "unit": design.unit.tolist(),
+        "design_record": design.to_dict(),
     }
     executor = make_executor(args.executor, args.workers, args.scheduler)
     tracker = None

@@ -22,7 +22,8 @@ CASES = {"cube-full": ("cube", "full"), "cube-partial": ("cube", "partial"), "he
 
 @pytest.mark.parametrize("name", ["sampling.space", "sampling.designs", "sampling.sobol"])
 def test_doctests(name):
-    failures, _ = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE
+    failures, _ = doctest.testmod(importlib.import_module(name), optionflags=flags)
     assert failures == 0
 
 
@@ -71,7 +72,7 @@ def test_log_uniform_median_is_geometric_mean():
 def test_unit_round_trip_and_endpoints():
     space = table_i()
     unit = np.random.default_rng(1).random((50, space.d))
-    np.testing.assert_allclose(space.to_unit(space.from_unit(unit)), unit, atol=1e-12)
+    np.testing.assert_allclose(space.to_unit(space.from_unit(unit)), unit, atol=1e-10)
     ends = space.from_unit(np.array([[0.0] * space.d, [1.0] * space.d]))
     assert ends.tolist() == [[d.low for d in space.dimensions], [d.high for d in space.dimensions]]
 
@@ -144,6 +145,20 @@ def test_with_dimension_adds_or_replaces():
     assert more.d == space.d + 1 and more.names[-1] == "gel_modulus_kpa"
 
 
+def test_with_config_keeps_dimensions():
+    space = table_i()
+    coarse = space.with_config(ModelConfig(mesh_refinement=0.5))
+    assert coarse.dimensions == space.dimensions and coarse.config.mesh_refinement == 0.5
+    assert space.config.mesh_refinement == 1.0
+
+
+def test_values_are_rounded_to_significant_digits():
+    dim = Dimension("skin_modulus_mpa", 0.05, 5.0, "log")
+    assert dim.from_unit(dim.to_unit(0.5)) == 0.5  # exp(log(...)) alone gives 0.49999999999999994
+    x = dim.from_unit(np.random.default_rng(3).random(100))
+    assert all(float(f"{v:.12g}") == v for v in x)
+
+
 def test_salib_problem_is_the_unit_cube():
     problem = table_i().salib_problem()
     assert problem["num_vars"] == 6 and problem["bounds"] == [[0.0, 1.0]] * 6
@@ -204,9 +219,9 @@ def test_oat_varies_one_dimension_at_a_time():
     varies = design.options["varies"]
     assert varies[0] is None and len(varies) == design.n
     base = np.array([space.base_value(n) for n in space.names])
-    np.testing.assert_allclose(design.values[0], base, rtol=1e-12)
+    assert design.points()[0] == (space.base, space.config)  # the base comes back exactly
     for row, name in zip(design.values[1:], varies[1:]):
-        changed = np.flatnonzero(~np.isclose(row, base, rtol=1e-12))
+        changed = np.flatnonzero(row != base)
         assert [space.names[j] for j in changed] == [name]
     # every base value of Table I lies on the 5-point grid, so each sweep has 4 rows besides the base
     assert design.n == 1 + space.d * 4

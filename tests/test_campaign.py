@@ -1,0 +1,142 @@
+"""Campaigns: resumable, nothing recorded twice, failures recorded, the same results on every executor."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fem.params import ModelConfig, PhantomParams
+from sampling.campaign import run_points, status
+from sampling.executors import InProcessExecutor, make_executor
+from sampling.store import ResultStore, failure_rows, run_key
+
+FAST = ModelConfig(mesh_refinement=0.5, load_steps=3)
+
+
+def _points(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [
+        (PhantomParams(skin_modulus_mpa=float(s), target_depth_mm=float(d)), FAST)
+        for s, d in zip(rng.uniform(0.1, 2.0, n), rng.uniform(15, 25, n))
+    ]
+
+
+def test_key_depends_on_every_input():
+    p, c = PhantomParams(), ModelConfig()
+    k = run_key(p, c)
+    assert k == run_key(PhantomParams(), ModelConfig())
+    assert k != run_key(p.replaced(skin_modulus_mpa=0.6), c)
+    assert k != run_key(p, c.replaced(friction=0.2))
+    assert k != run_key(p, c, model_version="other")
+
+
+def test_store_is_atomic_and_deduplicates(tmp_path):
+    store = ResultStore(tmp_path / "c")
+    p, c = PhantomParams(), ModelConfig()
+    rows = failure_rows("k1", 0, p, c, "MeshGenerationError: test", 0.1)
+    store.record(rows)
+    store.compact()
+    store.record(rows)  # as if killed between compaction and the part's removal
+    t = store.table()
+    assert len(t) == 1 and t.loc[0, "failure_reason"] == "MeshGenerationError: test"
+    assert not list((tmp_path / "c").rglob("*.tmp"))
+
+
+def test_failures_are_recorded_and_the_campaign_goes_on(tmp_path, monkeypatch):
+    import fem.model
+
+    real = fem.model.simulate
+
+    def flaky(params, config=None):
+        if params.skin_modulus_mpa > 1.0:
+            from fem.errors import SolverError
+
+            raise SolverError("contact Newton did not converge (test)")
+        return real(params, config)
+
+    monkeypatch.setattr(fem.model, "simulate", flaky)
+    store = ResultStore(tmp_path / "flaky")
+    pts = _points(4, seed=3)
+    summary = run_points(store, pts, {"design": "test"}, InProcessExecutor())
+    s = status(store)
+    n_bad = sum(p.skin_modulus_mpa > 1.0 for p, _ in pts)
+    assert 0 < n_bad < 4
+    assert summary.failed == s["failed"] == n_bad and s["done"] == 4 - n_bad and s["pending"] == 0
+    assert all("did not converge" in f["reason"] for f in s["failures"])
+
+
+def test_rerun_skips_what_is_done(tmp_path):
+    store = ResultStore(tmp_path / "c")
+    pts = _points(3)
+    first = run_points(store, pts[:2], {"design": "t"}, InProcessExecutor())
+    assert first.ran == 2
+    # Same campaign, same points: nothing to do.
+    again = run_points(store, pts[:2], {"design": "t"}, InProcessExecutor())
+    assert again.ran == 0 and again.already_done == 2
+    t = store.table()
+    assert t.groupby("key").size().eq(3).all()  # 3 load steps each, once
+
+
+def test_a_different_design_under_the_same_name_is_refused(tmp_path):
+    store = ResultStore(tmp_path / "c")
+    store.ensure_manifest({"design": "sobol", "n": 4, "seed": 0})
+    with pytest.raises(ValueError, match="different design"):
+        store.ensure_manifest({"design": "lhs", "n": 4, "seed": 0})
+
+
+def _table_by_key(store):
+    t = store.table()
+    cols = ["key", "step", "target_motion_mm", "force_n", "target_u_mm", "target_v_mm"]
+    return t[cols].sort_values(["key", "step"]).reset_index(drop=True)
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_points_then_resume_gives_the_uninterrupted_result(tmp_path):
+    """Kill the campaign CLI with SIGKILL three times mid-run, resume, compare with a clean run."""
+    rng = np.random.default_rng(11)
+    env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    cmd = [sys.executable, "-m", "planner.cli", "campaign", "run", "--design", "sobol", "--n", "8", "--seed", "5",
+           "--name", "killed", "--root", str(tmp_path), "--mesh-refinement", "0.5", "--json"]
+    for _ in range(3):
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(float(rng.uniform(6.0, 14.0)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    clean = [c if c != "killed" else "clean" for c in cmd]
+    subprocess.run(clean, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    killed, ref = ResultStore(tmp_path / "killed"), ResultStore(tmp_path / "clean")
+    s = status(killed)
+    assert s["pending"] == 0 and s["done"] + s["failed"] == 8
+    runs = killed.runs()
+    assert runs["key"].is_unique and len(runs) == 8
+    pd.testing.assert_frame_equal(_table_by_key(killed), _table_by_key(ref), check_exact=False, rtol=1e-9)
+
+
+def test_dask_local_cluster_gives_the_in_process_results(tmp_path):
+    pts = _points(2, seed=7)
+    a, b = ResultStore(tmp_path / "a"), ResultStore(tmp_path / "b")
+    run_points(a, pts, {"design": "t"}, InProcessExecutor())
+    ex = make_executor("dask", workers=2)
+    try:
+        run_points(b, pts, {"design": "t"}, ex)
+    finally:
+        ex.close()
+    pd.testing.assert_frame_equal(_table_by_key(a), _table_by_key(b), check_exact=False, rtol=1e-9)
+
+
+def test_unreachable_scheduler_is_a_clear_error():
+    with pytest.raises(ConnectionError, match="scheduler 'tcp://127.0.0.1:1': unreachable"):
+        make_executor(scheduler="tcp://127.0.0.1:1")
+
+
+def test_status_of_unknown_campaign(tmp_path):
+    with pytest.raises(ValueError, match="no such campaign"):
+        status(ResultStore(tmp_path / "nope"))
