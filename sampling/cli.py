@@ -111,7 +111,103 @@ def _status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sobol(args: argparse.Namespace) -> int:
+    from fem.io import atomic_write_text
+    from sampling.sensitivity import indices_table, motion_at, run_fe_design
+    from sampling.space import SPACES
+
+    if args.model != "fe":
+        raise ValueError(f"--model: got {args.model!r}; only 'fe' is available until the surrogate stage lands")
+    if args.n < 8 or args.n & (args.n - 1):
+        raise ValueError(f"--n: got {args.n}; Saltelli's base sample must be a power of 2, at least 8")
+    space = SPACES[args.space](geometry=args.geometry, support=args.support)
+    if args.mesh_refinement is not None:
+        space = space.with_config(space.config.replaced(mesh_refinement=args.mesh_refinement))
+    executor = make_executor(args.executor, args.workers, args.scheduler)
+    try:
+        design, store = run_fe_design(space, args.n, args.seed, Path(args.root), executor, progress=not args.json)
+    finally:
+        executor.close()
+    y = motion_at(design, store, args.depths)
+    ns = [n for n in (2**k for k in range(3, 30)) if n <= args.n]
+    table = indices_table(design, y, args.depths, seed=args.seed, ns=ns)
+    out = Path(args.out)
+    stem = f"sobol_fe_{args.geometry}_{args.support}_N{args.n}_s{args.seed}"
+    atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
+    final = table[table["N"] == args.n]
+    if args.json:
+        print(dumps_json({"campaign": store.name, "table": str(out / f"{stem}.csv"), "indices": final.to_dict("records")}))
+    else:
+        print(f"Sobol indices of target motion (FE, {args.geometry}, {args.support} support, Saltelli N={args.n}, "
+              f"{design.n} runs; conf = half-width of the 95 % bootstrap interval)")
+        print(final.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        print(f"table (with convergence in N): {out / f'{stem}.csv'}")
+    return 0
+
+
+def _report_sensitivity(args: argparse.Namespace) -> int:
+    import numpy as np
+    import pandas as pd
+
+    from sampling.designs import Design
+    from sampling.report import oat_changes, oat_curves, write_report
+
+    sobol_csv = Path(args.sobol)
+    if not sobol_csv.exists():
+        raise ValueError(f"--sobol: {sobol_csv} does not exist; run `targetmotion sobol --model fe` first")
+    sobol = pd.read_csv(sobol_csv)
+    store = ResultStore(Path(args.root) / args.oat)
+    manifest = store.manifest()
+    if manifest is None or "design_record" not in manifest:
+        raise ValueError(f"--oat: no one-at-a-time campaign {args.oat!r} under {args.root}; run "
+                         f"`targetmotion campaign run --design oat --n 5 --name {args.oat}` first")
+    design = Design.from_dict(manifest["design_record"])
+    curves = oat_curves(design, store)
+
+    def motion_at(name: str, value: float) -> float:
+        c = curves[curves["parameter"] == name].sort_values("value")
+        return float(np.interp(value, c["value"], c["motion_mm"]))
+
+    changes = oat_changes(curves, motion_at)
+    out = Path(args.out)
+    path = write_report(sobol, curves, changes, out, "Sensitivity of target motion to the phantom's parameters")
+    atomic = out / "one_at_a_time.csv"
+    from fem.io import atomic_write_text
+
+    atomic_write_text(atomic, curves.to_csv(index=False))
+    atomic_write_text(out / "paper_changes.csv", changes.to_csv(index=False))
+    print(dumps_json({"report": str(path), "changes": changes.to_dict("records")}) if args.json else f"report: {path}\n{changes.to_string(index=False)}")
+    return 0
+
+
 def register(subparsers: Any) -> None:
+    rep = subparsers.add_parser("report", help="reports built from stored campaigns")
+    rsub = rep.add_subparsers(dest="report_command", required=True, metavar="{sensitivity}")
+    sens = rsub.add_parser("sensitivity", help="HTML page: Sobol indices, one-at-a-time curves, summary")
+    sens.add_argument("--sobol", default=str(Path("runs") / "reports" / "sobol" / "sobol_fe_cube_full_N64_s0.csv"))
+    sens.add_argument("--oat", default="oat_cube_full", help="name of the one-at-a-time campaign")
+    sens.add_argument("--root", default=str(DEFAULT_ROOT))
+    sens.add_argument("--out", default=str(Path("runs") / "reports" / "sensitivity"))
+    sens.add_argument("--json", action="store_true")
+    sens.set_defaults(func=_report_sensitivity)
+
+    sob = subparsers.add_parser("sobol", help="Sobol indices of target motion (first order and total, SALib)")
+    sob.add_argument("--model", choices=("fe", "surrogate"), default="fe")
+    sob.add_argument("--n", type=int, default=64, help="Saltelli base sample N (a power of 2); FE runs = N (D + 2)")
+    sob.add_argument("--seed", type=int, default=0)
+    sob.add_argument("--space", default="table1")
+    sob.add_argument("--geometry", choices=GEOMETRIES, default="cube")
+    sob.add_argument("--support", choices=SUPPORTS, default="full")
+    sob.add_argument("--depths", type=float, nargs="+", default=[2.0, 4.0, 6.0], help="indentation depths (mm)")
+    sob.add_argument("--mesh-refinement", type=float, default=None)
+    sob.add_argument("--executor", choices=EXECUTORS, default="inprocess")
+    sob.add_argument("--workers", type=int, default=2)
+    sob.add_argument("--scheduler")
+    sob.add_argument("--root", default=str(DEFAULT_ROOT))
+    sob.add_argument("--out", default=str(Path("runs") / "reports" / "sobol"))
+    sob.add_argument("--json", action="store_true")
+    sob.set_defaults(func=_sobol)
+
     camp = subparsers.add_parser("campaign", help="campaigns of FE runs over a design of the parameter space")
     sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,status}")
     run = sub.add_parser("run", help="evaluate (or resume) a campaign")

@@ -140,3 +140,83 @@ def test_unreachable_scheduler_is_a_clear_error():
 def test_status_of_unknown_campaign(tmp_path):
     with pytest.raises(ValueError, match="no such campaign"):
         status(ResultStore(tmp_path / "nope"))
+
+
+def test_campaign_cli_is_an_mlflow_run_read_back_through_the_client(tmp_path, monkeypatch, capsys):
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    from planner.cli import main
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    args = ["campaign", "run", "--design", "lhs", "--n", "2", "--seed", "4", "--name", "tracked",
+            "--root", str(tmp_path / "c"), "--mesh-refinement", "0.5", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ran"] == 2 and out["failed"] == 0
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name("campaigns")
+    (run,) = client.search_runs([exp.experiment_id])
+    assert run.info.run_name == "tracked" and run.info.status == "FINISHED"
+    assert run.data.params["design"] == "lhs" and run.data.params["n"] == "2" and run.data.params["seed"] == "4"
+    assert json.loads(run.data.params["model_config"])["mesh_refinement"] == 0.5
+    assert run.data.metrics["runs_done"] == 2 and run.data.metrics["failures"] == 0
+    assert run.data.metrics["mean_wall_s"] > 0
+    artifacts = [a.path for a in client.list_artifacts(run.info.run_id)]
+    assert "results.parquet" in artifacts
+    mlflow.set_tracking_uri(None)
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_existing_dask_cluster_of_separate_processes_gives_the_in_process_results(tmp_path):
+    """A scheduler and two workers started as their own processes on loopback, reached by address."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    bindir = Path(sys.executable).parent
+    env = dict(os.environ, MKL_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([str(bindir / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
+                                           "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        from distributed import Client
+
+        deadline = time.time() + 60
+        while True:
+            try:
+                with Client(address, timeout=5) as c:
+                    if len(c.scheduler_info()["workers"]) == 2:
+                        break
+            except OSError:
+                pass
+            if time.time() > deadline:
+                pytest.fail("the Dask cluster did not come up within 60 s")
+            time.sleep(1)
+        pts = _points(2, seed=9)
+        a, b = ResultStore(tmp_path / "a"), ResultStore(tmp_path / "b")
+        run_points(a, pts, {"design": "t"}, InProcessExecutor())
+        ex = make_executor(scheduler=address)
+        try:
+            assert ex.workers == 2
+            run_points(b, pts, {"design": "t"}, ex)
+        finally:
+            ex.close()
+        pd.testing.assert_frame_equal(_table_by_key(a), _table_by_key(b), check_exact=False, rtol=1e-9)
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
