@@ -1,0 +1,135 @@
+"""Training data from FE campaigns: one row per (run, load step), features and targets as the model sees them.
+
+Features are the Table I parameters with the moduli as log ratios to the gel (displacements depend on
+modulus ratios only: scaling every modulus leaves them unchanged), the indentation depth, and the case
+(geometry, support) as indicators. A parameter that a campaign varied beyond Table I (gel modulus, Poisson
+ratio, removed support fraction) joins the features when it varies in the data; one that never varies is
+recorded with its value, and a query that differs from it is extrapolating.
+
+Targets are normalised by the indentation depth, where the linear model makes them nearly constant:
+``log(U / delta)`` for the in-plane target motion ``U``, ``u / delta`` and ``v / delta`` for its lateral and
+axial components, and ``log(F / delta)`` for the force. Out-of-plane motion is zero by the phantoms'
+mirror symmetry and is not learned.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+logger = logging.getLogger(__name__)
+
+BASE_FEATURES = (
+    "skin_thickness_mm",
+    "log_skin_ratio",
+    "log_target_ratio",
+    "target_diameter_mm",
+    "target_depth_mm",
+    "offset_mm",
+    "indentation_mm",
+    "is_hemisphere",
+    "is_partial",
+)
+OPTIONAL_FEATURES = ("log_gel_modulus_kpa", "poisson_ratio", "support_removed_fraction")
+TARGETS = ("log_motion_per_mm", "u_per_mm", "v_per_mm", "log_force_per_mm")
+MIN_RUNS = 20
+"""Fewer successful runs than this is not a training set."""
+
+
+def feature_columns(cols) -> dict[str, np.ndarray]:  # noqa: ANN001 - a mapping of column arrays
+    """All candidate feature columns from campaign (or query) columns, in plain numpy (fast for one query)."""
+    f = {k: np.asarray(cols[k], dtype=float) for k in (
+        "skin_thickness_mm", "skin_modulus_mpa", "target_modulus_mpa", "gel_modulus_kpa", "target_diameter_mm",
+        "target_depth_mm", "offset_mm", "indentation_mm", "poisson_ratio", "support_removed_fraction")}
+    gel_mpa = 1e-3 * f["gel_modulus_kpa"]
+    partial = np.asarray(cols["support"]) == "partial"
+    return {
+        "skin_thickness_mm": f["skin_thickness_mm"],
+        "log_skin_ratio": np.log(f["skin_modulus_mpa"] / gel_mpa),
+        "log_target_ratio": np.log(f["target_modulus_mpa"] / gel_mpa),
+        "target_diameter_mm": f["target_diameter_mm"],
+        "target_depth_mm": f["target_depth_mm"],
+        "offset_mm": f["offset_mm"],
+        "indentation_mm": f["indentation_mm"],
+        "is_hemisphere": (np.asarray(cols["geometry"]) == "hemisphere").astype(float),
+        "is_partial": partial.astype(float),
+        "log_gel_modulus_kpa": np.log(f["gel_modulus_kpa"]),
+        "poisson_ratio": f["poisson_ratio"],
+        # The removed fraction only means something with partial support.
+        "support_removed_fraction": np.where(partial, f["support_removed_fraction"], 0.0),
+    }
+
+
+def feature_frame(df: pd.DataFrame) -> pd.DataFrame:
+    return pd.DataFrame(feature_columns({c: df[c].to_numpy() for c in df.columns}), index=df.index)
+
+
+def target_frame(df: pd.DataFrame) -> pd.DataFrame:
+    d = df["indentation_mm"].astype(float)
+    out = pd.DataFrame(index=df.index)
+    out["log_motion_per_mm"] = np.log(df["target_motion_mm"].astype(float) / d)
+    out["u_per_mm"] = df["target_u_mm"].astype(float) / d
+    out["v_per_mm"] = df["target_v_mm"].astype(float) / d
+    out["log_force_per_mm"] = np.log(df["force_n"].astype(float) / d)
+    return out
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Features, targets and the run each row belongs to."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    run: np.ndarray
+    """(n_rows,) the campaign key of each row's run."""
+    features: tuple[str, ...]
+    fixed: dict[str, float]
+    """Candidate features that did not vary, with their value."""
+    campaigns: tuple[str, ...]
+    data_hash: str
+
+    @property
+    def n_runs(self) -> int:
+        return int(np.unique(self.run).size)
+
+
+def from_tables(tables: Sequence[pd.DataFrame], names: Sequence[str], features: Sequence[str] | None = None) -> Dataset:
+    """A dataset from campaign tables (``sampling.campaign.load_table``), dropping failed runs.
+
+    ``features`` fixes the feature list (to evaluate a trained model on other campaigns); by default it is
+    the base features plus the optional ones that vary in the data.
+    """
+    if not tables:
+        raise ValueError("dataset: no campaign tables given")
+    df = pd.concat(list(tables), ignore_index=True)
+    df = df[df["status"] == "ok"]
+    n_runs = df["key"].nunique() if len(df) else 0
+    if n_runs < MIN_RUNS:
+        raise ValueError(f"dataset: {n_runs} successful runs in {', '.join(names)}; at least {MIN_RUNS} are needed")
+    F, T = feature_frame(df), target_frame(df)
+    bad = ~np.isfinite(F.to_numpy()).all(axis=1) | ~np.isfinite(T.to_numpy()).all(axis=1)
+    if bad.any():
+        keys = df.loc[bad, "key"].unique()
+        raise ValueError(f"dataset: {int(bad.sum())} rows of {len(keys)} runs hold NaN or non-positive values "
+                         f"(first: {keys[0]}); fix or drop those runs")
+    if features is None:
+        varying = [c for c in OPTIONAL_FEATURES if F[c].nunique() > 1]
+        features = list(BASE_FEATURES) + varying
+    fixed = {c: float(F[c].iloc[0]) for c in F.columns if c not in features and F[c].nunique() == 1}
+    digest = hashlib.sha256(pd.util.hash_pandas_object(df[["key", "step"]], index=False).values.tobytes()).hexdigest()[:16]
+    return Dataset(F[list(features)].to_numpy(), T[list(TARGETS)].to_numpy(), df["key"].to_numpy(), tuple(features),
+                   fixed, tuple(names), digest)
+
+
+def split_runs(run: np.ndarray, fractions: Sequence[float], seed: int) -> list[np.ndarray]:
+    """Row masks that split the runs (never the rows of one run) by ``fractions`` (summing to 1)."""
+    keys = np.unique(run)
+    rng = np.random.default_rng(seed)
+    rng.shuffle(keys)
+    edges = np.round(np.cumsum([0.0, *fractions]) * keys.size).astype(int)
+    return [np.isin(run, keys[a:b]) for a, b in zip(edges[:-1], edges[1:])]

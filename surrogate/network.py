@@ -1,0 +1,47 @@
+"""A deep ensemble of MLPs with its members' weights stacked, so the whole ensemble is a few batched matmuls.
+
+Deep ensembles (Lakshminarayanan, Pritzel & Blundell 2017, arXiv:1612.01474): members differ by their random
+initialisation and the order they see the data in; their spread is the epistemic part of the uncertainty,
+calibrated afterwards by split-conformal prediction (``surrogate.conformal``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class EnsembleLinear(nn.Module):
+    """``members`` independent linear layers applied at once: (E, B, n_in) -> (E, B, n_out)."""
+
+    def __init__(self, members: int, n_in: int, n_out: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(n_in)
+        self.weight = nn.Parameter(torch.empty(members, n_in, n_out).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(members, 1, n_out).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleMLP(nn.Module):
+    """``members`` MLPs of ``depth`` hidden layers of ``width`` SiLU units."""
+
+    def __init__(self, n_in: int, n_out: int, members: int = 5, width: int = 128, depth: int = 3) -> None:
+        super().__init__()
+        if members < 2:
+            raise ValueError(f"members: got {members}; an ensemble needs at least 2")
+        dims = [n_in] + [width] * depth
+        self.hidden = nn.ModuleList(EnsembleLinear(members, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        self.out = EnsembleLinear(members, width, n_out)
+        self.members = members
+        self.config = {"n_in": n_in, "n_out": n_out, "members": members, "width": width, "depth": depth}
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, n_in) or (E, B, n_in) -> (E, B, n_out)."""
+        h = x.expand(self.members, *x.shape) if x.dim() == 2 else x
+        for layer in self.hidden:
+            h = nn.functional.silu(layer(h))
+        return self.out(h)

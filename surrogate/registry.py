@@ -1,0 +1,109 @@
+"""Training runs in MLflow and the model registry: ``target-motion`` with the alias ``champion``.
+
+A training is one MLflow run: parameters (architecture, data hash, campaigns, seed), per-epoch losses,
+test metrics, the evaluation figures, and the model (pyfunc from code, with a signature and an input
+example). The new version becomes ``champion`` only if it beats the current champion on the test set
+(the overall 95th-percentile relative error of target motion). ``load`` reads the champion, or any saved
+model directory, without unpickling anything.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from sampling.tracking import experiment, tracking_uri
+from surrogate.model import Surrogate
+
+logger = logging.getLogger(__name__)
+
+REGISTERED = "target-motion"
+ALIAS = "champion"
+COMMITTED_CHAMPION = Path("runs") / "models" / "champion"
+SCORE = "test_p95_rel_error"
+
+
+def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics: dict, figures: dict[str, Path],
+                 seed: int, promote: bool = True) -> dict[str, Any]:
+    """Log one training run, register its model, and move the champion alias if it is better."""
+    import mlflow
+    from mlflow.models import infer_signature
+    from mlflow.tracking import MlflowClient
+
+    from surrogate import mlflow_model
+
+    exp = experiment("surrogate")
+    net = model.meta.get("train_config", {})
+    with mlflow.start_run(experiment_id=exp, run_name="train") as run:
+        mlflow.log_params({
+            "members": net.get("members"), "width": net.get("width"), "depth": net.get("depth"), "lr": net.get("lr"),
+            "batch": net.get("batch"), "seed": seed, "data_hash": model.meta["data_hash"],
+            "campaigns": ",".join(model.meta["campaigns"]), "features": ",".join(model.features),
+            "epochs": history["epochs"],
+        })
+        from mlflow.entities import Metric
+        import time as _t
+
+        now = int(_t.time() * 1000)
+        batch = [Metric(k, float(v), now, i) for k in ("train_loss", "val_loss") for i, v in enumerate(history[k])]
+        client = MlflowClient()
+        for start in range(0, len(batch), 900):
+            client.log_batch(run.info.run_id, metrics=batch[start : start + 900])
+        flat = {f"test_{k}": v for k, v in test_metrics["overall"].items()}
+        for case, m in test_metrics["per_case"].items():
+            flat.update({f"test_{case}_{k}": v for k, v in m.items()})
+        mlflow.log_metrics({k: float(v) for k, v in flat.items()})
+        for path in figures.values():
+            mlflow.log_artifact(str(path), artifact_path="figures")
+        example = mlflow_model.example_input()
+        out = mlflow_model.SurrogatePyfunc()
+        out.model = model
+        signature = infer_signature(example, out.predict(None, example))
+        info = mlflow.pyfunc.log_model(
+            name="model",
+            python_model=str(Path(mlflow_model.__file__)),
+            artifacts={"surrogate": str(model_dir)},
+            signature=signature,
+            input_example=example,
+        )
+        version = mlflow.register_model(info.model_uri, REGISTERED).version
+    client = MlflowClient()
+    score = flat[SCORE]
+    current = _champion_score(client)
+    promoted = promote and (current is None or score < current)
+    if promoted:
+        client.set_registered_model_alias(REGISTERED, ALIAS, version)
+    logger.info("registered %s version %s (%s %.4g; champion's %s): %s", REGISTERED, version, SCORE, score,
+                "none" if current is None else f"{current:.4g}", "now champion" if promoted else "not promoted")
+    return {"run_id": run.info.run_id, "version": version, "promoted": promoted, "score": score, "champion_score": current}
+
+
+def _champion_score(client) -> float | None:  # noqa: ANN001
+    try:
+        mv = client.get_model_version_by_alias(REGISTERED, ALIAS)
+    except Exception:  # noqa: BLE001 - no registered model or no alias yet
+        return None
+    return client.get_run(mv.run_id).data.metrics.get(SCORE)
+
+
+def load(model: str = ALIAS) -> Surrogate:
+    """``champion`` (the registry alias, else the committed copy under runs/models/champion) or a path."""
+    if model != ALIAS:
+        return Surrogate.load(model)
+    try:
+        import mlflow
+        from mlflow.tracking import MlflowClient
+
+        mlflow.set_tracking_uri(tracking_uri())
+        mv = MlflowClient().get_model_version_by_alias(REGISTERED, ALIAS)
+        with tempfile.TemporaryDirectory() as tmp:
+            local = mlflow.artifacts.download_artifacts(f"models:/{REGISTERED}@{ALIAS}", dst_path=tmp)
+            found = next(Path(local).rglob("surrogate.json"), None)
+            if found is not None:
+                logger.info("loaded %s version %s from %s", REGISTERED, mv.version, tracking_uri())
+                return Surrogate.load(found.parent)
+    except Exception as exc:  # noqa: BLE001 - offline or no registry: the committed champion
+        logger.info("no registry champion (%s); using %s", type(exc).__name__, COMMITTED_CHAMPION)
+    return Surrogate.load(COMMITTED_CHAMPION)

@@ -1,0 +1,153 @@
+"""Training of the ensemble with early stopping, and its split-conformal calibration.
+
+The training campaign's runs are split (by run, never by row) into a training part, a validation part for
+early stopping, and a calibration part for the conformal quantiles; the test campaigns are never seen here.
+Split-conformal prediction (Vovk et al. 2005; Angelopoulos & Bates 2021, arXiv:2107.07511) with the
+ensemble spread as the scale: the score ``|y - mean| / spread`` of the calibration rows gives the quantile
+``q`` such that ``mean +- q spread`` covers the chosen level, per case and pooled.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from surrogate.dataset import TARGETS, Dataset, split_runs
+from surrogate.model import Surrogate
+from surrogate.network import EnsembleMLP
+
+logger = logging.getLogger(__name__)
+
+CASES = {"cube_full": (0.0, 0.0), "cube_partial": (0.0, 1.0), "hemisphere_full": (1.0, 0.0), "hemisphere_partial": (1.0, 1.0)}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    members: int = 5
+    width: int = 128
+    depth: int = 3
+    lr: float = 3e-3
+    weight_decay: float = 1e-6
+    batch: int = 512
+    max_epochs: int = 2500
+    patience: int = 200
+    seed: int = 0
+    level: float = 0.9
+    split: tuple[float, float, float] = (0.75, 0.10, 0.15)
+    threads: int = 0
+    """Torch threads (0: torch's default)."""
+
+    def __post_init__(self) -> None:
+        if not (0.5 <= self.level < 1.0):
+            raise ValueError(f"TrainConfig.level: got {self.level!r}; allowed [0.5, 1)")
+        if len(self.split) != 3 or abs(sum(self.split) - 1.0) > 1e-9 or min(self.split) <= 0:
+            raise ValueError(f"TrainConfig.split: got {self.split!r}; three positive fractions summing to 1")
+
+
+def _case_of(X: np.ndarray, features: tuple[str, ...]) -> np.ndarray:
+    h, p = X[:, features.index("is_hemisphere")], X[:, features.index("is_partial")]
+    names = np.empty(X.shape[0], dtype=object)
+    for name, (ch, cp) in CASES.items():
+        names[(h == ch) & (p == cp)] = name
+    return names
+
+
+def conformal_quantile(scores: np.ndarray, level: float) -> np.ndarray:
+    """Per column, the ``ceil((n + 1) level) / n`` empirical quantile of ``scores`` (n, k)."""
+    n = scores.shape[0]
+    k = min(n, math.ceil((n + 1) * level))
+    return np.sort(scores, axis=0)[k - 1]
+
+
+def train(data: Dataset, cfg: TrainConfig = TrainConfig(), on_epoch: Callable[[int, float, float], None] | None = None) -> tuple[Surrogate, dict]:
+    """Fit the ensemble on ``data``; return the calibrated surrogate and the training history."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    tr, va, ca = split_runs(data.run, cfg.split, cfg.seed)
+    if min(np.unique(data.run[m]).size for m in (tr, va, ca)) < 2:
+        raise ValueError(f"train: {data.n_runs} runs are too few to split into training, validation and calibration")
+    x_mean, x_std = data.X[tr].mean(axis=0), data.X[tr].std(axis=0)
+    x_std = np.where(x_std > 0, x_std, 1.0)
+    y_mean, y_std = data.Y[tr].mean(axis=0), data.Y[tr].std(axis=0)
+    y_std = np.where(y_std > 0, y_std, 1.0)
+
+    def tensors(mask):  # noqa: ANN001, ANN202
+        return (torch.tensor((data.X[mask] - x_mean) / x_std, dtype=torch.float32),
+                torch.tensor((data.Y[mask] - y_mean) / y_std, dtype=torch.float32))
+
+    (xt, yt), (xv, yv) = tensors(tr), tensors(va)
+    net = EnsembleMLP(xt.shape[1], yt.shape[1], cfg.members, cfg.width, cfg.depth)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.patience // 4, min_lr=cfg.lr * 1e-3)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    n, E = xt.shape[0], cfg.members
+    best, best_state, since, history = math.inf, None, 0, {"train_loss": [], "val_loss": []}
+    tic = time.perf_counter()
+    for epoch in range(cfg.max_epochs):
+        net.train()
+        perms = torch.stack([torch.randperm(n, generator=gen) for _ in range(E)])  # each member its own order
+        total = 0.0
+        for start in range(0, n, cfg.batch):
+            idx = perms[:, start : start + cfg.batch]
+            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += loss.item() * idx.shape[1]
+        net.eval()
+        with torch.no_grad():
+            val = torch.mean((net(xv) - yv) ** 2).item()
+        train_loss = total / n
+        history["train_loss"].append(train_loss)
+        history["val_loss"].append(val)
+        sched.step(val)
+        if on_epoch is not None:
+            on_epoch(epoch, train_loss, val)
+        if val < best * (1 - 1e-4):
+            best, since = val, 0
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        else:
+            since += 1
+            if since >= cfg.patience:
+                break
+    net.load_state_dict(best_state)
+    history.update(epochs=epoch + 1, best_val_loss=best, train_s=time.perf_counter() - tic)
+    logger.info("trained %d members for %d epochs in %.0f s; best validation MSE %.3g (standardised)", E, epoch + 1, history["train_s"], best)
+
+    cases = _case_of(data.X, data.features)
+    meta = {
+        "features": list(data.features),
+        "targets": list(TARGETS),
+        "x_mean": x_mean.tolist(),
+        "x_std": x_std.tolist(),
+        "y_mean": y_mean.tolist(),
+        "y_std": y_std.tolist(),
+        "spread_floor": (1e-4 * y_std).tolist(),
+        "bounds_low": data.X[tr].min(axis=0).tolist(),
+        "bounds_high": data.X[tr].max(axis=0).tolist(),
+        "fixed": data.fixed,
+        "cases_trained": {c: bool((cases[tr] == c).any()) for c in CASES},
+        "campaigns": list(data.campaigns),
+        "data_hash": data.data_hash,
+        "level": cfg.level,
+        "train_config": asdict(cfg),
+        "history": {"epochs": history["epochs"], "best_val_loss": best, "train_s": history["train_s"]},
+        "conformal_q": {},
+    }
+    model = Surrogate(net, meta)
+    mu, sd = model.mean_and_spread(data.X[ca])
+    scores = np.abs(data.Y[ca] - mu) / sd
+    meta["conformal_q"]["all"] = conformal_quantile(scores, cfg.level).tolist()
+    for c in CASES:
+        rows = cases[ca] == c
+        if np.unique(data.run[ca][rows]).size >= 10:
+            meta["conformal_q"][c] = conformal_quantile(scores[rows], cfg.level).tolist()
+    meta["calibration_rows"] = int(ca.sum())
+    return Surrogate(net, meta), history
