@@ -25,7 +25,9 @@ logger = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 WEIGHTS, META = "weights.pt", "surrogate.json"
-BOUND_SLACK = 1e-6
+BOUND_SLACK = 0.02
+"""A query within this fraction of a feature's span beyond the training data's range still counts as inside
+(a space-filling design of the Table I box comes that close to its faces)."""
 
 
 class ModelFileError(ValueError):
@@ -91,7 +93,7 @@ class Surrogate:
         reasons: list[list[str]] = [[] for _ in range(n)]
         for j, name in enumerate(self.features):
             lo, hi = self._lo[j], self._hi[j]
-            span = BOUND_SLACK * max(abs(hi - lo), 1.0)
+            span = BOUND_SLACK * abs(hi - lo)
             for i in np.flatnonzero((X[:, j] < lo - span) | (X[:, j] > hi + span)):
                 reasons[i].append(f"{name}={X[i, j]:.4g} outside the trained range [{lo:.4g}, {hi:.4g}]")
         for name, value in self._fixed.items():

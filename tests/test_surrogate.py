@@ -1,0 +1,163 @@
+"""The surrogate on synthetic campaign tables with a known response (no FE runs)."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fem.params import PhantomParams
+from surrogate.dataset import MIN_RUNS, from_tables
+from surrogate.evaluate import evaluate
+from surrogate.model import ModelFileError, Surrogate
+from surrogate.train import TrainConfig, conformal_quantile, train
+
+DEPTHS = np.linspace(0.6, 6.0, 10)
+
+
+def synthetic_table(n_runs, seed, geometry="cube", support="full"):
+    """Campaign-shaped rows with a smooth response, and 0.2 % multiplicative noise."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for r in range(n_runs):
+        p = PhantomParams(
+            geometry=geometry, support=support, target_depth_mm=float(rng.uniform(15, 25)),
+            skin_thickness_mm=float(rng.uniform(1, 2)), skin_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))),
+            target_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))), target_diameter_mm=float(rng.uniform(6, 10)),
+            offset_mm=float(rng.uniform(0, 5)),
+        )
+        ratio = p.skin_modulus_mpa / (1e-3 * p.gel_modulus_kpa)
+        per_mm = 0.16 * ratio**0.2 * np.exp(-(p.target_depth_mm - 20) / 15) * (p.skin_thickness_mm / 1.5) ** 0.5
+        for k, d in enumerate(DEPTHS, 1):
+            noise = 1 + 0.002 * rng.standard_normal()
+            motion = per_mm * d * (1 + 0.02 * d) * noise
+            rows.append(p.to_dict() | {
+                "key": f"{geometry}{support}{seed}-{r}", "design_index": r, "status": "ok", "step": k,
+                "indentation_mm": d, "target_motion_mm": motion, "target_u_mm": 0.01 * p.offset_mm * d,
+                "target_v_mm": motion, "target_w_mm": 0.0, "force_n": 0.1 * ratio**0.3 * d,
+            })
+    return pd.DataFrame(rows).drop(columns=["schema_version"])
+
+
+@pytest.fixture(scope="module")
+def trained():
+    data = from_tables([synthetic_table(160, 1)], ["synthetic"])
+    model, history = train(data, TrainConfig(members=4, width=64, depth=2, max_epochs=400, patience=60, threads=1))
+    return model, history
+
+
+def test_accuracy_and_calibrated_coverage_on_unseen_runs(trained):
+    model, history = trained
+    assert history["epochs"] <= 400 and history["best_val_loss"] < history["val_loss"][0]
+    m, pred = evaluate(model, {"test": synthetic_table(60, 2)})
+    assert m["overall"]["median_rel_error"] < 0.01
+    assert 0.80 <= m["overall"]["coverage_90"] <= 0.98
+
+
+def test_save_load_round_trip_without_pickles(trained, tmp_path):
+    model, _ = trained
+    model.save(tmp_path / "m")
+    again = Surrogate.load(tmp_path / "m")
+    p1 = model.predict(PhantomParams(), [2.0, 6.0])
+    p2 = again.predict(PhantomParams(), [2.0, 6.0])
+    assert np.allclose(p1.motion_mm, p2.motion_mm) and np.allclose(p1.motion_hi_mm, p2.motion_hi_mm)
+    assert (p1.motion_lo_mm < p1.motion_mm).all() and (p1.motion_mm < p1.motion_hi_mm).all()
+
+
+@pytest.mark.parametrize("damage", ["missing-weights", "garbage-weights", "bad-json", "wrong-schema"])
+def test_corrupt_model_files_are_clear_errors(trained, tmp_path, damage):
+    model, _ = trained
+    d = model.save(tmp_path / "m")
+    if damage == "missing-weights":
+        (d / "weights.pt").unlink()
+    elif damage == "garbage-weights":
+        (d / "weights.pt").write_bytes(b"not a torch file")
+    elif damage == "bad-json":
+        (d / "surrogate.json").write_text("{oops")
+    else:
+        meta = json.loads((d / "surrogate.json").read_text())
+        meta["schema_version"] = 99
+        (d / "surrogate.json").write_text(json.dumps(meta))
+    with pytest.raises(ModelFileError, match=str(d)):
+        Surrogate.load(d)
+
+
+def test_extrapolation_is_flagged_with_reasons(trained):
+    model, _ = trained
+    inside = model.predict(PhantomParams(), 4.0)
+    assert not inside.extrapolating[0]
+    outside = model.predict([PhantomParams(skin_modulus_mpa=20.0), PhantomParams(geometry="hemisphere"),
+                             PhantomParams(poisson_ratio=0.45)], 4.0)
+    assert outside.extrapolating.all()
+    assert "log_skin_ratio" in outside.reasons[0][0]
+    assert any("is_hemisphere" in r for r in outside.reasons[1])
+    assert "poisson_ratio" in outside.reasons[2][0] and "trained at 0.3" in outside.reasons[2][0]
+    with pytest.raises(ValueError, match="indentation_mm"):
+        model.predict(PhantomParams(), -1.0)
+
+
+def test_too_few_runs_and_nans_are_refused():
+    with pytest.raises(ValueError, match=f"at least {MIN_RUNS}"):
+        from_tables([synthetic_table(5, 3)], ["tiny"])
+    t = synthetic_table(30, 4)
+    t.loc[3, "target_motion_mm"] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        from_tables([t], ["with-nan"])
+
+
+def test_conformal_quantile_is_the_finite_sample_one():
+    scores = np.arange(1, 101, dtype=float)[:, None]
+    assert conformal_quantile(scores, 0.9)[0] == 91.0  # ceil(101 * 0.9) = 91st smallest
+
+
+def _store_synthetic(root, name, n_runs, seed):
+    from sampling.store import ResultStore
+
+    store = ResultStore(root / name)
+    store.ensure_manifest({"design": "synthetic", "n": n_runs, "seed": seed})
+    table = synthetic_table(n_runs, seed)
+    table["model_version"] = "synthetic"
+    for _, rows in table.groupby("key"):
+        store.record(rows.reset_index(drop=True))
+    store.compact()
+
+
+def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_path, monkeypatch, capsys):
+    from mlflow.tracking import MlflowClient
+
+    from planner.cli import main
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    _store_synthetic(tmp_path / "c", "syn_train", 80, 11)
+    _store_synthetic(tmp_path / "c", "syn_test", 25, 12)
+    common = ["train", "--campaign", "syn_train", "--test-campaign", "syn_test", "--root", str(tmp_path / "c"),
+              "--members", "3", "--width", "32", "--depth", "2", "--threads", "1", "--json"]
+    assert main([*common, "--epochs", "300", "--out", str(tmp_path / "good")]) == 0
+    good = json.loads(capsys.readouterr().out)
+    assert main([*common, "--epochs", "2", "--patience", "1", "--out", str(tmp_path / "bad")]) == 0
+    bad = json.loads(capsys.readouterr().out)
+    assert good["mlflow"]["promoted"] and not bad["mlflow"]["promoted"]
+
+    client = MlflowClient(tracking_uri=uri)
+    champion = client.get_model_version_by_alias("target-motion", "champion")
+    assert champion.version == good["mlflow"]["version"]
+    run = client.get_run(good["mlflow"]["run_id"])
+    assert run.data.params["campaigns"] == "syn_train" and run.data.params["seed"] == "0"
+    assert len(client.get_metric_history(run.info.run_id, "val_loss")) == good["epochs"]
+    assert run.data.metrics["test_p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"])
+    figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}
+    assert figures == {"figures/parity.png", "figures/error_vs_inputs.png", "figures/coverage.png"}
+    import mlflow
+
+    mlflow.set_tracking_uri(uri)
+    pyfunc = mlflow.pyfunc.load_model(f"models:/target-motion@champion")
+    from surrogate.mlflow_model import example_input
+
+    out = pyfunc.predict(example_input())
+    assert (out["motion_mm"] > 0).all() and "extrapolating" in out
+    assert main(["evaluate", "--model", "champion", "--campaign", "syn_test", "--root", str(tmp_path / "c"), "--json"]) == 0
+    evaluated = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert evaluated["overall"]["p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"], rel=1e-5)
+    mlflow.set_tracking_uri(None)
