@@ -1,1 +1,2 @@
-"""Sampling of the parameter space and campaigns of FE runs: a placeholder for a later stage, not yet implemented."""
+"""Sampling of the parameter space, designs, campaigns of FE runs through an executor, the result store,
+and Sobol and one-at-a-time sensitivity with their report."""

@@ -1,1 +1,2 @@
-"""Neural surrogate of the FE model: a placeholder for a later stage, not yet implemented."""
+"""The neural surrogate of the FE model: datasets from campaigns, a deep ensemble with split-conformal
+intervals, evaluation, and MLflow tracking and registry."""
