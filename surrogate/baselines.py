@@ -15,12 +15,12 @@ interface, ``Baseline``: ``name``, ``features`` and ``predict(X) -> (mean, std o
 >>> from surrogate.dataset import Dataset
 >>> rng = np.random.default_rng(0)
 >>> X = rng.uniform(-1, 1, (200, 2))
->>> Y = np.column_stack([X[:, 0] + X[:, 1] ** 2, X[:, 0] * X[:, 1]])
+>>> Y = np.column_stack([X[:, 0] + X[:, 1] ** 2, X[:, 0] * X[:, 1], X[:, 0], X[:, 1]])
 >>> data = Dataset(X, Y, np.repeat(np.arange(40), 5), ("a", "b"), {}, ("demo",), "0")
 >>> poly = PolynomialBaseline.fit(data, degree=2)
 >>> mean, std = poly.predict(np.array([[0.5, 0.5]]))
 >>> mean.round(3).tolist(), std
-([[0.75, 0.25]], None)
+([[0.75, 0.25, 0.5, 0.5]], None)
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ logger = logging.getLogger(__name__)
 
 LENGTH_SCALE_BOUNDS = (1e-2, 1e3)
 """ARD length scales, in units of the standardised features."""
-NOISE_BOUNDS = (1e-10, 1e-1)
+NOISE_BOUNDS = (1e-8, 1e-1)
 """White-noise variance, in units of the normalised target (FE targets are nearly noise-free)."""
 
 
@@ -71,6 +71,30 @@ def _check_X(X: np.ndarray, features: tuple[str, ...], what: str) -> np.ndarray:
     if X.ndim != 2 or X.shape[1] != len(features):
         raise ValueError(f"{what}.predict: X has shape {X.shape}; expected (n, {len(features)}) with columns {', '.join(features)}")
     return X
+
+
+def thin_steps(run: np.ndarray, steps_per_run: int) -> np.ndarray:
+    """A row mask keeping at most ``steps_per_run`` rows of each run, evenly spaced in the run's row order.
+
+    Parameters
+    ----------
+    run
+        (n_rows,) the run of each row.
+    steps_per_run
+        Most rows to keep per run; a run with fewer keeps them all.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_rows,) boolean mask.
+    """
+    keep = np.zeros(run.shape[0], dtype=bool)
+    order = np.argsort(run, kind="stable")
+    starts = np.flatnonzero(np.r_[True, run[order][1:] != run[order][:-1]])
+    for a, b in zip(starts, np.r_[starts[1:], run.shape[0]]):
+        rows = order[a:b]
+        keep[rows[np.unique(np.round(np.linspace(0, rows.size - 1, min(steps_per_run, rows.size))).astype(int))]] = True
+    return keep
 
 
 def subsample_runs(run: np.ndarray, max_rows: int, seed: int) -> np.ndarray:
@@ -116,8 +140,12 @@ class GPBaseline:
     name: str = "gaussian_process"
 
     @classmethod
-    def fit(cls, data: Dataset, max_rows: int = 3000, seed: int = 0) -> GPBaseline:
+    def fit(cls, data: Dataset, max_rows: int = 3000, seed: int = 0, steps_per_run: int | None = None) -> GPBaseline:
         """Fit the processes on ``data``, subsampling whole runs when it has more than ``max_rows`` rows.
+
+        The rows of one run (its load steps) differ in the depth only, and the depth-normalised targets
+        hardly depend on it, so they are nearly repeated points: ``steps_per_run`` thins each run first, which
+        lets more runs into the same ``max_rows``.
 
         Parameters
         ----------
@@ -127,6 +155,9 @@ class GPBaseline:
             Most rows to fit on (exact GP regression costs O(n^3) in time and O(n^2) in memory).
         seed
             Seed of the run subsample and of the optimiser's restarts.
+        steps_per_run
+            Keep at most this many rows (evenly spaced) of each run before subsampling runs; ``None`` keeps
+            every row.
 
         Returns
         -------
@@ -136,6 +167,12 @@ class GPBaseline:
         if isinstance(max_rows, bool) or not isinstance(max_rows, (int, np.integer)) or max_rows < 1:
             raise ValueError(f"GPBaseline.fit: max_rows={max_rows!r}; allowed: an integer >= 1")
         X, Y, run = data.X, data.Y, data.run
+        if steps_per_run is not None:
+            if isinstance(steps_per_run, bool) or not isinstance(steps_per_run, (int, np.integer)) or steps_per_run < 1:
+                raise ValueError(f"GPBaseline.fit: steps_per_run={steps_per_run!r}; allowed: None or an integer >= 1")
+            keep = thin_steps(run, int(steps_per_run))
+            logger.info("GP baseline: keeping %d of each run's rows, %d rows of %d", steps_per_run, int(keep.sum()), X.shape[0])
+            X, Y, run = X[keep], Y[keep], run[keep]
         if X.shape[0] > max_rows:
             keep = subsample_runs(run, max_rows, seed)
             logger.info("GP baseline: %d rows of %d runs exceed max_rows=%d; fitting on %d rows of %d runs drawn with seed %d",

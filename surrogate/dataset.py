@@ -93,6 +93,14 @@ class Dataset:
     campaigns: tuple[str, ...]
     data_hash: str
 
+    def __post_init__(self) -> None:
+        n = self.X.shape[0]
+        if self.X.ndim != 2 or self.X.shape[1] != len(self.features):
+            raise ValueError(f"Dataset.X: shape {self.X.shape}; expected (n, {len(self.features)}) for features {self.features}")
+        if self.Y.shape != (n, len(TARGETS)) or self.run.shape != (n,):
+            raise ValueError(f"Dataset: X has {n} rows but Y has shape {self.Y.shape} and run {self.run.shape}; "
+                             f"expected ({n}, {len(TARGETS)}) and ({n},)")
+
     @property
     def n_runs(self) -> int:
         return int(np.unique(self.run).size)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,18 +69,20 @@ class Surrogate:
         self._lo = np.asarray(meta["bounds_low"])
         self._hi = np.asarray(meta["bounds_high"])
         self._fixed = dict(meta["fixed"])
+        self._floor = np.asarray(meta["spread_floor"])
+        self._slack = BOUND_SLACK * np.abs(self._hi - self._lo)
 
     # --- raw ensemble ----------------------------------------------------------------------------------
-    def members(self, X: np.ndarray) -> np.ndarray:
-        """(E, n, n_targets) member predictions in target units for feature rows ``X``."""
+    def members(self, X: np.ndarray, chunk: int = 2048) -> np.ndarray:
+        """(E, n, n_targets) member predictions in target units for feature rows ``X`` (in cache-sized chunks)."""
         with torch.inference_mode():
             x = (torch.as_tensor(X, dtype=torch.float32) - self._x_mean) / self._x_std
-            z = self.net(x).numpy()
+            z = torch.cat([self.net(x[i : i + chunk]) for i in range(0, max(x.shape[0], 1), chunk)], dim=1).numpy()
         return z * self._y_std + self._y_mean
 
     def mean_and_spread(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.members(X)
-        return m.mean(axis=0), m.std(axis=0, ddof=1) + np.asarray(self.meta["spread_floor"])
+        return m.mean(axis=0), m.std(axis=0, ddof=1) + self._floor
 
     # --- queries -----------------------------------------------------------------------------------------
     def _features(self, cols: dict[str, Any]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -89,23 +90,19 @@ class Surrogate:
         return np.column_stack([allf[f] for f in self.features]), allf
 
     def _flags(self, X: np.ndarray, allf: dict[str, np.ndarray]) -> tuple[np.ndarray, list[list[str]]]:
-        n = X.shape[0]
-        reasons: list[list[str]] = [[] for _ in range(n)]
-        for j, name in enumerate(self.features):
-            lo, hi = self._lo[j], self._hi[j]
-            span = BOUND_SLACK * abs(hi - lo)
-            for i in np.flatnonzero((X[:, j] < lo - span) | (X[:, j] > hi + span)):
-                reasons[i].append(f"{name}={X[i, j]:.4g} outside the trained range [{lo:.4g}, {hi:.4g}]")
-        for name, value in self._fixed.items():
-            off = np.abs(allf[name] - value) > 1e-9 * max(1.0, abs(value))
-            for i in np.flatnonzero(off):
-                reasons[i].append(f"{name}={allf[name][i]:.4g} but the model was trained at {value:.4g} only")
-        if not self.meta.get("cases_trained", {}).get("hemisphere_partial", False):
-            both = (allf["is_hemisphere"] > 0) & (allf["is_partial"] > 0)
-            for i in np.flatnonzero(both):
-                if not any("is_partial" in r or "is_hemisphere" in r for r in reasons[i]):
-                    reasons[i].append("hemisphere with partial support: a case absent from the training data")
-        return np.array([bool(r) for r in reasons]), reasons
+        out = (X < self._lo - self._slack) | (X > self._hi + self._slack)
+        fixed_off = {name: np.abs(allf[name] - v) > 1e-9 * max(1.0, abs(v)) for name, v in self._fixed.items()}
+        flagged = out.any(axis=1)
+        for off in fixed_off.values():
+            flagged |= off
+        reasons: list[list[str]] = [[] for _ in range(X.shape[0])]
+        for i in np.flatnonzero(flagged):  # strings only for the rows that need them
+            for j in np.flatnonzero(out[i]):
+                reasons[i].append(f"{self.features[j]}={X[i, j]:.4g} outside the trained range [{self._lo[j]:.4g}, {self._hi[j]:.4g}]")
+            for name, off in fixed_off.items():
+                if off[i]:
+                    reasons[i].append(f"{name}={allf[name][i]:.4g} but the model was trained at {self._fixed[name]:.4g} only")
+        return flagged, reasons
 
     def predict_columns(self, cols: dict[str, Any]) -> Prediction:
         """Predict for columns of PhantomParams fields plus ``indentation_mm`` (arrays of equal length)."""
@@ -189,6 +186,6 @@ class Surrogate:
             net.load_state_dict(state)
         except Exception as exc:  # noqa: BLE001 - any failure here means a corrupt file
             raise ModelFileError(f"model {d}: {WEIGHTS} could not be loaded ({type(exc).__name__}: {exc})") from exc
-        if not all(math.isfinite(float(v)) for t in net.state_dict().values() for v in t.flatten()[:1]):
-            raise ModelFileError(f"model {d}: weights are not finite")
+        if not all(bool(torch.isfinite(t).all()) for t in net.state_dict().values()):
+            raise ModelFileError(f"model {d}: {WEIGHTS} holds non-finite weights")
         return cls(net, {k: v for k, v in meta.items() if k not in ("schema_version", "network")})

@@ -69,7 +69,12 @@ def train(data: Dataset, cfg: TrainConfig = TrainConfig(), on_epoch: Callable[[i
     """Fit the ensemble on ``data``; return the calibrated surrogate and the training history."""
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
+    with torch.random.fork_rng():  # seeded initialisation without touching the caller's generator
+        torch.manual_seed(cfg.seed)
+        return _train(data, cfg, on_epoch)
+
+
+def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, float], None] | None) -> tuple[Surrogate, dict]:
     tr, va, ca = split_runs(data.run, cfg.split, cfg.seed)
     if min(np.unique(data.run[m]).size for m in (tr, va, ca)) < 2:
         raise ValueError(f"train: {data.n_runs} runs are too few to split into training, validation and calibration")
@@ -117,6 +122,8 @@ def train(data: Dataset, cfg: TrainConfig = TrainConfig(), on_epoch: Callable[[i
             since += 1
             if since >= cfg.patience:
                 break
+    if best_state is None:
+        raise ValueError("train: the validation loss was never finite; check the data and the learning rate")
     net.load_state_dict(best_state)
     history.update(epochs=epoch + 1, best_val_loss=best, train_s=time.perf_counter() - tic)
     logger.info("trained %d members for %d epochs in %.0f s; best validation MSE %.3g (standardised)", E, epoch + 1, history["train_s"], best)

@@ -7,8 +7,12 @@ import pkgutil
 import pytest
 
 import fem
+import sampling
+import surrogate
 
-MODULES = sorted(m.name for m in pkgutil.walk_packages(fem.__path__, "fem."))
+MODULES = sorted(
+    m.name for pkg in (fem, sampling, surrogate) for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")
+)
 
 
 @pytest.mark.parametrize("name", MODULES)
