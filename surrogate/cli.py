@@ -71,7 +71,12 @@ def _train(args: argparse.Namespace) -> int:
     atomic_write_text(out / "test_metrics.json", json.dumps(m, indent=1))
     info = {}
     if not args.no_mlflow:
-        info = log_training(model, out / "model", history, m, figs, args.seed, promote=not args.no_promote)
+        from surrogate.registry import registered_champion
+
+        champion = registered_champion()
+        # The champion is judged on the same test campaigns as the new model.
+        current = None if champion is None else evaluate(champion, test_tables)[0]["overall"]["p95_rel_error"]
+        info = log_training(model, out / "model", history, m, figs, args.seed, promote=not args.no_promote, champion_score=current)
     if args.json:
         print(dumps_json({"model": str(out / "model"), "epochs": history["epochs"], "train_s": history["train_s"],
                           "test": m["overall"], "per_case": m["per_case"], "mlflow": info}))

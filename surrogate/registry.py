@@ -26,8 +26,11 @@ SCORE = "test_p95_rel_error"
 
 
 def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics: dict, figures: dict[str, Path],
-                 seed: int, promote: bool = True) -> dict[str, Any]:
-    """Log one training run, register its model, and move the champion alias if it is better."""
+                 seed: int, promote: bool = True, champion_score: float | None = None) -> dict[str, Any]:
+    """Log one training run, register its model, and move the champion alias if it is better.
+
+    ``champion_score`` is the current champion's score on the same test campaigns (``None``: no champion);
+    the new version is promoted only if it scores lower."""
     import mlflow
     from mlflow.models import infer_signature
     from mlflow.tracking import MlflowClient
@@ -71,7 +74,7 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
         version = mlflow.register_model(info.model_uri, REGISTERED).version
     client = MlflowClient()
     score = flat[SCORE]
-    current = _champion_score(client)
+    current = champion_score
     promoted = promote and (current is None or score < current)
     if promoted:
         client.set_registered_model_alias(REGISTERED, ALIAS, version)
@@ -80,12 +83,20 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
     return {"run_id": run.info.run_id, "version": version, "promoted": promoted, "score": score, "champion_score": current}
 
 
-def _champion_score(client) -> float | None:  # noqa: ANN001
+def registered_champion() -> Surrogate | None:
+    """The registry's champion, or ``None`` if the registry has none (no fallback to the committed copy)."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    mlflow.set_tracking_uri(tracking_uri())
     try:
-        mv = client.get_model_version_by_alias(REGISTERED, ALIAS)
+        MlflowClient().get_model_version_by_alias(REGISTERED, ALIAS)
     except Exception:  # noqa: BLE001 - no registered model or no alias yet
         return None
-    return client.get_run(mv.run_id).data.metrics.get(SCORE)
+    with tempfile.TemporaryDirectory() as tmp:
+        local = mlflow.artifacts.download_artifacts(f"models:/{REGISTERED}@{ALIAS}", dst_path=tmp)
+        found = next(Path(local).rglob("surrogate.json"), None)
+        return Surrogate.load(found.parent) if found is not None else None
 
 
 def load(model: str = ALIAS) -> Surrogate:
@@ -93,17 +104,12 @@ def load(model: str = ALIAS) -> Surrogate:
     if model != ALIAS:
         return Surrogate.load(model)
     try:
-        import mlflow
-        from mlflow.tracking import MlflowClient
-
-        mlflow.set_tracking_uri(tracking_uri())
-        mv = MlflowClient().get_model_version_by_alias(REGISTERED, ALIAS)
-        with tempfile.TemporaryDirectory() as tmp:
-            local = mlflow.artifacts.download_artifacts(f"models:/{REGISTERED}@{ALIAS}", dst_path=tmp)
-            found = next(Path(local).rglob("surrogate.json"), None)
-            if found is not None:
-                logger.info("loaded %s version %s from %s", REGISTERED, mv.version, tracking_uri())
-                return Surrogate.load(found.parent)
-    except Exception as exc:  # noqa: BLE001 - offline or no registry: the committed champion
-        logger.info("no registry champion (%s); using %s", type(exc).__name__, COMMITTED_CHAMPION)
+        found = registered_champion()
+    except Exception as exc:  # noqa: BLE001 - offline or a broken registry: the committed champion
+        logger.info("registry unavailable (%s: %s)", type(exc).__name__, exc)
+        found = None
+    if found is not None:
+        logger.info("loaded the champion %s@%s from %s", REGISTERED, ALIAS, tracking_uri())
+        return found
+    logger.info("no registry champion; using %s", COMMITTED_CHAMPION)
     return Surrogate.load(COMMITTED_CHAMPION)
