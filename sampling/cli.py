@@ -63,7 +63,7 @@ def _run(args: argparse.Namespace) -> int:
         summary = run_points(store, design.points(), manifest, executor, progress=not args.json, tracker=tracker)
     except BaseException:
         if tracker is not None:
-            tracker.finish(_NoSummary(), None, status="KILLED")
+            tracker.finish(None, None, status="KILLED")
         raise
     finally:
         executor.close()
@@ -87,12 +87,6 @@ def _run(args: argparse.Namespace) -> int:
             f"({summary.failed} failed) in {summary.wall_s:.0f} s, {summary.mean_run_s:.2f} s per run; store {store.root}"
         )
     return 0
-
-
-class _NoSummary:
-    already_done = ran = failed = 0
-    run_wall_s: list[float] = []
-    mean_run_s = 0.0
 
 
 def _status(args: argparse.Namespace) -> int:

@@ -19,7 +19,7 @@ import json
 import logging
 import os
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -201,7 +201,3 @@ class ResultStore:
         t = self.table()
         cols = [c for c in ("key", "design_index", "status", "failure_reason", "wall_s", "dofs") if c in t]
         return t.drop_duplicates("key")[cols].sort_values("design_index").reset_index(drop=True)
-
-
-def keys_for(points: Iterable[tuple[PhantomParams, ModelConfig]]) -> list[str]:
-    return [run_key(p, c) for p, c in points]

@@ -64,8 +64,9 @@ class CampaignTracker:
             step=summary.ran,
         )
 
-    def finish(self, summary: Any, table_path: Path | None, status: str = "FINISHED") -> None:
-        self._log(summary)
+    def finish(self, summary: Any | None, table_path: Path | None, status: str = "FINISHED") -> None:
+        if summary is not None:
+            self._log(summary)
         if table_path is not None and table_path.exists():
             self._mlflow.log_artifact(str(table_path))
         self._mlflow.end_run(status=status)
