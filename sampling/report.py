@@ -65,6 +65,12 @@ def oat_curves(design: Design, store: ResultStore, depth_mm: float = 6.0) -> pd.
     return pd.DataFrame(rows).sort_values(["parameter", "value"]).reset_index(drop=True)
 
 
+def _baseline_motion(curves: pd.DataFrame) -> float:
+    """The baseline's motion: the value every sweep shares (the base row is listed once per parameter)."""
+    counts = curves["motion_mm"].round(12).value_counts()
+    return float(counts.index[0])
+
+
 def oat_changes(curves: pd.DataFrame, motion_at) -> pd.DataFrame:  # noqa: ANN001 - a callable(parameter, value)
     rows = []
     for name, (lo, hi, paper) in PAPER_OAT_PCT.items():
@@ -91,12 +97,16 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
 
     fig = Figure(figsize=(10, 5.5))
     names = list(dict.fromkeys(curves["parameter"]))
+    change = 100.0 * (curves["motion_mm"] / _baseline_motion(curves) - 1.0)
+    lim = max(5.0, float(np.nanmax(np.abs(change)))) * 1.1
     for k, name in enumerate(names):
         ax = fig.add_subplot(2, 3, k + 1)
-        c = curves[curves["parameter"] == name]
-        ax.plot(c["value"], c["motion_mm"], "o-")
+        sel = curves["parameter"] == name
+        ax.plot(curves.loc[sel, "value"], change[sel], "o-")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylim(-lim, lim)  # one range for every panel: small effects look small
         ax.set_xlabel(LABELS.get(name, name), fontsize="small")
-        ax.set_ylabel("target motion (mm)", fontsize="small")
+        ax.set_ylabel("change of target motion (%)", fontsize="small")
         if name.endswith("modulus_mpa"):
             ax.set_xscale("log")
         ax.grid(True, alpha=0.3)
