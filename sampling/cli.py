@@ -110,11 +110,13 @@ def _sobol(args: argparse.Namespace) -> int:
     from sampling.sensitivity import indices_table, motion_at, run_fe_design
     from sampling.space import SPACES
 
-    if args.model != "fe":
-        raise ValueError(f"--model: got {args.model!r}; only 'fe' is available until the surrogate stage lands")
     if args.n < 8 or args.n & (args.n - 1):
         raise ValueError(f"--n: got {args.n}; Saltelli's base sample must be a power of 2, at least 8")
+    if args.space not in SPACES:
+        raise ValueError(f"--space: got {args.space!r}; allowed: {', '.join(sorted(SPACES))}")
     space = SPACES[args.space](geometry=args.geometry, support=args.support)
+    if args.model == "surrogate":
+        return _sobol_surrogate(args, space)
     if args.mesh_refinement is not None:
         space = space.with_config(space.config.replaced(mesh_refinement=args.mesh_refinement))
     executor = make_executor(args.executor, args.workers, args.scheduler)
@@ -124,7 +126,7 @@ def _sobol(args: argparse.Namespace) -> int:
         executor.close()
     y = motion_at(design, store, args.depths)
     ns = [n for n in (2**k for k in range(3, 30)) if n <= args.n]
-    table = indices_table(design, y, args.depths, seed=args.seed, ns=ns)
+    table = indices_table(design, y, args.depths, seed=args.seed, ns=ns, n_resamples=args.resamples or 1000)
     out = Path(args.out)
     stem = f"sobol_fe_{args.geometry}_{args.support}_N{args.n}_s{args.seed}"
     atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
@@ -139,10 +141,54 @@ def _sobol(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sobol_surrogate(args: argparse.Namespace, space) -> int:  # noqa: ANN001 - a ParameterSpace
+    import time
+
+    from fem.io import atomic_write_text
+    from sampling.designs import saltelli_design
+    from sampling.sensitivity import indices_table, surrogate_motion
+    from surrogate.registry import load
+
+    model = load(args.surrogate)
+    tic = time.perf_counter()
+    design = saltelli_design(space, args.n, args.seed)
+    t_design = time.perf_counter()
+    y, extrapolating = surrogate_motion(design, model, args.depths)
+    t_predict = time.perf_counter()
+    ns = [n for n in (2**k for k in range(3, 30)) if n <= args.n and (n == args.n or n >= 64 and k_is_even(n))]
+    table = indices_table(design, y, args.depths, seed=args.seed, ns=ns, n_resamples=args.resamples or 100)
+    t_analyse = time.perf_counter()
+    timing = {"design_s": t_design - tic, "predict_s": t_predict - t_design, "analyse_s": t_analyse - t_predict,
+              "total_s": t_analyse - tic, "evaluations": int(y.size)}
+    out = Path(args.out)
+    stem = f"sobol_surrogate_{args.geometry}_{args.support}_N{args.n}_s{args.seed}"
+    atomic_write_text(out / f"{stem}.csv", table.to_csv(index=False))
+    final = table[table["N"] == args.n]
+    doc = {"table": str(out / f"{stem}.csv"), "model": model.meta.get("data_hash"), "timing": timing,
+           "extrapolating_points": int(extrapolating.sum()), "indices": final.to_dict("records")}
+    atomic_write_text(out / f"{stem}.json", dumps_json(doc))
+    if args.json:
+        print(dumps_json(doc))
+    else:
+        print(f"Sobol indices of target motion (surrogate {args.surrogate}, {args.geometry}, {args.support} support, "
+              f"Saltelli N={args.n}, {y.size} predictions in {timing['predict_s']:.2f} s; total {timing['total_s']:.2f} s)")
+        if extrapolating.any():
+            print(f"warning: {int(extrapolating.sum())} of {design.n} points lie outside the surrogate's trained space")
+        print(final.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        print(f"table (with convergence in N): {out / f'{stem}.csv'}")
+    return 0
+
+
+def k_is_even(n: int) -> bool:
+    """Every other power of 2 (4^k): the convergence table of a large N stays short."""
+    return (n.bit_length() - 1) % 2 == 0
+
+
 def _report_sensitivity(args: argparse.Namespace) -> int:
     import numpy as np
     import pandas as pd
 
+    from fem.io import atomic_write_text
     from sampling.designs import Design
     from sampling.report import oat_changes, oat_curves, write_report
 
@@ -164,14 +210,25 @@ def _report_sensitivity(args: argparse.Namespace) -> int:
 
     changes = oat_changes(curves, motion_at)
     out = Path(args.out)
-    path = write_report(sobol, curves, changes, out, "Sensitivity of target motion to the phantom's parameters")
-    atomic = out / "one_at_a_time.csv"
-    from fem.io import atomic_write_text
+    surrogate = None
+    if args.surrogate_sobol:
+        if not Path(args.surrogate_sobol).exists():
+            raise ValueError(f"--surrogate-sobol: {args.surrogate_sobol} does not exist; run `targetmotion sobol --model surrogate` first")
+        surrogate = pd.read_csv(args.surrogate_sobol)
+    path = write_report(sobol, curves, changes, out, "Sensitivity of target motion to the phantom's parameters", surrogate)
+    if surrogate is not None:
+        from sampling.report import surrogate_comparison
 
-    atomic_write_text(atomic, curves.to_csv(index=False))
+        atomic_write_text(out / "fe_vs_surrogate.csv", surrogate_comparison(sobol, surrogate, float(sobol["depth_mm"].max())).to_csv(index=False))
+    atomic_write_text(out / "one_at_a_time.csv", curves.to_csv(index=False))
     atomic_write_text(out / "paper_changes.csv", changes.to_csv(index=False))
     print(dumps_json({"report": str(path), "changes": changes.to_dict("records")}) if args.json else f"report: {path}\n{changes.to_string(index=False)}")
     return 0
+
+
+def _default_surrogate_sobol() -> str | None:
+    path = Path("runs") / "reports" / "sobol" / "sobol_surrogate_cube_full_N16384_s0.csv"
+    return str(path) if path.exists() else None
 
 
 def register(subparsers: Any) -> None:
@@ -180,15 +237,20 @@ def register(subparsers: Any) -> None:
     sens = rsub.add_parser("sensitivity", help="HTML page: Sobol indices, one-at-a-time curves, summary")
     sens.add_argument("--sobol", default=str(Path("runs") / "reports" / "sobol" / "sobol_fe_cube_full_N64_s0.csv"))
     sens.add_argument("--oat", default="oat_cube_full", help="name of the one-at-a-time campaign")
+    sens.add_argument("--surrogate-sobol", default=_default_surrogate_sobol(),
+                      help="table of `targetmotion sobol --model surrogate` to compare with (default: the committed one, if any)")
     sens.add_argument("--root", default=str(DEFAULT_ROOT))
     sens.add_argument("--out", default=str(Path("runs") / "reports" / "sensitivity"))
     sens.add_argument("--json", action="store_true")
     sens.set_defaults(func=_report_sensitivity)
 
     sob = subparsers.add_parser("sobol", help="Sobol indices of target motion (first order and total, SALib)")
-    sob.add_argument("--model", choices=("fe", "surrogate"), default="fe")
+    sob.add_argument("--model", choices=("fe", "surrogate"), default="fe", help="FE runs, or predictions of a surrogate")
+    sob.add_argument("--surrogate", default="champion", help="with --model surrogate: 'champion' or a model directory")
     sob.add_argument("--n", type=int, default=64, help="Saltelli base sample N (a power of 2); FE runs = N (D + 2)")
     sob.add_argument("--seed", type=int, default=0)
+    sob.add_argument("--resamples", type=int, default=None,
+                     help="bootstrap resamples of the intervals (default 1000 for FE, 100 for the surrogate's large N)")
     sob.add_argument("--space", default="table1")
     sob.add_argument("--geometry", choices=GEOMETRIES, default="cube")
     sob.add_argument("--support", choices=SUPPORTS, default="full")
@@ -203,7 +265,7 @@ def register(subparsers: Any) -> None:
     sob.set_defaults(func=_sobol)
 
     camp = subparsers.add_parser("campaign", help="campaigns of FE runs over a design of the parameter space")
-    sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,status}")
+    sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,refine,status}")
     run = sub.add_parser("run", help="evaluate (or resume) a campaign")
     run.add_argument("--design", required=True, help="sobol, lhs, saltelli or oat")
     run.add_argument("--n", type=int, required=True, help="number of points (Saltelli: base sample N, a power of 2)")
@@ -221,6 +283,9 @@ def register(subparsers: Any) -> None:
     run.add_argument("--no-mlflow", action="store_true", help="do not record the campaign as an MLflow run")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=_run)
+    from surrogate.cli import register_refine
+
+    register_refine(sub, EXECUTORS)
     st = sub.add_parser("status", help="done / failed / pending runs of a campaign, with the reasons")
     st.add_argument("name")
     st.add_argument("--root", default=str(DEFAULT_ROOT))

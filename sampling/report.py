@@ -80,8 +80,54 @@ def oat_changes(curves: pd.DataFrame, motion_at) -> pd.DataFrame:  # noqa: ANN00
     return pd.DataFrame(rows)
 
 
-def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFrame, out: Path, title: str) -> Path:
-    """Write ``out/index.html`` with the figures embedded; return its path."""
+def surrogate_comparison(fe: pd.DataFrame, sur: pd.DataFrame, depth: float) -> pd.DataFrame:
+    """FE indices (its largest N) beside the surrogate's (its largest N) at ``depth``, per parameter."""
+    a = fe[(fe["N"] == fe["N"].max()) & (fe["depth_mm"] == depth)].set_index("parameter")
+    b = sur[(sur["N"] == sur["N"].max()) & (sur["depth_mm"] == depth)].set_index("parameter")
+    if b.empty:
+        raise ValueError(f"surrogate Sobol table: no indices at {depth:g} mm (depths there: "
+                         f"{sorted(sur['depth_mm'].unique())}); run `targetmotion sobol --model surrogate --depths {depth:g}`")
+    rows = []
+    for name in a.index:
+        r = {"parameter": name, "N_fe": int(fe["N"].max()), "N_surrogate": int(sur["N"].max())}
+        for k in ("S1", "ST"):
+            r[f"{k}_fe"], r[f"{k}_fe_conf"] = a.at[name, k], a.at[name, f"{k}_conf"]
+            r[f"{k}_surrogate"], r[f"{k}_surrogate_conf"] = b.at[name, k], b.at[name, f"{k}_conf"]
+            gap = abs(r[f"{k}_fe"] - r[f"{k}_surrogate"])
+            r[f"{k}_agree"] = bool(gap <= r[f"{k}_fe_conf"] + r[f"{k}_surrogate_conf"])
+        rows.append(r)
+    return pd.DataFrame(rows)
+
+
+def _comparison_html(cmp: pd.DataFrame, depth: float) -> str:
+    fig = Figure(figsize=(7.5, 3.2))
+    ax = fig.add_subplot()
+    x = np.arange(len(cmp))
+    ax.bar(x - 0.2, cmp["ST_fe"], 0.4, yerr=cmp["ST_fe_conf"], capsize=3, label=f"FE, N={cmp['N_fe'].iloc[0]}")
+    ax.bar(x + 0.2, cmp["ST_surrogate"], 0.4, yerr=cmp["ST_surrogate_conf"], capsize=3,
+           label=f"surrogate, N={cmp['N_surrogate'].iloc[0]}")
+    ax.set_xticks(x, [LABELS.get(n, n) for n in cmp["parameter"]], rotation=25, ha="right", fontsize="small")
+    ax.set_ylabel(f"total index ST at {depth:g} mm")
+    ax.legend(frameon=False)
+    png = _png(fig)
+    rows = "".join(
+        f"<tr><td>{html.escape(r.parameter)}</td><td>{r.S1_fe:.3f} &plusmn; {r.S1_fe_conf:.3f}</td>"
+        f"<td>{r.S1_surrogate:.3f} &plusmn; {r.S1_surrogate_conf:.3f}</td><td>{r.ST_fe:.3f} &plusmn; {r.ST_fe_conf:.3f}</td>"
+        f"<td>{r.ST_surrogate:.3f} &plusmn; {r.ST_surrogate_conf:.3f}</td><td>{'yes' if r.S1_agree and r.ST_agree else 'NO'}</td></tr>"
+        for r in cmp.itertuples()
+    )
+    n_agree = int((cmp["S1_agree"] & cmp["ST_agree"]).sum())
+    return (f"<h2>FE against the surrogate</h2><p>The surrogate's indices come from {cmp['N_surrogate'].iloc[0]} base samples "
+            f"(predictions), the FE's from {cmp['N_fe'].iloc[0]} (full FE runs). For {n_agree} of {len(cmp)} parameters both "
+            "indices agree within the sum of their interval half-widths.</p>"
+            f'<img src="data:image/png;base64,{png}"><table border="1" cellspacing="0"><tr><th>parameter</th><th>S1 FE</th>'
+            f"<th>S1 surrogate</th><th>ST FE</th><th>ST surrogate</th><th>agree</th></tr>{rows}</table>")
+
+
+def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFrame, out: Path, title: str,
+                 surrogate_sobol: pd.DataFrame | None = None) -> Path:
+    """Write ``out/index.html`` with the figures embedded; return its path. With ``surrogate_sobol`` (the table
+    of ``targetmotion sobol --model surrogate``) the page compares the FE indices with the surrogate's."""
     final = sobol[sobol["N"] == sobol["N"].max()]
     depth = final["depth_mm"].max()
     at = final[final["depth_mm"] == depth].set_index("parameter")
@@ -139,6 +185,7 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
         for r in changes.itertuples()
     )
     table = at[["S1", "S1_conf", "ST", "ST_conf"]].to_html(float_format=lambda v: f"{v:.3f}")
+    comparison = "" if surrogate_sobol is None else _comparison_html(surrogate_comparison(sobol, surrogate_sobol, depth), depth)
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}} td,th{{padding:2px 8px}}</style></head><body>
 <h1>{html.escape(title)}</h1>
@@ -147,6 +194,7 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
 <h2>Convergence of the total indices with N</h2><img src="data:image/png;base64,{conv_png}">
 <h2>One at a time around the baseline (the paper's Fig. 9)</h2><img src="data:image/png;base64,{oat_png}">
 <table border="1" cellspacing="0"><tr><th>parameter</th><th>change</th><th>ours</th><th>paper</th><th>same sign</th></tr>{rows}</table>
+{comparison}
 </body></html>"""
     path = Path(out) / "index.html"
     atomic_write_text(path, page)

@@ -72,8 +72,10 @@ def prefix(design: Design, n: int) -> Design:
     return replace(design, unit=design.unit[: n * rows_per_base], options={**design.options, "N": n})
 
 
-def indices_table(design: Design, y: np.ndarray, depths_mm: Sequence[float], seed: int = 0, ns: Sequence[int] | None = None) -> pd.DataFrame:
-    """Long table of S1/ST with their CI half-widths, per depth and per base sample size ``N``."""
+def indices_table(design: Design, y: np.ndarray, depths_mm: Sequence[float], seed: int = 0, ns: Sequence[int] | None = None,
+                  n_resamples: int = 1000) -> pd.DataFrame:
+    """Long table of S1/ST with their CI half-widths (``n_resamples`` bootstrap resamples), per depth and per
+    base sample size ``N``."""
     frames = []
     full_n = design.options["N"]
     for n in ns or [full_n]:
@@ -83,8 +85,19 @@ def indices_table(design: Design, y: np.ndarray, depths_mm: Sequence[float], see
             if np.isnan(yj).any():
                 logger.warning("sobol: %d of %d runs missing at %g mm (failed runs); N=%d skipped", int(np.isnan(yj).sum()), yj.size, d, n)
                 continue
-            df = sobol_indices(sub, yj, seed=seed).reset_index()
+            df = sobol_indices(sub, yj, seed=seed, n_resamples=n_resamples).reset_index()
             df.insert(0, "depth_mm", d)
             df.insert(0, "N", n)
             frames.append(df)
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def surrogate_motion(design: Design, model, depths_mm: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    """(n_points, n_depths) target motion of every design point at each depth, predicted by a surrogate
+    (``surrogate.model.Surrogate``), and the (n_points,) flags of points where it extrapolates."""
+    cols = design.space.phantom_columns(design.values)
+    n, k = design.n, len(depths_mm)
+    rep = {c: np.tile(v, k) for c, v in cols.items()}
+    rep["indentation_mm"] = np.repeat(np.asarray(depths_mm, dtype=float), n)
+    p = model.predict_columns(rep)
+    return p.motion_mm.reshape(k, n).T, p.extrapolating.reshape(k, n).any(axis=0)

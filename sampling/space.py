@@ -238,6 +238,30 @@ class ParameterSpace:
                 raise ValueError(f"row {i} ({dict(zip(self.names, row.tolist()))}): {exc}") from exc
         return out
 
+    def phantom_columns(self, values: Any) -> dict[str, np.ndarray]:
+        """Columns of every ``PhantomParams`` field for rows of ``values`` (base values where no dimension
+        varies them), for vectorised queries (a surrogate) without building one record per row.
+
+        Raises
+        ------
+        ValueError
+            If a dimension varies a ``ModelConfig`` field or an effect parameter: those are not phantom
+            columns, and a query that ignored them would silently answer for the base model.
+        """
+        values = self._check_shape(values, "phantom_columns")
+        other = [n for n in self.names if n not in PHANTOM_FIELDS]
+        if other:
+            raise ValueError(f"ParameterSpace.phantom_columns: dimension(s) {', '.join(other)} are not PhantomParams "
+                             "fields; only a space over the phantom's fields maps onto phantom columns")
+        n = values.shape[0]
+        cols: dict[str, np.ndarray] = {}
+        for f in dataclasses.fields(PhantomParams):
+            value = getattr(self.base, f.name)
+            cols[f.name] = np.full(n, value, dtype=object if isinstance(value, str) else float)
+        for j, name in enumerate(self.names):
+            cols[name] = values[:, j].astype(float)
+        return cols
+
     def salib_problem(self) -> dict[str, Any]:
         """SALib's problem on the unit cube; map its samples with ``from_unit``."""
         return {"num_vars": self.d, "names": list(self.names), "bounds": [[0.0, 1.0]] * self.d}

@@ -17,24 +17,6 @@ TRAIN = ("train_cube_full", "train_cube_partial", "train_hemisphere")
 TEST = ("test_cube_full", "test_cube_partial", "test_hemisphere")
 
 
-def _tables(names: list[str], root: Path, required: bool = True) -> dict[str, Any]:
-    from sampling.campaign import load_table
-    from sampling.store import ResultStore
-
-    tables = {}
-    for name in names:
-        store = ResultStore(root / name)
-        if store.manifest() is None:
-            if required:
-                raise ValueError(f"--campaign: no campaign {name!r} under {root}")
-            logger.warning("campaign %s not found under %s; left out", name, root)
-            continue
-        tables[name] = load_table(store)
-    if not tables:
-        raise ValueError(f"--campaign: none of {', '.join(names)} exists under {root}")
-    return tables
-
-
 def _report(m: dict, out: str | None, as_json: bool) -> None:
     if as_json:
         print(dumps_json(m))
@@ -49,52 +31,35 @@ def _report(m: dict, out: str | None, as_json: bool) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from surrogate.dataset import from_tables
-    from surrogate.evaluate import evaluate, figures
-    from surrogate.registry import log_training
-    from surrogate.train import TrainConfig, train
+    from surrogate.pipeline import load_tables, train_evaluate_log
+    from surrogate.train import TrainConfig
 
     root = Path(args.root)
-    train_tables = _tables(args.campaign or list(TRAIN), root, required=bool(args.campaign))
-    test_tables = _tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
-    overlap = set(train_tables) & set(test_tables)
-    if overlap:
-        raise ValueError(f"--test-campaign: {', '.join(sorted(overlap))} is also a training campaign")
-    data = from_tables(list(train_tables.values()), list(train_tables))
+    train_tables = load_tables(args.campaign or list(TRAIN), root, required=bool(args.campaign))
+    test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
     cfg = TrainConfig(members=args.members, width=args.width, depth=args.depth, max_epochs=args.epochs, seed=args.seed,
                       patience=args.patience, threads=args.threads)
-    model, history = train(data, cfg)
-    out = Path(args.out)
-    model.save(out / "model")
-    m, pred = evaluate(model, test_tables)
-    figs = figures(pred, out / "figures")
-    atomic_write_text(out / "test_metrics.json", json.dumps(m, indent=1))
-    info = {}
-    if not args.no_mlflow:
-        from surrogate.registry import registered_champion
-
-        champion = registered_champion()
-        # The champion is judged on the same test campaigns as the new model.
-        current = None if champion is None else evaluate(champion, test_tables)[0]["overall"]["p95_rel_error"]
-        info = log_training(model, out / "model", history, m, figs, args.seed, promote=not args.no_promote, champion_score=current)
+    r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote)
+    m, history, info = r["metrics"], r["history"], r["mlflow"]
     if args.json:
-        print(dumps_json({"model": str(out / "model"), "epochs": history["epochs"], "train_s": history["train_s"],
+        print(dumps_json({"model": str(r["model_dir"]), "epochs": history["epochs"], "train_s": history["train_s"],
                           "test": m["overall"], "per_case": m["per_case"], "mlflow": info}))
     else:
-        print(f"trained on {data.n_runs} runs ({', '.join(train_tables)}) in {history['train_s']:.0f} s, "
-              f"{history['epochs']} epochs; model {out / 'model'}")
+        print(f"trained on {r['n_runs']} runs ({', '.join(train_tables)}) in {history['train_s']:.0f} s, "
+              f"{history['epochs']} epochs; model {r['model_dir']}")
         if info:
-            print(f"MLflow run {info['run_id']}, {info['version']=}, promoted to champion: {info['promoted']}")
-        _report(m, str(out), False)
+            print(f"MLflow run {info['run_id']}, version {info['version']}, promoted to champion: {info['promoted']}")
+        _report(m, str(args.out), False)
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     from surrogate.evaluate import evaluate, figures
+    from surrogate.pipeline import load_tables
     from surrogate.registry import load
 
     model = load(args.model)
-    tables = _tables(args.campaign or list(TEST), Path(args.root), required=bool(args.campaign))
+    tables = load_tables(args.campaign or list(TEST), Path(args.root), required=bool(args.campaign))
     m, pred = evaluate(model, tables)
     if args.out:
         figures(pred, Path(args.out))
@@ -127,3 +92,98 @@ def register(subparsers: Any) -> None:
     ev.add_argument("--out", default=None, help="write metrics and figures here")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=_evaluate)
+
+
+def refine(args: argparse.Namespace) -> int:
+    """``targetmotion campaign refine``: FE runs where the ensemble disagrees most, then a retrained model."""
+    from sampling.campaign import run_points
+    from sampling.executors import make_executor
+    from sampling.store import RESULTS, ResultStore
+    from surrogate.active import manifest_of, select, spaces_of, stored_selection
+    from surrogate.pipeline import load_tables, train_evaluate_log
+    from surrogate.registry import load
+    from surrogate.train import TrainConfig
+
+    if args.n < 1:
+        raise ValueError(f"--n: got {args.n}; at least 1 point")
+    root = Path(args.root)
+    model = load(args.model)
+    base = list(args.campaign or model.meta["campaigns"])
+    name = args.name or f"refine_{model.meta['data_hash'][:8]}_n{args.n}_s{args.seed}"
+    if name in base:
+        raise ValueError(f"--name: {name!r} is one of the campaigns the model was trained on; choose another")
+    store = ResultStore(root / name)
+    existing = store.manifest()
+    if existing is not None and existing.get("design") == "refine":
+        selection = stored_selection(existing)
+        if selection.n != args.n:
+            raise ValueError(f"--name: refinement {name!r} exists with {selection.n} points, not {args.n}; choose another --name")
+        logger.info("refine: resuming %s (%d points picked earlier)", name, selection.n)
+        manifest = existing
+    else:
+        sampled = [b for b in base if (ResultStore(root / b).manifest() or {}).get("space") is not None]
+        selection = select(model, spaces_of(sampled, root), args.n, pool=args.pool, seed=args.seed)
+        manifest = manifest_of(selection, args.model, base)
+    executor = make_executor(args.executor, args.workers, args.scheduler)
+    tracker = None
+    try:
+        if not args.no_mlflow:
+            from sampling.tracking import CampaignTracker
+
+            tracker = CampaignTracker(name, {"design": "refine", "n": args.n, "seed": args.seed, "pool": args.pool,
+                                             "model": args.model, "base_campaigns": ",".join(base), "executor": repr(executor)})
+        summary = run_points(store, selection.points(), manifest, executor, progress=not args.json, tracker=tracker)
+    except BaseException:
+        if tracker is not None:
+            tracker.finish(None, None, status="KILLED")
+        raise
+    finally:
+        executor.close()
+    if tracker is not None:
+        tracker.finish(summary, store.root / RESULTS)
+    out: dict[str, Any] = {"campaign": name, "picked": selection.n, "ran": summary.ran, "failed": summary.failed,
+                           "spaces": [{"geometry": d.space.base.geometry, "support": d.space.base.support, "points": d.n}
+                                      for d in selection.designs]}
+    if not args.no_retrain:
+        train_tables = load_tables(base + [name], root)
+        test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
+        tc = dict(model.meta["train_config"], split=tuple(model.meta["train_config"]["split"]))
+        if args.train_seed is not None:
+            tc["seed"] = args.train_seed
+        r = train_evaluate_log(train_tables, test_tables, TrainConfig(**tc), Path(args.out or Path("runs") / "models" / name),
+                               mlflow=not args.no_mlflow, promote=not args.no_promote,
+                               tags={"purpose": "refine", "refine_campaign": name, "base_campaigns": ",".join(base)})
+        out.update(model=str(r["model_dir"]), trained_runs=r["n_runs"], test=r["metrics"]["overall"],
+                   per_case=r["metrics"]["per_case"], mlflow=r["mlflow"])
+    if args.json:
+        print(dumps_json(out))
+    else:
+        where = ", ".join(f"{s['points']} {s['geometry']}/{s['support']}" for s in out["spaces"])
+        print(f"refinement {name}: {selection.n} points where the ensemble disagrees most ({where}); "
+              f"{summary.ran} FE runs ({summary.failed} failed)")
+        if "model" in out:
+            print(f"retrained on {out['trained_runs']} runs ({', '.join(base + [name])}); model {out['model']}")
+            _report(r["metrics"], None, False)
+    return 0
+
+
+def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> None:
+    rf = campaign_subparsers.add_parser("refine", help="active learning: FE runs where the surrogate's ensemble disagrees most, then retrain")
+    rf.add_argument("--model", default="champion", help="'champion' or a model directory")
+    rf.add_argument("--n", type=int, required=True, help="number of FE points to add")
+    rf.add_argument("--campaign", action="append", help="base campaigns (repeatable; default: those the model was trained on)")
+    rf.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
+    rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>_s<seed>)")
+    rf.add_argument("--pool", type=int, default=4096, help="candidates per space (scrambled Sobol')")
+    rf.add_argument("--seed", type=int, default=0, help="seed of the candidate pool")
+    rf.add_argument("--train-seed", type=int, default=None, help="seed of the retraining (default: the model's)")
+    rf.add_argument("--out", help="where the retrained model goes (default runs/models/<name>)")
+    rf.add_argument("--executor", choices=executors, default="process")
+    rf.add_argument("--workers", type=int, default=2)
+    rf.add_argument("--scheduler")
+    rf.add_argument("--root", default=str(ROOT))
+    rf.add_argument("--no-retrain", action="store_true", help="only run the FE points")
+    rf.add_argument("--no-mlflow", action="store_true")
+    rf.add_argument("--no-promote", action="store_true", help="register the retrained model but never move the champion alias")
+    rf.add_argument("--json", action="store_true")
+    rf.set_defaults(func=refine)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import tempfile
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any
 
 from sampling.tracking import experiment, tracking_uri
@@ -26,7 +27,8 @@ SCORE = "test_p95_rel_error"
 
 
 def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics: dict, figures: dict[str, Path],
-                 seed: int, promote: bool = True, champion_score: float | None = None) -> dict[str, Any]:
+                 seed: int, promote: bool = True, champion_score: float | None = None,
+                 tags: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Log one training run, register its model, and move the champion alias if it is better.
 
     ``champion_score`` is the current champion's score on the same test campaigns (``None``: no champion);
@@ -39,7 +41,7 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
 
     exp = experiment("surrogate")
     net = model.meta.get("train_config", {})
-    with mlflow.start_run(experiment_id=exp, run_name="train") as run:
+    with mlflow.start_run(experiment_id=exp, run_name=(tags or {}).get("purpose", "train"), tags=dict(tags or {})) as run:
         mlflow.log_params({
             "members": net.get("members"), "width": net.get("width"), "depth": net.get("depth"), "lr": net.get("lr"),
             "batch": net.get("batch"), "seed": seed, "data_hash": model.meta["data_hash"],

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from sampling.designs import saltelli_design
 from sampling.report import oat_changes, write_report
@@ -58,3 +59,24 @@ def test_report_page_holds_the_figures_and_the_paper_comparison(tmp_path):
     page = path.read_text()
     assert page.count("data:image/png;base64,") == 3
     assert "+239 %" in page and "skin modulus" in page
+
+
+def test_report_compares_fe_with_surrogate_indices(tmp_path):
+    from sampling.report import surrogate_comparison
+
+    rows = [("skin_modulus_mpa", 0.5, 0.02), ("target_depth_mm", 0.4, 0.02), ("offset_mm", 0.0, 0.01)]
+    fe = pd.DataFrame([{"N": 64, "depth_mm": 6.0, "parameter": p, "S1": s, "S1_conf": c, "ST": s + 0.01, "ST_conf": c}
+                       for p, s, c in rows])
+    sur = fe.assign(N=16384, S1_conf=0.001, ST_conf=0.001)
+    sur.loc[sur["parameter"] == "target_depth_mm", ["S1", "ST"]] = [0.2, 0.21]  # far outside both intervals
+    cmp = surrogate_comparison(fe, sur, 6.0).set_index("parameter")
+    assert cmp.loc["skin_modulus_mpa", "ST_agree"] and not cmp.loc["target_depth_mm", "ST_agree"]
+    assert cmp.loc["offset_mm", "N_surrogate"] == 16384
+    with pytest.raises(ValueError, match="no indices at 6 mm"):
+        surrogate_comparison(fe, sur.assign(depth_mm=2.0), 6.0)
+    curves = pd.DataFrame([{"parameter": "skin_modulus_mpa", "value": v, "motion_mm": m} for v, m in [(0.5, 1.0), (5.0, 1.8)]])
+    changes = pd.DataFrame([{"parameter": "skin_modulus_mpa", "from_value": 0.5, "to_value": 5.0, "ours_pct": 80.0,
+                             "paper_pct": 239.0, "same_sign": True}])
+    page = write_report(fe, curves, changes, tmp_path, "t", surrogate_sobol=sur).read_text()
+    assert "FE against the surrogate" in page and page.count("data:image/png;base64,") == 4
+    assert "For 2 of 3 parameters" in page

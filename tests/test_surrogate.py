@@ -161,3 +161,29 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
     evaluated = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert evaluated["overall"]["p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"], rel=1e-5)
     mlflow.set_tracking_uri(None)
+
+
+def test_sobol_through_the_surrogate_ranks_the_synthetic_drivers(trained, tmp_path, capsys):
+    from planner.cli import main
+
+    model, _ = trained
+    model.save(tmp_path / "m")
+    assert main(["sobol", "--model", "surrogate", "--surrogate", str(tmp_path / "m"), "--n", "1024", "--depths", "3", "6",
+                 "--out", str(tmp_path / "out"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    t = pd.DataFrame(doc["indices"])
+    assert set(t["depth_mm"]) == {3.0, 6.0} and doc["timing"]["evaluations"] == 1024 * 8 * 2
+    at6 = t[t["depth_mm"] == 6.0].set_index("parameter")
+    # The synthetic response depends on skin modulus, depth and thickness only.
+    assert set(at6["ST"].nlargest(3).index) == {"skin_modulus_mpa", "target_depth_mm", "skin_thickness_mm"}
+    assert at6.loc[["target_modulus_mpa", "target_diameter_mm", "offset_mm"], "ST"].max() < 0.02
+    table = pd.read_csv(tmp_path / "out" / "sobol_surrogate_cube_full_N1024_s0.csv")
+    assert set(table["N"]) == {64, 256, 1024}
+
+
+def test_sobol_through_a_space_the_surrogate_cannot_see_is_refused():
+    from sampling.space import Dimension, table_i
+
+    space = table_i().with_dimension(Dimension("config.friction", 0.0, 0.5))
+    with pytest.raises(ValueError, match="config.friction"):
+        space.phantom_columns(space.from_unit(np.full((2, space.d), 0.5)))

@@ -1,0 +1,149 @@
+"""Active learning: add FE runs where the ensemble disagrees most, then retrain.
+
+Query by committee (Seung, Opper & Sompolinsky 1992) with the deep ensemble as the committee: a pool of
+scrambled Sobol' candidates in each space the model's training campaigns sampled is scored by the members'
+spread of ``log(U / delta)`` (a relative spread of the target motion), the largest over the trained
+indentation depths. A batch is picked greedily, each pick damping the scores of candidates near it
+(``score * (1 - exp(-(r / r0)^2))`` with ``r`` the unit-cube distance to the nearest pick), so that one batch
+does not pile onto a single uncertain corner.
+
+The picks are stored in the refinement campaign's manifest: a rerun of an interrupted refinement resumes
+the same points even if the model has changed since.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import qmc
+
+from sampling.designs import Design
+from sampling.space import ParameterSpace
+from surrogate.dataset import TARGETS
+from surrogate.model import Surrogate
+
+logger = logging.getLogger(__name__)
+
+DESIGN_NAME = "refine"
+
+
+def depths_of(model: Surrogate, k: int = 3) -> np.ndarray:
+    """``k`` indentation depths spanning the model's trained range."""
+    j = model.features.index("indentation_mm")
+    lo, hi = float(model.meta["bounds_low"][j]), float(model.meta["bounds_high"][j])
+    return np.linspace(lo, hi, k)
+
+
+def disagreement(model: Surrogate, space: ParameterSpace, unit: np.ndarray, depths: Sequence[float]) -> np.ndarray:
+    """Per unit-cube row, the ensemble's spread (member std) of ``log(U / delta)``, the largest over ``depths``."""
+    values = space.from_unit(unit)
+    cols = space.phantom_columns(values)
+    n = values.shape[0]
+    rep = {k: np.tile(v, len(depths)) for k, v in cols.items()}
+    rep["indentation_mm"] = np.repeat(np.asarray(depths, dtype=float), n)
+    X, _ = model._features(rep)
+    members = model.members(X)[:, :, TARGETS.index("log_motion_per_mm")]  # (E, n * k)
+    return members.std(axis=0, ddof=1).reshape(len(depths), n).max(axis=0)
+
+
+def pick_batch(unit: np.ndarray, score: np.ndarray, n: int, radius: float | None = None) -> np.ndarray:
+    """Indices of ``n`` rows chosen greedily by ``score``, damped near earlier picks within ``radius``
+    (default: half the spacing of ``n`` points spread evenly over the unit cube)."""
+    if n > unit.shape[0]:
+        raise ValueError(f"--n: asked for {n} points from a pool of {unit.shape[0]}; enlarge --pool")
+    r0 = radius if radius is not None else 0.5 * n ** (-1.0 / unit.shape[1])
+    damp = np.ones(unit.shape[0])
+    chosen: list[int] = []
+    for _ in range(n):
+        eff = score * damp
+        eff[chosen] = -np.inf
+        i = int(np.argmax(eff))
+        chosen.append(i)
+        r2 = np.sum((unit - unit[i]) ** 2, axis=1)
+        damp = np.minimum(damp, 1.0 - np.exp(-r2 / r0**2))
+    return np.asarray(chosen)
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The refinement batch: one design per space, and the scores that chose it."""
+
+    designs: tuple[Design, ...]
+    scores: tuple[np.ndarray, ...]
+    pool_max: float
+    pool_median: float
+
+    @property
+    def n(self) -> int:
+        return sum(d.n for d in self.designs)
+
+    def points(self) -> list[Any]:
+        return [p for d in self.designs for p in d.points()]
+
+
+def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0) -> Selection:
+    """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most."""
+    if n < 1:
+        raise ValueError(f"--n: got {n}; at least 1 point")
+    depths = depths_of(model)
+    units, scores, owner = [], [], []
+    for k, space in enumerate(spaces):
+        unit = qmc.Sobol(space.d, scramble=True, rng=seed + k).random(pool)
+        units.append(unit)
+        scores.append(disagreement(model, space, unit, depths))
+        owner.append(np.full(pool, k))
+    if len({s.d for s in spaces}) != 1:
+        raise ValueError("refine: the campaigns' spaces have different dimensions; refine them one at a time (--campaign)")
+    unit_all, score_all, owner_all = np.vstack(units), np.concatenate(scores), np.concatenate(owner)
+    # Distances only count within one space: a pick in the hemisphere does not damp the cube.
+    offset = 10.0 * owner_all[:, None]
+    picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * n ** (-1.0 / unit_all.shape[1]))
+    designs, chosen_scores = [], []
+    for k, space in enumerate(spaces):
+        mine = picks[owner_all[picks] == k]
+        if mine.size:
+            designs.append(Design(DESIGN_NAME, space, unit_all[mine], seed=seed, options={"pool": pool}))
+            chosen_scores.append(score_all[mine])
+    logger.info("refine: picked %d of %d candidates; spread of the picks %.3g..%.3g (pool median %.3g, max %.3g)", n,
+                unit_all.shape[0], min(s.min() for s in chosen_scores), max(s.max() for s in chosen_scores),
+                float(np.median(score_all)), float(score_all.max()))
+    return Selection(tuple(designs), tuple(chosen_scores), float(score_all.max()), float(np.median(score_all)))
+
+
+def spaces_of(campaigns: Sequence[str], root: Path) -> list[ParameterSpace]:
+    """The parameter spaces (with their model configs) that the named campaigns sampled."""
+    from sampling.store import ResultStore
+
+    spaces = []
+    for name in campaigns:
+        manifest = ResultStore(Path(root) / name).manifest()
+        if manifest is None:
+            raise ValueError(f"--campaign: no campaign {name!r} under {root}")
+        if "space" not in manifest:
+            raise ValueError(f"--campaign: campaign {name!r} has no parameter space in its manifest (a refinement "
+                             "campaign itself?); name the campaigns that sampled a space")
+        from fem.params import ModelConfig
+
+        space = ParameterSpace.from_dict(manifest["space"]).with_config(ModelConfig.from_dict(manifest["config"]))
+        if space not in spaces:
+            spaces.append(space)
+    return spaces
+
+
+def manifest_of(selection: Selection, model_ref: str, base: Sequence[str]) -> dict[str, Any]:
+    return {"design": DESIGN_NAME, "seed": selection.designs[0].seed, "space": None, "config": None,
+            "model": model_ref, "base_campaigns": list(base),
+            "designs": [d.to_dict() for d in selection.designs],
+            "scores": [s.tolist() for s in selection.scores]}
+
+
+def stored_selection(manifest: dict[str, Any]) -> Selection:
+    """The batch an earlier (perhaps interrupted) refinement picked, from its manifest."""
+    designs = tuple(Design.from_dict(d) for d in manifest["designs"])
+    scores = tuple(np.asarray(s) for s in manifest["scores"])
+    return Selection(designs, scores, float("nan"), float("nan"))

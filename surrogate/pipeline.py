@@ -1,0 +1,64 @@
+"""One training as the CLI and active learning run it: campaigns in, a saved, evaluated, tracked model out."""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from fem.io import atomic_write_text
+from surrogate.dataset import from_tables
+from surrogate.evaluate import evaluate, figures
+from surrogate.train import TrainConfig, train
+
+logger = logging.getLogger(__name__)
+
+
+def load_tables(names: list[str], root: Path, required: bool = True) -> dict[str, pd.DataFrame]:
+    """Campaign tables by name; a missing campaign is an error (``required``) or left out with a warning."""
+    from sampling.campaign import load_table
+    from sampling.store import ResultStore
+
+    tables = {}
+    for name in names:
+        store = ResultStore(root / name)
+        if store.manifest() is None:
+            if required:
+                raise ValueError(f"--campaign: no campaign {name!r} under {root}")
+            logger.warning("campaign %s not found under %s; left out", name, root)
+            continue
+        tables[name] = load_table(store)
+    if not tables:
+        raise ValueError(f"--campaign: none of {', '.join(names)} exists under {root}")
+    return tables
+
+
+def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Mapping[str, pd.DataFrame], cfg: TrainConfig,
+                       out: Path, mlflow: bool = True, promote: bool = True, tags: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Train on ``train_tables``, save under ``out/model``, evaluate on ``test_tables`` (metrics and figures under
+    ``out``) and, with ``mlflow``, log and register the run (champion only if ``promote`` and it is better)."""
+    overlap = set(train_tables) & set(test_tables)
+    if overlap:
+        raise ValueError(f"--test-campaign: {', '.join(sorted(overlap))} is also a training campaign")
+    data = from_tables(list(train_tables.values()), list(train_tables))
+    model, history = train(data, cfg)
+    out = Path(out)
+    model.save(out / "model")
+    metrics, pred = evaluate(model, test_tables)
+    figs = figures(pred, out / "figures")
+    atomic_write_text(out / "test_metrics.json", json.dumps(metrics, indent=1))
+    info: dict[str, Any] = {}
+    if mlflow:
+        from surrogate.registry import log_training, registered_champion
+
+        champion = registered_champion() if promote else None
+        # The champion is judged on the same test campaigns as the new model.
+        current = None if champion is None else evaluate(champion, test_tables)[0]["overall"]["p95_rel_error"]
+        info = log_training(model, out / "model", history, metrics, figs, cfg.seed, promote=promote, champion_score=current,
+                            tags=tags)
+    return {"model": model, "model_dir": out / "model", "history": history, "metrics": metrics, "n_runs": data.n_runs,
+            "campaigns": list(train_tables), "mlflow": info}

@@ -1,0 +1,89 @@
+"""Active learning: the batch picks, and ``campaign refine`` end to end on real (coarse) FE runs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from surrogate.active import pick_batch
+
+
+def test_pick_batch_takes_the_most_uncertain_first_and_spreads_out():
+    rng = np.random.default_rng(0)
+    unit = rng.uniform(size=(400, 2))
+    hot = np.array([[0.1, 0.1], [0.9, 0.9]])
+    # Two uncertain corners, the first a little more so: a batch of 2 must visit both, not pile on one.
+    score = 1.0 + 2.0 * np.exp(-np.sum((unit - hot[0]) ** 2, axis=1) / 0.01) + 1.9 * np.exp(-np.sum((unit - hot[1]) ** 2, axis=1) / 0.01)
+    picks = pick_batch(unit, score, 2)
+    assert picks[0] == np.argmax(score)
+    assert np.linalg.norm(unit[picks[0]] - hot[0]) < 0.1 and np.linalg.norm(unit[picks[1]] - hot[1]) < 0.1
+    assert len(set(pick_batch(unit, score, 50).tolist())) == 50
+    with pytest.raises(ValueError, match="--pool"):
+        pick_batch(unit, score, 401)
+
+
+@pytest.fixture(scope="module")
+def campaigns(tmp_path_factory):
+    """A small coarse-mesh Table I campaign and a test campaign, run by FE through the CLI."""
+    from planner.cli import main
+
+    root = tmp_path_factory.mktemp("campaigns")
+    cfg = root / "fast.json"
+    cfg.write_text(json.dumps({"mesh_refinement": 0.5, "load_steps": 3}))
+    for name, design, n, seed in [("base", "sobol", 24, 5), ("test", "lhs", 6, 6)]:
+        assert main(["campaign", "run", "--design", design, "--n", str(n), "--seed", str(seed), "--name", name,
+                     "--config", str(cfg), "--root", str(root), "--no-mlflow", "--json"]) == 0
+    return root
+
+
+def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resumes(campaigns, tmp_path, monkeypatch, capsys):
+    from mlflow.tracking import MlflowClient
+
+    from planner.cli import main
+    from sampling.campaign import status
+    from sampling.store import ResultStore
+    from surrogate.active import depths_of, disagreement
+    from surrogate.model import Surrogate
+    from surrogate.pipeline import load_tables
+    from surrogate.train import TrainConfig, train
+    from surrogate.dataset import from_tables
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    capsys.readouterr()
+    data = from_tables(list(load_tables(["base"], campaigns).values()), ["base"])
+    model, _ = train(data, TrainConfig(members=3, width=32, depth=2, max_epochs=150, patience=40, threads=1))
+    model.save(tmp_path / "m0")
+    args = ["campaign", "refine", "--model", str(tmp_path / "m0"), "--n", "4", "--pool", "256", "--name", "ref",
+            "--test-campaign", "test", "--root", str(campaigns), "--executor", "inprocess", "--no-promote",
+            "--out", str(tmp_path / "m1"), "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["picked"] == 4 and out["ran"] == 4 and out["failed"] == 0
+    assert out["trained_runs"] == 28 and 0 < out["test"]["median_rel_error"] < 1
+    s = status(ResultStore(campaigns / "ref"))
+    assert s["done"] == 4 and s["pending"] == 0 and s["design"] == "refine"
+
+    # The picks are where the model is least sure: above the pool's median spread.
+    manifest = ResultStore(campaigns / "ref").manifest()
+    picked = np.concatenate(manifest["scores"])
+    from sampling.designs import Design
+    from scipy.stats import qmc
+
+    space = Design.from_dict(manifest["designs"][0]).space
+    pool = disagreement(Surrogate.load(tmp_path / "m0"), space, qmc.Sobol(space.d, scramble=True, rng=0).random(256),
+                        depths_of(model))
+    assert picked.min() > np.median(pool)
+
+    # A rerun resumes the same points (nothing runs again), and the retraining is an MLflow run tagged "refine".
+    assert main(args) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["ran"] == 0 and again["picked"] == 4
+    client = MlflowClient(tracking_uri=uri)
+    run = client.get_run(out["mlflow"]["run_id"])
+    assert run.data.tags["purpose"] == "refine" and run.data.tags["refine_campaign"] == "ref"
+    assert run.data.params["campaigns"] == "base,ref"
+    assert not out["mlflow"]["promoted"]
+
+    assert main([*args[:5], "5", *args[6:]]) == 2
+    assert "refinement 'ref' exists with 4 points, not 5" in capsys.readouterr().err
