@@ -108,7 +108,7 @@ def _effect_arg(text: str) -> dict[str, Any]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _record_flags(
+def record_flags(
     group: argparse._ArgumentGroup, record: type, prefix: str, skip: Sequence[str] = ()
 ) -> None:
     """One ``--field-name`` flag per scalar field of ``record``, typed from the field's default."""
@@ -136,7 +136,7 @@ def _record_flags(
 # --- inputs: defaults < files < flags -------------------------------------------------------------------
 
 
-def _load_record_file(path: str | os.PathLike[str] | None, member: str, flag: str) -> dict[str, Any]:
+def load_record_file(path: str | os.PathLike[str] | None, member: str, flag: str) -> dict[str, Any]:
     """The JSON object in ``path``; a result or ``--json`` summary is accepted too (its ``member`` is used)."""
     if path is None:
         return {}
@@ -174,8 +174,8 @@ def build_inputs(args: argparse.Namespace) -> tuple[PhantomParams, ModelConfig]:
     if given.get("effect"):
         config_flags["effects"] = list(given["effect"])
     return merge_inputs(
-        _load_record_file(given.get("params_file"), "params", "--params"),
-        _load_record_file(given.get("config_file"), "config", "--config"),
+        load_record_file(given.get("params_file"), "params", "--params"),
+        load_record_file(given.get("config_file"), "config", "--config"),
         param_flags,
         config_flags,
     )
@@ -405,9 +405,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     files = sim.add_argument_group("inputs")
     files.add_argument("--params", dest="params_file", metavar="P.json", help="PhantomParams as JSON (or a result/--json output)")
     files.add_argument("--config", dest="config_file", metavar="C.json", help="ModelConfig as JSON (or a result/--json output)")
-    _record_flags(sim.add_argument_group("phantom (PhantomParams fields)"), PhantomParams, _PARAM)
+    record_flags(sim.add_argument_group("phantom (PhantomParams fields)"), PhantomParams, _PARAM)
     model = sim.add_argument_group("model (ModelConfig fields)")
-    _record_flags(model, ModelConfig, _CONFIG, skip=("effects",))
+    record_flags(model, ModelConfig, _CONFIG, skip=("effects",))
     model.add_argument(
         "--effect",
         action="append",

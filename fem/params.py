@@ -36,6 +36,22 @@ FIT_MARGIN_MM = 0.5
 """Least clearance between the target and the skin, the phantom's faces, or the support."""
 
 
+PHANTOM_BOUNDS = {
+    "support_removed_fraction": (0.05, 0.9),
+    "skin_thickness_mm": (0.3, 5.0),
+    "skin_modulus_mpa": (0.005, 50.0),
+    "gel_modulus_kpa": (0.5, 1000.0),
+    "target_modulus_mpa": (0.005, 50.0),
+    "target_diameter_mm": (1.0, 20.0),
+    "target_depth_mm": (2.0, 80.0),
+    "offset_mm": (-15.0, 15.0),
+    "indentor_diameter_mm": (0.5, 10.0),
+    # The baseline model is linear elastic; nu -> 0.5 needs the near_incompressible effect.
+    "poisson_ratio": (0.0, 0.49),
+}
+"""Allowed range of each numeric ``PhantomParams`` field (closed intervals); fit checks come on top."""
+
+
 def _check_fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
     name = cls.__name__
     if not isinstance(data, Mapping):
@@ -99,20 +115,7 @@ class PhantomParams(_Record):
         check_choice(n, "support", self.support, SUPPORTS)
         if self.target_depth_mm is None:
             object.__setattr__(self, "target_depth_mm", DEFAULT_TARGET_DEPTH_MM[self.geometry])
-        bounds = {
-            "support_removed_fraction": (0.05, 0.9),
-            "skin_thickness_mm": (0.3, 5.0),
-            "skin_modulus_mpa": (0.005, 50.0),
-            "gel_modulus_kpa": (0.5, 1000.0),
-            "target_modulus_mpa": (0.005, 50.0),
-            "target_diameter_mm": (1.0, 20.0),
-            "target_depth_mm": (2.0, 80.0),
-            "offset_mm": (-15.0, 15.0),
-            "indentor_diameter_mm": (0.5, 10.0),
-            # The baseline model is linear elastic; nu -> 0.5 needs the near_incompressible effect.
-            "poisson_ratio": (0.0, 0.49),
-        }
-        for name, (lo, hi) in bounds.items():
+        for name, (lo, hi) in PHANTOM_BOUNDS.items():
             object.__setattr__(self, name, check_number(n, name, getattr(self, name), lo, hi))
         self._check_fit()
 

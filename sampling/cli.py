@@ -24,10 +24,30 @@ def campaign_design(args: argparse.Namespace):  # noqa: ANN201 - a sampling.desi
     if args.space not in SPACES:
         raise ValueError(f"--space: got {args.space!r}; allowed: {', '.join(sorted(SPACES))}")
     space = SPACES[args.space](geometry=args.geometry, support=args.support)
+    for text in args.range or []:
+        space = space.with_dimension(parse_range(text, space))
     config = ModelConfig.from_dict(read_json(args.config)) if args.config else space.config
     if args.mesh_refinement is not None:
         config = config.replaced(mesh_refinement=args.mesh_refinement)
     return make_design(args.design, space.with_config(config), args.n, args.seed)
+
+
+def parse_range(text: str, space):  # noqa: ANN001, ANN201 - ParameterSpace -> Dimension
+    """``NAME=LOW:HIGH``: a new range for one of the space's dimensions (its scale kept)."""
+    from sampling.space import Dimension
+
+    name, sep, bounds = text.partition("=")
+    low, sep2, high = bounds.partition(":")
+    if not sep or not sep2:
+        raise ValueError(f"--range: got {text!r}; expected NAME=LOW:HIGH, e.g. offset_mm=-5:0")
+    if name not in space.names:
+        raise ValueError(f"--range: {name!r} is not a dimension of the space; allowed: {', '.join(space.names)}")
+    try:
+        lo, hi = float(low), float(high)
+    except ValueError:
+        raise ValueError(f"--range: got {text!r}; LOW and HIGH must be numbers") from None
+    old = space.dimensions[space.names.index(name)]
+    return Dimension(name, lo, hi, old.scale, note=f"{old.note}; range overridden to {lo:g}-{hi:g}")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -274,6 +294,8 @@ def register(subparsers: Any) -> None:
     run.add_argument("--space", default="table1")
     run.add_argument("--geometry", choices=GEOMETRIES, default="cube")
     run.add_argument("--support", choices=SUPPORTS, default="full")
+    run.add_argument("--range", action="append", metavar="NAME=LOW:HIGH",
+                     help="override one dimension's range (repeatable), e.g. offset_mm=-5:0")
     run.add_argument("--config", help="a ModelConfig JSON file for every run")
     run.add_argument("--mesh-refinement", type=float, default=None)
     run.add_argument("--executor", choices=EXECUTORS, default="inprocess")

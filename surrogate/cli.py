@@ -13,7 +13,7 @@ from fem.io import atomic_write_text, dumps_json
 logger = logging.getLogger(__name__)
 
 ROOT = Path("runs") / "campaigns"
-TRAIN = ("train_cube_full", "train_cube_partial", "train_hemisphere")
+TRAIN = ("train_cube_full", "train_cube_partial", "train_hemisphere", "train_cube_partial_neg", "train_hemisphere_neg")
 TEST = ("test_cube_full", "test_cube_partial", "test_hemisphere")
 
 

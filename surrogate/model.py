@@ -35,7 +35,9 @@ class ModelFileError(ValueError):
 
 @dataclass
 class Prediction:
-    """Per query: target motion (in-plane magnitude) with its interval, components, force, and flags."""
+    """Per query: target motion (in-plane magnitude) with its interval, components (lateral ``u``, axial ``v``
+    into the phantom, out-of-plane ``w``) with theirs, force, and flags. Intervals are the calibrated
+    (split-conformal) ones at ``level``."""
 
     motion_mm: np.ndarray
     motion_lo_mm: np.ndarray
@@ -47,6 +49,10 @@ class Prediction:
     force_lo_n: np.ndarray
     force_hi_n: np.ndarray
     extrapolating: np.ndarray
+    u_lo_mm: np.ndarray
+    u_hi_mm: np.ndarray
+    v_lo_mm: np.ndarray
+    v_hi_mm: np.ndarray
     reasons: list[list[str]] = field(default_factory=list)
     level: float = 0.9
 
@@ -89,30 +95,53 @@ class Surrogate:
         allf = feature_columns(cols)
         return np.column_stack([allf[f] for f in self.features]), allf
 
-    def _flags(self, X: np.ndarray, allf: dict[str, np.ndarray]) -> tuple[np.ndarray, list[list[str]]]:
-        out = (X < self._lo - self._slack) | (X > self._hi + self._slack)
+    def case_range(self, case: str, feature: str) -> tuple[float, float]:
+        """The trained range of ``feature`` for ``case`` (``"cube_partial"``...), else the pooled range."""
+        j = self.features.index(feature)
+        b = self.meta.get("case_bounds", {}).get(case)
+        return (b["low"][j], b["high"][j]) if b else (self._lo[j], self._hi[j])
+
+    def _bounds(self, allf: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Per row, the trained box of its case (models saved before per-case bounds: the pooled box)."""
+        n = allf["indentation_mm"].size
+        lo, hi = np.tile(self._lo, (n, 1)), np.tile(self._hi, (n, 1))
+        for case, b in self.meta.get("case_bounds", {}).items():
+            rows = self._case_rows(allf, case)
+            lo[rows], hi[rows] = b["low"], b["high"]
+        return lo, hi
+
+    @staticmethod
+    def _case_rows(allf: dict[str, np.ndarray], case: str) -> np.ndarray:
+        geometry, support = case.split("_")
+        return ((allf["is_hemisphere"] > 0) == (geometry == "hemisphere")) & ((allf["is_partial"] > 0) == (support == "partial"))
+
+    def _flags(self, X: np.ndarray, allf: dict[str, np.ndarray], explain: bool = True) -> tuple[np.ndarray, list[list[str]]]:
+        lo, hi = self._bounds(allf)
+        out = (X < lo - self._slack) | (X > hi + self._slack)
         fixed_off = {name: np.abs(allf[name] - v) > 1e-9 * max(1.0, abs(v)) for name, v in self._fixed.items()}
         flagged = out.any(axis=1)
         for off in fixed_off.values():
             flagged |= off
         reasons: list[list[str]] = [[] for _ in range(X.shape[0])]
-        for i in np.flatnonzero(flagged):  # strings only for the rows that need them
+        for i in np.flatnonzero(flagged) if explain else ():  # strings only for the rows that need them
             for j in np.flatnonzero(out[i]):
-                reasons[i].append(f"{self.features[j]}={X[i, j]:.4g} outside the trained range [{self._lo[j]:.4g}, {self._hi[j]:.4g}]")
+                reasons[i].append(f"{self.features[j]}={X[i, j]:.4g} outside the trained range [{lo[i, j]:.4g}, {hi[i, j]:.4g}]")
             for name, off in fixed_off.items():
                 if off[i]:
                     reasons[i].append(f"{name}={allf[name][i]:.4g} but the model was trained at {self._fixed[name]:.4g} only")
         return flagged, reasons
 
-    def predict_columns(self, cols: dict[str, Any]) -> Prediction:
-        """Predict for columns of PhantomParams fields plus ``indentation_mm`` (arrays of equal length)."""
+    def predict_columns(self, cols: dict[str, Any], explain: bool = True) -> Prediction:
+        """Predict for columns of PhantomParams fields plus ``indentation_mm`` (arrays of equal length).
+
+        ``explain=False`` skips the reasons (the flags are still set): faster for large batches."""
         X, allf = self._features(cols)
         mu, sd = self.mean_and_spread(X)
         q = self._quantiles(allf)
         d = allf["indentation_mm"]
         lo, hi = mu - q * sd, mu + q * sd
         iu, iv, il, iff = (TARGETS.index(t) for t in ("u_per_mm", "v_per_mm", "log_motion_per_mm", "log_force_per_mm"))
-        extrap, reasons = self._flags(X, allf)
+        extrap, reasons = self._flags(X, allf, explain)
         return Prediction(
             motion_mm=np.exp(mu[:, il]) * d,
             motion_lo_mm=np.exp(lo[:, il]) * d,
@@ -124,6 +153,10 @@ class Surrogate:
             force_lo_n=np.exp(lo[:, iff]) * d,
             force_hi_n=np.exp(hi[:, iff]) * d,
             extrapolating=extrap,
+            u_lo_mm=lo[:, iu] * d,
+            u_hi_mm=hi[:, iu] * d,
+            v_lo_mm=lo[:, iv] * d,
+            v_hi_mm=hi[:, iv] * d,
             reasons=reasons,
             level=float(self.meta["level"]),
         )
@@ -151,11 +184,8 @@ class Surrogate:
         pooled = np.asarray(per_case["all"])
         q = np.tile(pooled, (allf["indentation_mm"].size, 1))
         for case, value in per_case.items():
-            if case == "all":
-                continue
-            geometry, support = case.split("_")
-            rows = ((allf["is_hemisphere"] > 0) == (geometry == "hemisphere")) & ((allf["is_partial"] > 0) == (support == "partial"))
-            q[rows] = value
+            if case != "all":
+                q[self._case_rows(allf, case)] = value
         return q
 
     # --- files -------------------------------------------------------------------------------------------

@@ -141,6 +141,8 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
         "bounds_high": data.X[tr].max(axis=0).tolist(),
         "fixed": data.fixed,
         "cases_trained": {c: bool((cases[tr] == c).any()) for c in CASES},
+        "case_bounds": {c: {"low": data.X[tr][cases[tr] == c].min(axis=0).tolist(), "high": data.X[tr][cases[tr] == c].max(axis=0).tolist()}
+                        for c in CASES if (cases[tr] == c).any()},
         "campaigns": list(data.campaigns),
         "data_hash": data.data_hash,
         "level": cfg.level,

@@ -11,37 +11,11 @@ from surrogate.dataset import MIN_RUNS, from_tables
 from surrogate.evaluate import evaluate
 from surrogate.model import ModelFileError, Surrogate
 from surrogate.train import TrainConfig, conformal_quantile, train
-
-DEPTHS = np.linspace(0.6, 6.0, 10)
-
-
-def synthetic_table(n_runs, seed, geometry="cube", support="full"):
-    """Campaign-shaped rows with a smooth response, and 0.2 % multiplicative noise."""
-    rng = np.random.default_rng(seed)
-    rows = []
-    for r in range(n_runs):
-        p = PhantomParams(
-            geometry=geometry, support=support, target_depth_mm=float(rng.uniform(15, 25)),
-            skin_thickness_mm=float(rng.uniform(1, 2)), skin_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))),
-            target_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))), target_diameter_mm=float(rng.uniform(6, 10)),
-            offset_mm=float(rng.uniform(0, 5)),
-        )
-        ratio = p.skin_modulus_mpa / (1e-3 * p.gel_modulus_kpa)
-        per_mm = 0.16 * ratio**0.2 * np.exp(-(p.target_depth_mm - 20) / 15) * (p.skin_thickness_mm / 1.5) ** 0.5
-        for k, d in enumerate(DEPTHS, 1):
-            noise = 1 + 0.002 * rng.standard_normal()
-            motion = per_mm * d * (1 + 0.02 * d) * noise
-            rows.append(p.to_dict() | {
-                "key": f"{geometry}{support}{seed}-{r}", "design_index": r, "status": "ok", "step": k,
-                "indentation_mm": d, "target_motion_mm": motion, "target_u_mm": 0.01 * p.offset_mm * d,
-                "target_v_mm": motion, "target_w_mm": 0.0, "force_n": 0.1 * ratio**0.3 * d,
-            })
-    return pd.DataFrame(rows).drop(columns=["schema_version"])
-
+from synthetic import synthetic_table
 
 @pytest.fixture(scope="module")
 def trained():
-    data = from_tables([synthetic_table(160, 1)], ["synthetic"])
+    data = from_tables([synthetic_table(320, 1)], ["synthetic"])
     model, history = train(data, TrainConfig(members=4, width=64, depth=2, max_epochs=400, patience=60, threads=1))
     return model, history
 

@@ -1,0 +1,238 @@
+"""The HTTP API: FastAPI, served by uvicorn (``targetmotion serve``).
+
+``POST /v1/predict``, ``POST /v1/plan``, ``GET /v1/model``, ``GET /v1/health``. Request and response models
+are generated from the records (``PhantomParams``, ``PhantomEstimate``, ``Plan``) and their ranges, so the
+OpenAPI schema, the validation and the records cannot drift apart; whatever the generated models let
+through is validated once more by the records themselves (the fit checks: a target inside the phantom),
+and their messages come back as field-level 422 errors. Bodies over ``MAX_BODY_BYTES`` get 413, anything
+unexpected a JSON 500 without a traceback. The model is loaded once, at start: a missing or corrupt model
+makes ``create_app`` fail before a port is opened.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import re
+import typing
+from typing import Any, Literal
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+
+from fem.params import GEOMETRIES, PHANTOM_BOUNDS, SUPPORTS, PhantomParams
+from planner.estimate import PhantomEstimate
+from planner.plan import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, Plan, Planner
+
+logger = logging.getLogger(__name__)
+
+API_VERSION = "1"
+MAX_BODY_BYTES = 64 * 1024
+_FIELD_IN_MESSAGE = re.compile(r"^(?:PhantomParams|PhantomEstimate|plan)\.(\w+):")
+
+
+def _numeric_fields(record: type, bounds: dict[str, tuple[float, float]], doc: dict[str, str]) -> dict[str, Any]:
+    fields: dict[str, Any] = {"schema_version": (Literal[1], Field(1, description="the record's schema version"))}
+    hints = typing.get_type_hints(record)
+    for f in dataclasses.fields(record):
+        kind = hints[f.name]
+        if f.name == "geometry":
+            fields[f.name] = (Literal[GEOMETRIES], Field(f.default))  # type: ignore[valid-type]
+        elif f.name == "support":
+            fields[f.name] = (Literal[SUPPORTS], Field(f.default))  # type: ignore[valid-type]
+        elif f.name in bounds:
+            lo, hi = bounds[f.name]
+            fields[f.name] = (kind, Field(f.default, ge=lo, le=hi, description=doc.get(f.name), allow_inf_nan=False))
+        else:
+            fields[f.name] = (kind, Field(f.default, description=doc.get(f.name)))
+    return fields
+
+
+PhantomParamsModel = create_model(
+    "PhantomParams",
+    __config__=ConfigDict(extra="forbid", strict=True, title="PhantomParams"),
+    **_numeric_fields(PhantomParams, PHANTOM_BOUNDS, {"target_depth_mm": "null: the geometry's default depth"}),
+)
+"""``PhantomParams`` as a request/response model: same fields, defaults and ranges."""
+
+_ESTIMATE_BOUNDS = {
+    **{f: (1e-3, 1e4) for f in ("skin_modulus_ratio", "target_modulus_ratio", "gel_modulus_kpa")},
+    **{f: (1e-3, 200.0) for f in ("skin_thickness_mm", "target_depth_mm", "target_diameter_mm")},
+    "offset_mm": (-50.0, 50.0),
+    **{f: (0.0, 1e4) for f in ("skin_modulus_ratio_sd", "target_modulus_ratio_sd", "skin_thickness_sd_mm",
+                               "target_depth_sd_mm", "target_diameter_sd_mm", "offset_sd_mm")},
+}
+PhantomEstimateModel = create_model(
+    "PhantomEstimate",
+    __config__=ConfigDict(extra="forbid", strict=True, title="PhantomEstimate"),
+    **{k: v for k, v in _numeric_fields(PhantomEstimate, _ESTIMATE_BOUNDS, {}).items()},
+)
+"""``PhantomEstimate`` (elastography output, with standard deviations) as a request model."""
+
+
+class PredictRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+    params: PhantomParamsModel = Field(default_factory=PhantomParamsModel)  # type: ignore[valid-type]
+    indentation_mm: float = Field(DEFAULT_INDENTATION_MM, gt=0.0, le=20.0, allow_inf_nan=False)
+
+
+class PlanRequest(BaseModel):
+    """Plan for explicit ``params`` (fields omitted take the defaults) or an elastography ``estimate``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    params: PhantomParamsModel | None = None  # type: ignore[valid-type]
+    estimate: PhantomEstimateModel | None = None  # type: ignore[valid-type]
+    indentation_mm: float = Field(DEFAULT_INDENTATION_MM, gt=0.0, le=20.0, allow_inf_nan=False)
+    tolerance_mm: float = Field(DEFAULT_TOLERANCE_MM, gt=0.0, le=100.0, allow_inf_nan=False)
+    samples: int = Field(256, ge=16, le=4096, description="draws of an uncertain estimate")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+    @model_validator(mode="after")
+    def _one_input(self) -> PlanRequest:
+        if self.params is not None and self.estimate is not None:
+            raise ValueError("give either params or estimate, not both")
+        return self
+
+
+def _response_model(record: type, name: str, nested: dict[type, type]) -> type[BaseModel]:
+    hints = typing.get_type_hints(record)
+    fields = {f.name: (nested.get(hints[f.name], hints[f.name]), ...) for f in dataclasses.fields(record)}
+    return create_model(name, __config__=ConfigDict(title=name), **fields)
+
+
+PlanResponse = _response_model(Plan, "Plan", {PhantomParams: PhantomParamsModel})
+
+
+class PredictResponse(BaseModel):
+    indentation_mm: float
+    motion_mm: float
+    motion_lo_mm: float
+    motion_hi_mm: float
+    displacement_mm: list[float]
+    displacement_lo_mm: list[float]
+    displacement_hi_mm: list[float]
+    force_n: float
+    force_lo_n: float
+    force_hi_n: float
+    level: float
+    extrapolating: bool
+    reasons: list[str]
+    model_version: str
+
+
+class ErrorMessage(BaseModel):
+    detail: str
+
+
+ERRORS = {
+    400: {"model": ErrorMessage, "description": "a body that cannot be read (not UTF-8, truncated)"},
+    413: {"model": ErrorMessage, "description": f"a body over {MAX_BODY_BYTES} bytes"},
+    422: {"description": "invalid input: malformed JSON, wrong types, out-of-range values, a phantom that does not fit"},
+}
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    model_version: str
+
+
+def _record_error(exc: Exception, where: str) -> JSONResponse:
+    """A record's own validation error as a FastAPI-style field-level 422."""
+    msg = str(exc)
+    m = _FIELD_IN_MESSAGE.match(msg)
+    loc = ["body", where] + ([m.group(1)] if m else [])
+    return JSONResponse(status_code=422, content={"detail": [{"loc": loc, "msg": msg, "type": "value_error"}]})
+
+
+class BodyLimit:
+    """ASGI middleware: refuse request bodies over ``limit`` bytes with 413, whether or not they say their length."""
+
+    def __init__(self, app: Any, limit: int = MAX_BODY_BYTES) -> None:
+        self.app, self.limit = app, limit
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        for key, value in scope.get("headers", []):
+            if key == b"content-length" and value.isdigit() and int(value) > self.limit:
+                return await self._refuse(send)
+        # Read the whole body first (at most ``limit`` bytes are kept), then replay it to the app.
+        chunks, seen, more = [], 0, True
+        while more:
+            message = await receive()
+            if message["type"] != "http.request":
+                return await self.app(scope, _replay([message], receive), send)
+            seen += len(message.get("body", b""))
+            if seen > self.limit:
+                return await self._refuse(send)
+            chunks.append(message)
+            more = message.get("more_body", False)
+        await self.app(scope, _replay(chunks, receive), send)
+
+    async def _refuse(self, send: Any) -> None:
+        body = f'{{"detail":"request body over {self.limit} bytes"}}'.encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+def _replay(messages: list[dict], receive: Any) -> Any:
+    """A ``receive`` that hands out ``messages`` first, then defers to the real one (disconnects)."""
+    queue = list(messages)
+
+    async def replay() -> dict:
+        return queue.pop(0) if queue else await receive()
+
+    return replay
+
+
+def create_app(model: str | Planner = "champion") -> FastAPI:
+    """The app with its planner loaded (a model reference, or a ``Planner``)."""
+    planner = model if isinstance(model, Planner) else Planner.load(model)
+    app = FastAPI(title="targetmotion planner", version=API_VERSION,
+                  description="Target-motion prediction and insertion offsets for needle-based interventions.")
+    app.state.planner = planner
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse(status_code=422, content={"detail": jsonable_encoder(exc.errors(), custom_encoder={Exception: str})})
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        logger.exception("internal error on %s", request.url.path)
+        return JSONResponse(status_code=500, content={"detail": f"internal error ({type(exc).__name__})"})
+
+    @app.get("/v1/health", response_model=Health)
+    async def health() -> dict:
+        return {"status": "ok", "model_version": planner.version}
+
+    @app.get("/v1/model")
+    async def model_info() -> dict:
+        """The model that answers: version, training data, features and metrics."""
+        return jsonable_encoder(planner.info())
+
+    @app.post("/v1/predict", response_model=PredictResponse, responses=ERRORS)
+    async def predict(body: PredictRequest) -> Any:
+        try:
+            params = PhantomParams.from_dict(body.params.model_dump())
+        except (ValueError, TypeError) as exc:
+            return _record_error(exc, "params")
+        return planner.predict(params, body.indentation_mm)
+
+    @app.post("/v1/plan", response_model=PlanResponse, responses=ERRORS)
+    async def plan(body: PlanRequest) -> Any:
+        try:
+            if body.estimate is not None:
+                target: Any = PhantomEstimate.from_dict(body.estimate.model_dump())
+            else:
+                target = PhantomParams.from_dict(body.params.model_dump() if body.params is not None else {})
+        except (ValueError, TypeError) as exc:
+            return _record_error(exc, "estimate" if body.estimate is not None else "params")
+        result = planner.plan(target, body.indentation_mm, tolerance_mm=body.tolerance_mm, samples=body.samples, seed=body.seed)
+        return result.to_dict()
+
+    app.add_middleware(BodyLimit)
+    return app

@@ -1,0 +1,337 @@
+"""Planning a needle insertion: where the target goes, and how to aim so that the needle still hits it.
+
+Frame and terms. The needle is inserted along the phantom's indentor axis (the FE model's ``axis``: ``-z``
+for the cube, ``-x`` for the hemisphere) from the entry point where that axis meets the skin; the image
+plane holds the axis and the lateral direction (``lateral``) along which ``PhantomParams.offset_mm`` places
+the target. Before it punctures, the needle indents the skin by ``indentation_mm`` and the target moves by
+``(u, v)`` (lateral, axial into the tissue; out of plane zero by the phantoms' mirror symmetry).
+
+- Naive aiming: enter at the planned entry point (no shift) and advance to the target's planned depth
+  ``d``. The tip ends at ``(0, d)``, the target at ``(o + u(o), d + v(o))``: the miss is their distance.
+- The plan shifts the entry point laterally by ``s``, which changes the needle/target misalignment to
+  ``o' = o - s`` and so the motion itself, and advances the needle by ``d + v(o')``. ``s`` solves
+  ``o' + u(o') = 0`` (the displaced target on the needle path), found over the surrogate by one batched
+  evaluation on a grid of shifts and linear interpolation of the root, then checked by a second call.
+  The shift stays inside the offsets the surrogate was trained on for the case; a root outside them leaves
+  a residual lateral miss.
+- Shifting the entry point is modelled as shifting the target the other way (the FE model keeps the
+  indentor at the phantom's centre); the phantom's boundaries are 20 mm or more away, so a shift of a few
+  mm changes little, but an asymmetric support is not translation-invariant and this is an approximation.
+
+Uncertainty. With explicit parameters the surrogate's calibrated intervals (``level``, 90 % by default)
+bound the residual miss. With a ``PhantomEstimate`` (elastography), ``samples`` draws of the parameters go
+through the surrogate together with draws of its own error (normal, scaled to its interval); the shift
+minimises the mean lateral miss over the draws and the depth the mean axial one.
+
+Refusal. A plan whose inputs lie outside the trained space, or whose residual-miss bound exceeds
+``tolerance_mm``, comes back with ``status="refused"`` and the reasons; its numbers are still filled in
+for information, but an aiming system must not use them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from statistics import NormalDist
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fem.geometry import phantom_geometry
+from fem.params import PhantomParams
+from fem.validation import check_choice, check_known_fields, check_number, check_schema
+from planner.estimate import PhantomEstimate
+from surrogate.model import Surrogate
+
+SCHEMA_VERSION = 1
+STATUSES = ("ok", "refused")
+DEFAULT_INDENTATION_MM = 6.0
+DEFAULT_TOLERANCE_MM = 1.0
+GRID = 161
+"""Shifts evaluated in the first batched call."""
+GRID_SAMPLED, ROOT_DRAWS = 17, 64
+"""With sampled inputs: shifts of the first call, and the draws it uses (all draws go into the second)."""
+EXTRAPOLATING_FRACTION = 0.05
+"""With sampled inputs, the plan extrapolates if more than this fraction of the draws lie outside."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A proposed insertion: predicted target motion, the aim that compensates it, and the residual miss.
+
+    Lengths in mm, in the image frame (lateral, axial into the tissue, out of plane) unless they are
+    phantom coordinates (``entry_point_mm``, ``needle_direction``, ``lateral_axis``).
+    """
+
+    status: str
+    reasons: tuple[str, ...]
+    params: PhantomParams
+    indentation_mm: float
+    motion_mm: float
+    """Predicted in-plane target motion with the proposed aim."""
+    motion_lo_mm: float
+    motion_hi_mm: float
+    displacement_mm: tuple[float, float, float]
+    """Predicted (lateral u, axial v, out-of-plane w) target displacement with the proposed aim."""
+    entry_shift_mm: float
+    """Lateral shift of the entry point on the skin, along ``lateral_axis``."""
+    depth_correction_mm: float
+    """How much further than the planned target depth to advance the needle."""
+    insertion_depth_mm: float
+    """Planned target depth plus the correction, along the needle from the original skin surface."""
+    entry_point_mm: tuple[float, float, float]
+    needle_direction: tuple[float, float, float]
+    lateral_axis: tuple[float, float, float]
+    residual_miss_mm: float
+    """Expected distance between the needle tip and the displaced target with the proposed aim."""
+    residual_miss_hi_mm: float
+    """Bound on that distance at the interval level (the surrogate's intervals, and the input draws)."""
+    naive_motion_mm: float
+    naive_miss_mm: float
+    """Expected miss of naive aiming (no shift, planned depth), for comparison."""
+    level: float
+    tolerance_mm: float
+    extrapolating: bool
+    model_version: str
+    input_samples: int = 0
+    """Draws of an uncertain input (0: explicit parameters)."""
+    elapsed_ms: float = 0.0
+    schema_version: int = field(default=SCHEMA_VERSION)
+
+    def __post_init__(self) -> None:
+        check_choice("Plan", "status", self.status, STATUSES)
+        if not isinstance(self.params, PhantomParams):
+            raise TypeError(f"Plan.params: got {type(self.params).__name__}; expected PhantomParams")
+        object.__setattr__(self, "reasons", tuple(str(r) for r in self.reasons))
+        for name in ("displacement_mm", "entry_point_mm", "needle_direction", "lateral_axis"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3:
+                raise ValueError(f"Plan.{name}: got {len(v)} components; expected 3")
+            object.__setattr__(self, name, v)
+        for f in dataclasses.fields(self):
+            if f.type == "float":
+                check_number("Plan", f.name, getattr(self, f.name))
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["params"] = self.params.to_dict()
+        out["reasons"] = list(self.reasons)
+        for name in ("displacement_mm", "entry_point_mm", "needle_direction", "lateral_axis"):
+            out[name] = list(out[name])
+        return out
+
+    def to_json(self, **kwargs: Any) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    @classmethod
+    def from_json(cls, text: str) -> Plan:
+        return cls.from_dict(json.loads(text))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Plan:
+        if not isinstance(data, Mapping):
+            raise TypeError(f"Plan: expected a JSON object (mapping), got {type(data).__name__}")
+        check_schema("Plan", data, SCHEMA_VERSION)
+        check_known_fields("Plan", data, {f.name for f in dataclasses.fields(cls)})
+        body = dict(data)
+        body["params"] = PhantomParams.from_dict(body["params"])
+        return cls(**body)
+
+    def summary(self) -> str:
+        """A readable account for a terminal."""
+        p, u, v, _ = self.params, *self.displacement_mm
+        lines = [
+            f"plan for the {p.geometry} ({p.support} support), target {p.target_diameter_mm:g} mm at {p.target_depth_mm:g} mm depth, "
+            f"offset {p.offset_mm:g} mm; indentation {self.indentation_mm:g} mm before puncture",
+            f"  status            {self.status.upper()}" + "".join(f"\n    - {r}" for r in self.reasons),
+            f"  target motion     {self.motion_mm:.3f} mm  ({100 * self.level:.0f} % interval {self.motion_lo_mm:.3f}-{self.motion_hi_mm:.3f}); "
+            f"lateral {u:+.3f}, axial {v:+.3f}",
+            f"  aim               shift the entry point {self.entry_shift_mm:+.3f} mm along ({', '.join(f'{c:g}' for c in self.lateral_axis)}), "
+            f"advance {self.insertion_depth_mm:.3f} mm ({self.depth_correction_mm:+.3f} mm beyond the planned depth)",
+            f"  entry point       ({', '.join(f'{c:.3f}' for c in self.entry_point_mm)}) mm, direction ({', '.join(f'{c:g}' for c in self.needle_direction)})",
+            f"  residual miss     {self.residual_miss_mm:.3f} mm expected, <= {self.residual_miss_hi_mm:.3f} mm at {100 * self.level:.0f} % "
+            f"(tolerance {self.tolerance_mm:g} mm); naive aiming would miss by {self.naive_miss_mm:.3f} mm",
+            f"  model             {self.model_version}" + (f"; {self.input_samples} input draws" if self.input_samples else "")
+            + f"; {self.elapsed_ms:.2f} ms",
+        ]
+        return "\n".join(lines)
+
+
+def _columns(p: PhantomParams, n: int) -> dict[str, np.ndarray]:
+    return {f.name: np.full(n, getattr(p, f.name), dtype=object if isinstance(getattr(p, f.name), str) else float)
+            for f in dataclasses.fields(PhantomParams)}
+
+
+def _tile(cols: Mapping[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
+    return {c: np.tile(v, k) for c, v in cols.items()}
+
+
+class Planner:
+    """Plans with one loaded surrogate (load it once; ``plan`` and ``predict`` take milliseconds)."""
+
+    def __init__(self, model: Surrogate, version: str | None = None) -> None:
+        self.model = model
+        meta = model.meta
+        self.version = version or f"surrogate {meta.get('data_hash', '?')[:12]} ({', '.join(meta.get('campaigns', []))})"
+
+    @classmethod
+    def load(cls, ref: str = "champion") -> Planner:
+        from surrogate.registry import load
+
+        model = load(ref)
+        return cls(model, f"{ref}: surrogate {model.meta.get('data_hash', '?')[:12]}")
+
+    def info(self) -> dict[str, Any]:
+        m = self.model.meta
+        return {"version": self.version, "data_hash": m.get("data_hash"), "campaigns": m.get("campaigns"),
+                "features": m.get("features"), "cases_trained": m.get("cases_trained"), "level": m.get("level"),
+                "test_metrics": m.get("test_metrics"), "history": m.get("history")}
+
+    def predict(self, params: PhantomParams, indentation_mm: float = DEFAULT_INDENTATION_MM) -> dict[str, Any]:
+        """Target motion and force for one phantom at one depth, with intervals and the extrapolation flag."""
+        _check_indentation(indentation_mm)
+        cols = _columns(params, 1)
+        cols["indentation_mm"] = np.array([float(indentation_mm)])
+        p = self.model.predict_columns(cols)
+        return {
+            "indentation_mm": float(indentation_mm),
+            "motion_mm": float(p.motion_mm[0]), "motion_lo_mm": float(p.motion_lo_mm[0]), "motion_hi_mm": float(p.motion_hi_mm[0]),
+            "displacement_mm": [float(p.u_mm[0]), float(p.v_mm[0]), float(p.w_mm[0])],
+            "displacement_lo_mm": [float(p.u_lo_mm[0]), float(p.v_lo_mm[0]), 0.0],
+            "displacement_hi_mm": [float(p.u_hi_mm[0]), float(p.v_hi_mm[0]), 0.0],
+            "force_n": float(p.force_n[0]), "force_lo_n": float(p.force_lo_n[0]), "force_hi_n": float(p.force_hi_n[0]),
+            "level": p.level, "extrapolating": bool(p.extrapolating[0]), "reasons": p.reasons[0], "model_version": self.version,
+        }
+
+    def plan(self, target: PhantomParams | PhantomEstimate, indentation_mm: float = DEFAULT_INDENTATION_MM, *,
+             tolerance_mm: float = DEFAULT_TOLERANCE_MM, samples: int = 256, seed: int = 0) -> Plan:
+        """The aim for ``target`` (explicit parameters, or an estimate whose uncertainty is sampled)."""
+        tic = time.perf_counter()
+        _check_indentation(indentation_mm)
+        check_number("plan", "tolerance_mm", tolerance_mm, low=0.0, low_open=True)
+        if isinstance(target, PhantomEstimate) and target.uncertain:
+            params = target.mean_params()
+            draws = target.sample_columns(samples, seed)
+        elif isinstance(target, (PhantomEstimate, PhantomParams)):
+            params = target.mean_params() if isinstance(target, PhantomEstimate) else target
+            draws = None
+        else:
+            raise TypeError(f"plan: got {type(target).__name__}; expected PhantomParams or PhantomEstimate")
+        n = 1 if draws is None else samples
+        base = _columns(params, 1) if draws is None else draws
+        o = base["offset_mm"].astype(float)
+        d = base["target_depth_mm"].astype(float)
+        case = f"{params.geometry}_{params.support}"
+        lo, hi = self.model.case_range(case, "offset_mm")
+        # Shifts that keep the (mean) misalignment o - s inside the trained offsets of the case.
+        k, m = (GRID, 1) if draws is None else (GRID_SAMPLED, min(n, ROOT_DRAWS))
+        shifts = params.offset_mm - np.linspace(lo, hi, k)
+        grid = _tile({c: v[:m] for c, v in base.items()}, k)
+        grid["offset_mm"] = np.tile(o[:m], k) - np.repeat(shifts, m)
+        grid["indentation_mm"] = np.full(k * m, float(indentation_mm))
+        g = self.model.predict_columns(grid, explain=False)
+        lateral = (grid["offset_mm"] + g.u_mm).reshape(k, m).mean(axis=1)  # mean lateral target position off the needle
+        s = _root(shifts, lateral)
+
+        # Second call: the plan's aim and the naive one, checked together.
+        final = _tile(base, 2)
+        final["offset_mm"] = np.concatenate([o - s, o])
+        final["indentation_mm"] = np.full(2 * n, float(indentation_mm))
+        f = self.model.predict_columns(final, explain=draws is None)
+        rng = np.random.default_rng(seed + 1)
+        level = f.level
+        if draws is None:
+            u, v, uw, vw = f.u_mm, f.v_mm, 0.5 * (f.u_hi_mm - f.u_lo_mm), 0.5 * (f.v_hi_mm - f.v_lo_mm)
+        else:  # the surrogate's own error, drawn on top of the input draws
+            uw, vw = 0.5 * (f.u_hi_mm - f.u_lo_mm), 0.5 * (f.v_hi_mm - f.v_lo_mm)
+            zq = _z(level)
+            u = f.u_mm + rng.standard_normal(2 * n) * uw / zq
+            v = f.v_mm + rng.standard_normal(2 * n) * vw / zq
+        lat = np.concatenate([o - s, o]) + u  # target's lateral position relative to the needle
+        depth_planned = params.target_depth_mm
+        tip = depth_planned + float(np.mean(v[:n]))  # insertion depth: where the target is expected to be
+        miss_plan = np.hypot(lat[:n], d + v[:n] - tip)
+        miss_naive = np.hypot(lat[n:], v[n:])
+        if draws is None:
+            expected = float(abs(lat[0]))
+            bound = float(math.hypot(abs(lat[0]) + uw[0], vw[0]))
+            motion, mlo, mhi = float(f.motion_mm[0]), float(f.motion_lo_mm[0]), float(f.motion_hi_mm[0])
+            disp = (float(f.u_mm[0]), float(f.v_mm[0]), 0.0)
+            extrap_rows = f.extrapolating[:1]  # the plan's aim; the naive aim is only a comparison
+            reasons = sorted(f.reasons[0])
+        else:
+            expected = float(miss_plan.mean())
+            bound = float(np.quantile(miss_plan, level))
+            mag = np.hypot(u[:n], v[:n])
+            motion, mlo, mhi = float(mag.mean()), float(np.quantile(mag, (1 - level) / 2)), float(np.quantile(mag, (1 + level) / 2))
+            disp = (float(u[:n].mean()), float(v[:n].mean()), 0.0)
+            extrap_rows = f.extrapolating[:n]
+            first = np.flatnonzero(extrap_rows)[:3]
+            reasons = [] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
+                {c: v[first] for c, v in final.items()}).reasons for r in rs})
+        extrapolating = bool(extrap_rows.mean() > (0.0 if draws is None else EXTRAPOLATING_FRACTION))
+        why = []
+        if extrapolating:
+            share = "" if draws is None else f" ({100 * extrap_rows.mean():.0f} % of {n} input draws)"
+            why.append("inputs outside the surrogate's trained space" + share + ": " + "; ".join(reasons[:4]))
+        if bound > tolerance_mm:
+            why.append(f"residual miss bound {bound:.3f} mm exceeds the tolerance {tolerance_mm:g} mm")
+        geom = phantom_geometry(params)
+        entry = geom.axis_origin + s * geom.lateral
+        return Plan(
+            status="refused" if why else "ok", reasons=tuple(why), params=params, indentation_mm=float(indentation_mm),
+            motion_mm=motion, motion_lo_mm=mlo, motion_hi_mm=mhi, displacement_mm=disp,
+            entry_shift_mm=float(s), depth_correction_mm=tip - depth_planned, insertion_depth_mm=tip,
+            entry_point_mm=tuple(entry), needle_direction=tuple(geom.axis), lateral_axis=tuple(geom.lateral),
+            residual_miss_mm=expected, residual_miss_hi_mm=bound,
+            naive_motion_mm=float(np.mean(np.hypot(u[n:], v[n:]))), naive_miss_mm=float(miss_naive.mean()),
+            level=level, tolerance_mm=float(tolerance_mm), extrapolating=extrapolating, model_version=self.version,
+            input_samples=0 if draws is None else n, elapsed_ms=1e3 * (time.perf_counter() - tic),
+        )
+
+
+def _root(shifts: np.ndarray, lateral: np.ndarray) -> float:
+    """The shift where ``lateral`` (sampled at ``shifts``) crosses zero; the closest end if it does not."""
+    sign = np.sign(lateral)
+    cross = np.flatnonzero(sign[:-1] * sign[1:] <= 0)
+    if cross.size == 0:
+        return float(shifts[int(np.argmin(np.abs(lateral)))])
+    i = int(cross[np.argmin(np.abs(lateral[cross]))])
+    a, b = lateral[i], lateral[i + 1]
+    t = 0.0 if a == b else a / (a - b)
+    return float(shifts[i] + t * (shifts[i + 1] - shifts[i]))
+
+
+def _z(level: float) -> float:
+    """The standard normal quantile whose central interval holds ``level``."""
+    return NormalDist().inv_cdf(0.5 + level / 2)
+
+
+def _check_indentation(value: Any) -> None:
+    check_number("plan", "indentation_mm", value, low=0.0, high=20.0, low_open=True)
+
+
+_DEFAULT: Planner | None = None
+
+
+def plan(target: PhantomParams | PhantomEstimate, indentation_mm: float = DEFAULT_INDENTATION_MM, *,
+         model: str | Planner | None = None, **kwargs: Any) -> Plan:
+    """Plan with the champion (loaded once and kept), a model directory, or a ``Planner``."""
+    global _DEFAULT
+    if isinstance(model, Planner):
+        planner = model
+    elif model is not None:
+        planner = Planner.load(model)
+    else:
+        if _DEFAULT is None:
+            _DEFAULT = Planner.load()
+        planner = _DEFAULT
+    return planner.plan(target, indentation_mm, **kwargs)

@@ -1,0 +1,17 @@
+"""Fixtures shared across test modules."""
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def planning_model_dir(tmp_path_factory):
+    """A small surrogate trained on synthetic full- and partial-support cubes (partial with negative offsets too,
+    as the planner needs), saved; session-wide so the planner and API tests train it once."""
+    from surrogate.dataset import from_tables
+    from surrogate.train import TrainConfig, train
+    from synthetic import synthetic_table
+
+    tables = [synthetic_table(160, 21), synthetic_table(200, 22, support="partial", offset=(-5.0, 5.0))]
+    data = from_tables(tables, ["syn_full", "syn_partial"])
+    model, _ = train(data, TrainConfig(members=4, width=48, depth=2, max_epochs=500, patience=60, threads=1))
+    return model.save(tmp_path_factory.mktemp("models") / "planning")

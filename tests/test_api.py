@@ -1,0 +1,124 @@
+"""The HTTP API on a real uvicorn server over loopback: answers, errors, and a schema-driven fuzz."""
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import requests
+import schemathesis
+from hypothesis import HealthCheck, settings
+from schemathesis.specs.openapi.checks import positive_data_acceptance
+
+OPENAPI = Path(__file__).resolve().parents[1] / "planner" / "openapi.json"
+schema = schemathesis.openapi.from_path(str(OPENAPI))
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(model_dir, port):
+    return subprocess.Popen([sys.executable, "-m", "planner.cli", "serve", "--model", str(model_dir), "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture(scope="module")
+def server(planning_model_dir):
+    port = _free_port()
+    proc = _serve(planning_model_dir, port)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        try:
+            if requests.get(f"{url}/v1/health", timeout=1).ok:
+                break
+        except requests.ConnectionError:
+            if proc.poll() is not None:
+                raise RuntimeError(f"server exited: {proc.stderr.read()}")
+            time.sleep(0.3)
+    else:
+        proc.kill()
+        raise RuntimeError("server did not start within 90 s")
+    yield url
+    proc.terminate()
+    proc.wait(timeout=20)
+
+
+def test_committed_schema_is_the_served_one(server):
+    served = requests.get(f"{server}/openapi.json", timeout=5).json()
+    assert json.loads(OPENAPI.read_text()) == served, "regenerate with: targetmotion serve --openapi planner/openapi.json"
+
+
+def test_plan_predict_model_and_health(server):
+    r = requests.post(f"{server}/v1/plan", json={"params": {"support": "partial", "offset_mm": 1.0}, "indentation_mm": 5}, timeout=5)
+    assert r.status_code == 200
+    plan = r.json()
+    assert plan["status"] == "ok" and plan["params"]["support"] == "partial" and plan["params"]["skin_modulus_mpa"] == 0.5
+    assert plan["entry_shift_mm"] > 1.0 and plan["residual_miss_mm"] < plan["naive_miss_mm"]
+    r = requests.post(f"{server}/v1/plan", json={"estimate": {"support": "partial", "skin_modulus_ratio_sd": 5.0}, "samples": 64}, timeout=5)
+    assert r.status_code == 200 and r.json()["input_samples"] == 64
+    p = requests.post(f"{server}/v1/predict", json={"params": {}, "indentation_mm": 3}, timeout=5).json()
+    assert p["motion_lo_mm"] < p["motion_mm"] < p["motion_hi_mm"] and not p["extrapolating"]
+    info = requests.get(f"{server}/v1/model", timeout=5).json()
+    assert info["campaigns"] == ["syn_full", "syn_partial"] and info["data_hash"]
+    assert requests.get(f"{server}/v1/health", timeout=5).json()["status"] == "ok"
+
+
+@pytest.mark.parametrize("body, field, fragment", [
+    ({"params": {"skin_modulus_mpa": "soft"}}, "skin_modulus_mpa", "valid number"),
+    ({"params": {"skin_modulus_mpa": 500}}, "skin_modulus_mpa", "less than or equal to 50"),
+    ({"params": {"colour": "red"}}, "colour", "Extra inputs"),
+    ({"params": {"target_depth_mm": 3}}, "target_depth_mm", "must clear"),
+    ({"indentation_mm": -1}, "indentation_mm", "greater than 0"),
+    ({"params": {}, "estimate": {}}, None, "either params or estimate"),
+])
+def test_bad_bodies_get_field_level_422(server, body, field, fragment):
+    r = requests.post(f"{server}/v1/plan", json=body, timeout=5)
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert any(fragment in d["msg"] and (field is None or d["loc"][-1] == field) for d in detail), detail
+
+
+def test_malformed_and_huge_bodies_are_clear_4xx(server):
+    r = requests.post(f"{server}/v1/plan", data=b"{not json", headers={"content-type": "application/json"}, timeout=5)
+    assert r.status_code == 422 and r.json()["detail"][0]["type"] == "json_invalid"
+    r = requests.post(f"{server}/v1/plan", data=b" " * 200_000, headers={"content-type": "application/json"}, timeout=5)
+    assert r.status_code == 413 and "over" in r.json()["detail"]
+
+    def chunks():  # no Content-Length: the limit must hold on the bytes actually received
+        for _ in range(100):
+            yield b" " * 4096
+
+    r = requests.post(f"{server}/v1/plan", data=chunks(), headers={"content-type": "application/json"}, timeout=5)
+    assert r.status_code == 413
+    assert requests.get(f"{server}/v1/nothing", timeout=5).status_code == 404
+
+
+@schema.parametrize()
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+def test_fuzzed_from_the_openapi_schema_without_server_errors(case, server):
+    # Every default check but one: a schema-valid phantom may still fail the records' fit checks (a target
+    # that pokes through the skin), which JSON Schema cannot express; those get a field-level 422.
+    response = case.call_and_validate(base_url=server, excluded_checks=[positive_data_acceptance])
+    if response.status_code == 422 and case.method == "POST":
+        assert all(d["msg"] for d in response.json()["detail"])
+
+
+def test_a_corrupt_model_stops_startup_with_a_clear_message(tmp_path, planning_model_dir):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for f in Path(planning_model_dir).iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "weights.pt").write_bytes(b"garbage")
+    proc = _serve(bad, _free_port())
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 2 and "weights.pt could not be loaded" in err
+    proc = _serve(tmp_path / "missing", _free_port())
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 2 and "surrogate.json is missing" in err

@@ -1,0 +1,115 @@
+"""The planner: aims that put the displaced target on the needle path, refusals, the record and the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fem.params import PhantomParams
+from planner.estimate import PhantomEstimate
+from planner.plan import Plan, Planner
+
+
+@pytest.fixture(scope="module")
+def planner(planning_model_dir):
+    return Planner.load(str(planning_model_dir))
+
+
+def _lateral_after(planner, params, relative_offset, depth=6.0):
+    """The surrogate's lateral target position off the needle axis for a given misalignment."""
+    p = planner.predict(params.replaced(offset_mm=relative_offset), depth)
+    return relative_offset + p["displacement_mm"][0], p["displacement_mm"][1]
+
+
+@pytest.mark.parametrize("support, offset", [("full", 0.0), ("full", 3.0), ("partial", 0.0), ("partial", 2.0)])
+def test_plan_puts_the_displaced_target_on_the_needle_path(planner, support, offset):
+    params = PhantomParams(support=support, offset_mm=offset)
+    plan = planner.plan(params, 6.0)
+    assert plan.ok and not plan.extrapolating, plan.reasons
+    lateral, axial = _lateral_after(planner, params, offset - plan.entry_shift_mm)
+    # The displaced target lies on the shifted needle's axis, up to what the trained offsets allow (with full
+    # support the root sits at offset 0, the edge of the trained range, where a small model is a little off).
+    assert plan.residual_miss_mm == pytest.approx(abs(lateral), abs=2e-3)
+    assert abs(lateral) < (0.01 if support == "partial" else 0.08)
+    assert plan.depth_correction_mm == pytest.approx(axial, abs=1e-6)
+    assert plan.insertion_depth_mm == pytest.approx(params.target_depth_mm + axial)
+    assert plan.residual_miss_mm < 0.1 * plan.naive_miss_mm
+    assert plan.residual_miss_hi_mm >= plan.residual_miss_mm
+    if support == "partial":  # the sideways push is compensated by aiming to the far side
+        assert plan.entry_shift_mm > offset + 0.3
+    else:
+        assert plan.entry_shift_mm == pytest.approx(offset, abs=0.05)
+    # Entry point and direction in phantom coordinates: the cube's top face, needle along -z.
+    assert plan.needle_direction == (0.0, 0.0, -1.0)
+    assert plan.entry_point_mm[0] == pytest.approx(plan.entry_shift_mm) and plan.entry_point_mm[2] == pytest.approx(41.5)
+
+
+def test_plan_record_round_trips_and_validates(planner):
+    plan = planner.plan(PhantomParams(support="partial"), 4.0)
+    again = Plan.from_json(plan.to_json())
+    assert again == plan
+    with pytest.raises(ValueError, match="Plan.status"):
+        Plan.from_dict({**plan.to_dict(), "status": "maybe"})
+    with pytest.raises(ValueError, match="unknown field"):
+        Plan.from_dict({**plan.to_dict(), "colour": 1})
+
+
+def test_extrapolation_and_a_tight_tolerance_are_refused_with_reasons(planner):
+    outside = planner.plan(PhantomParams(skin_modulus_mpa=40.0))
+    assert outside.status == "refused" and outside.extrapolating
+    assert any("log_skin_ratio" in r for r in outside.reasons)
+    hemi = planner.plan(PhantomParams(geometry="hemisphere"))
+    assert hemi.status == "refused" and any("is_hemisphere" in r for r in hemi.reasons)
+    tight = planner.plan(PhantomParams(), tolerance_mm=1e-6)
+    assert tight.status == "refused" and "exceeds the tolerance" in tight.reasons[0]
+    with pytest.raises(ValueError, match="indentation_mm"):
+        planner.plan(PhantomParams(), -1.0)
+    with pytest.raises(ValueError, match="tolerance_mm"):
+        planner.plan(PhantomParams(), tolerance_mm=0.0)
+
+
+def test_an_uncertain_estimate_widens_the_bound_and_is_reproducible(planner):
+    exact = planner.plan(PhantomEstimate(support="partial"))
+    assert exact.input_samples == 0
+    est = PhantomEstimate(support="partial", skin_modulus_ratio_sd=10.0, target_depth_sd_mm=0.5, skin_thickness_sd_mm=0.1)
+    a, b = planner.plan(est, samples=256, seed=3), planner.plan(est, samples=256, seed=3)
+    assert a.input_samples == 256 and a.entry_shift_mm == b.entry_shift_mm
+    assert a.residual_miss_hi_mm > exact.residual_miss_hi_mm
+    assert a.motion_lo_mm < exact.motion_mm < a.motion_hi_mm
+    assert abs(a.entry_shift_mm - exact.entry_shift_mm) < 0.2
+
+
+def test_estimate_record_validates_and_samples():
+    with pytest.raises(ValueError, match="skin_modulus_ratio_sd"):
+        PhantomEstimate(skin_modulus_ratio_sd=-1.0)
+    with pytest.raises(ValueError, match="target_depth_mm"):
+        PhantomEstimate(target_depth_mm=3.0)  # the target would poke through the skin
+    est = PhantomEstimate(skin_modulus_ratio=20.0, skin_modulus_ratio_sd=4.0)
+    cols = est.sample_columns(20000, seed=1)
+    assert np.mean(cols["skin_modulus_mpa"]) == pytest.approx(0.2, rel=0.02)
+    assert np.std(cols["skin_modulus_mpa"]) == pytest.approx(0.04, rel=0.05)
+    assert PhantomEstimate.from_json(est.to_json()) == est
+
+
+def test_plan_command_json_summary_and_bad_input(planning_model_dir, tmp_path, capsys):
+    from planner.cli import main
+
+    model = ["--model", str(planning_model_dir)]
+    params = tmp_path / "p.json"
+    params.write_text(json.dumps({"support": "partial", "offset_mm": 1.0}))
+    assert main(["plan", "--params", str(params), "--indentation-mm", "5", *model, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "ok" and doc["params"]["support"] == "partial" and doc["indentation_mm"] == 5.0
+    assert main(["plan", "--support", "partial", *model]) == 0
+    out = capsys.readouterr().out
+    assert "shift the entry point" in out and "naive aiming would miss" in out
+    assert main(["plan", "--skin-modulus-mpa", "40", "--strict", *model]) == 3
+    assert "REFUSED" in capsys.readouterr().out
+    assert main(["plan", "--target-depth-mm", "3", *model]) == 2
+    assert "target_depth_mm" in capsys.readouterr().err
+    est = tmp_path / "e.json"
+    est.write_text(PhantomEstimate(support="partial", skin_modulus_ratio_sd=5.0).to_json())
+    assert main(["plan", "--elastography", str(est), *model, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["input_samples"] == 256
+    assert main(["plan", "--elastography", str(est), "--skin-modulus-mpa", "1", *model]) == 2
+    assert "--skin-modulus-mpa" in capsys.readouterr().err
