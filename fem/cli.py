@@ -36,7 +36,7 @@ _CONFIG = "config."
 CHOICES: dict[str, tuple[str, ...]] = {"geometry": GEOMETRIES, "support": SUPPORTS, "solver": SOLVERS}
 DEMO_DEPTHS_MM = (2.0, 4.0, 6.0)
 """The indentation depths the paper measured at."""
-DEMO_OUT = Path("runs") / "demo"
+DEMO_OUT = Path("runs") / "demo" / "fe"
 
 
 # --- flags derived from the records -------------------------------------------------------------------
@@ -421,8 +421,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sim.set_defaults(func=_simulate)
 
     demo = subparsers.add_parser(
-        "demo",
-        help="the paper's three cases: table, figure and JSON",
+        "fe-demo",
+        help="the paper's three cases by full FE: table, figure and JSON",
         description="Run the paper's cases 1-3 (cube full support, cube partial support, hemisphere) with "
         "the default model; print a table and write target_motion.png and cases.json.",
         allow_abbrev=False,

@@ -71,7 +71,10 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
+    from planner import demo
     from planner.plan import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM
+
+    demo.register(subparsers)
 
     pl = subparsers.add_parser("plan", help="predict target motion and propose the insertion offset (surrogate, milliseconds)")
     inputs = pl.add_argument_group("inputs")

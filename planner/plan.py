@@ -37,7 +37,7 @@ import time
 from statistics import NormalDist
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,7 +45,9 @@ from fem.geometry import phantom_geometry
 from fem.params import PhantomParams
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 from planner.estimate import PhantomEstimate
-from surrogate.model import Surrogate
+
+if TYPE_CHECKING:
+    from surrogate.model import Surrogate
 
 SCHEMA_VERSION = 1
 STATUSES = ("ok", "refused")

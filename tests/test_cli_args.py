@@ -219,5 +219,5 @@ def test_help_exits_0(capsys):
 
 
 def test_demo_refinement_is_validated_before_any_run(capsys):
-    assert main(["demo", "--refinement", "9"]) == 2
+    assert main(["fe-demo", "--refinement", "9"]) == 2
     assert "ModelConfig.mesh_refinement: got 9.0; allowed range [0.25, 4.0]" in capsys.readouterr().err

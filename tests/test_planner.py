@@ -113,3 +113,16 @@ def test_plan_command_json_summary_and_bad_input(planning_model_dir, tmp_path, c
     assert json.loads(capsys.readouterr().out)["input_samples"] == 256
     assert main(["plan", "--elastography", str(est), "--skin-modulus-mpa", "1", *model]) == 2
     assert "--skin-modulus-mpa" in capsys.readouterr().err
+
+
+def test_demo_plans_the_paper_phantoms_and_writes_the_summary(planning_model_dir, tmp_path, capsys):
+    from planner.cli import main
+
+    assert main(["demo", "--model", str(planning_model_dir), "--out", str(tmp_path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["plans"]) == {"baseline", "cube_full", "cube_partial", "hemisphere"}
+    assert doc["plans"]["cube_partial"]["status"] == "ok"
+    assert doc["plans"]["hemisphere"]["status"] == "refused"  # the synthetic model never saw a hemisphere
+    page = (tmp_path / "index.html").read_text()
+    assert "case 2: cube, partial support" in page and "data:image/png;base64," in page
+    assert json.loads((tmp_path / "plans.json").read_text())["baseline"]["params"]["support"] == "full"
