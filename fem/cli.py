@@ -20,7 +20,6 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from fem.errors import FEError
 from fem.io import atomic_write_text, dumps_json, read_json

@@ -8,7 +8,7 @@ import logging
 from typing import Any
 
 from fem.cli import load_record_file, record_flags
-from fem.io import dumps_json, read_json
+from fem.io import read_json
 from fem.params import PhantomParams
 
 logger = logging.getLogger(__name__)

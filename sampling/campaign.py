@@ -140,3 +140,35 @@ def load_table(store: ResultStore, ok_only: bool = True) -> pd.DataFrame:
     """The campaign's rows (one per run and load step), successful runs only by default."""
     t = store.table()
     return t[t["status"] == "ok"].reset_index(drop=True) if ok_only else t
+
+
+def run_tracked(
+    store: ResultStore,
+    points: Sequence[tuple[PhantomParams, ModelConfig]],
+    manifest: dict[str, Any],
+    executor: Executor,
+    params: dict[str, Any] | None,
+    *,
+    progress: bool = False,
+) -> CampaignSummary:
+    """``run_points`` as one MLflow run (``params`` logged; ``None``: no tracking); the executor is closed after.
+
+    An interrupted campaign's run ends as KILLED, a finished one logs the result table."""
+    from sampling.store import RESULTS
+
+    tracker = None
+    try:
+        if params is not None:
+            from sampling.tracking import CampaignTracker
+
+            tracker = CampaignTracker(store.name, params)
+        summary = run_points(store, points, manifest, executor, progress=progress, tracker=tracker)
+    except BaseException:
+        if tracker is not None:
+            tracker.finish(None, None, status="KILLED")
+        raise
+    finally:
+        executor.close()
+    if tracker is not None:
+        tracker.finish(summary, store.root / RESULTS)
+    return summary

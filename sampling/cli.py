@@ -10,7 +10,7 @@ from typing import Any
 from fem.io import dumps_json, read_json
 from fem.params import GEOMETRIES, SUPPORTS, ModelConfig
 from sampling.executors import EXECUTORS, make_executor
-from sampling.store import RESULTS, ResultStore
+from sampling.store import ResultStore
 
 logger = logging.getLogger(__name__)
 
@@ -51,8 +51,7 @@ def parse_range(text: str, space):  # noqa: ANN001, ANN201 - ParameterSpace -> D
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sampling.campaign import run_points
-    from sampling.tracking import CampaignTracker
+    from sampling.campaign import run_tracked
 
     design = campaign_design(args)
     store = ResultStore(Path(args.root) / args.name)
@@ -64,31 +63,11 @@ def _run(args: argparse.Namespace) -> int:
         "design_record": design.to_dict(),
     }
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    tracker = None
-    try:
-        if not args.no_mlflow:
-            tracker = CampaignTracker(
-                args.name,
-                {
-                    "design": args.design,
-                    "n": design.n,
-                    "seed": args.seed,
-                    "space": args.space,
-                    "geometry": args.geometry,
-                    "support": args.support,
-                    "executor": repr(executor),
-                    "model_config": design.space.config.to_json(sort_keys=True),
-                },
-            )
-        summary = run_points(store, design.points(), manifest, executor, progress=not args.json, tracker=tracker)
-    except BaseException:
-        if tracker is not None:
-            tracker.finish(None, None, status="KILLED")
-        raise
-    finally:
-        executor.close()
-    if tracker is not None:
-        tracker.finish(summary, store.root / RESULTS)
+    params = None if args.no_mlflow else {
+        "design": args.design, "n": design.n, "seed": args.seed, "space": args.space, "geometry": args.geometry,
+        "support": args.support, "executor": repr(executor), "model_config": design.space.config.to_json(sort_keys=True),
+    }
+    summary = run_tracked(store, design.points(), manifest, executor, params, progress=not args.json)
     out = {
         "name": args.name,
         "points": design.n,

@@ -89,7 +89,7 @@ def main(out: Path, refinement: float = 1.0) -> dict[str, pd.DataFrame]:
         "",
         "## The paper's three cases",
         "",
-        f"At 6 mm the motion splits into u (lateral) and v (along the indentor): "
+        "At 6 mm the motion splits into u (lateral) and v (along the indentor): "
         + "; ".join(f"{CASE_LABELS[n]}: u {r.final.target_displacement_mm[0]:.4f}, v {r.final.target_displacement_mm[1]:.4f} mm" for n, r in results.items())
         + ".",
         "",

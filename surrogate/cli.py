@@ -96,9 +96,9 @@ def register(subparsers: Any) -> None:
 
 def refine(args: argparse.Namespace) -> int:
     """``targetmotion campaign refine``: FE runs where the ensemble disagrees most, then a retrained model."""
-    from sampling.campaign import run_points
+    from sampling.campaign import run_tracked
     from sampling.executors import make_executor
-    from sampling.store import RESULTS, ResultStore
+    from sampling.store import ResultStore
     from surrogate.active import manifest_of, select, spaces_of, stored_selection
     from surrogate.pipeline import load_tables, train_evaluate_log
     from surrogate.registry import load
@@ -125,22 +125,9 @@ def refine(args: argparse.Namespace) -> int:
         selection = select(model, spaces_of(sampled, root), args.n, pool=args.pool, seed=args.seed)
         manifest = manifest_of(selection, args.model, base)
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    tracker = None
-    try:
-        if not args.no_mlflow:
-            from sampling.tracking import CampaignTracker
-
-            tracker = CampaignTracker(name, {"design": "refine", "n": args.n, "seed": args.seed, "pool": args.pool,
-                                             "model": args.model, "base_campaigns": ",".join(base), "executor": repr(executor)})
-        summary = run_points(store, selection.points(), manifest, executor, progress=not args.json, tracker=tracker)
-    except BaseException:
-        if tracker is not None:
-            tracker.finish(None, None, status="KILLED")
-        raise
-    finally:
-        executor.close()
-    if tracker is not None:
-        tracker.finish(summary, store.root / RESULTS)
+    params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": args.seed, "pool": args.pool, "model": args.model,
+                                          "base_campaigns": ",".join(base), "executor": repr(executor)}
+    summary = run_tracked(store, selection.points(), manifest, executor, params, progress=not args.json)
     out: dict[str, Any] = {"campaign": name, "picked": selection.n, "ran": summary.ran, "failed": summary.failed,
                            "spaces": [{"geometry": d.space.base.geometry, "support": d.space.base.support, "points": d.n}
                                       for d in selection.designs]}

@@ -126,7 +126,7 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
     import mlflow
 
     mlflow.set_tracking_uri(uri)
-    pyfunc = mlflow.pyfunc.load_model(f"models:/target-motion@champion")
+    pyfunc = mlflow.pyfunc.load_model("models:/target-motion@champion")
     from surrogate.mlflow_model import example_input
 
     out = pyfunc.predict(example_input())
