@@ -58,6 +58,9 @@ def _serve(args: argparse.Namespace) -> int:
 
     from planner.api import create_app
 
+    import torch
+
+    torch.set_num_threads(args.threads)  # plans are small batches: one thread answers them fastest
     app = create_app(args.model)  # loads the model now: a bad model fails here, before the port opens
     if args.openapi:
         from fem.io import atomic_write_text
@@ -99,5 +102,6 @@ def register(subparsers: Any) -> None:
     sv.add_argument("--model", default="champion", help="'champion' or a model directory, loaded once at start")
     sv.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))
     sv.add_argument("--access-log", action="store_true")
+    sv.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
     sv.add_argument("--openapi", metavar="PATH", help="write the OpenAPI schema to PATH and exit (planner/openapi.json is the committed one)")
     sv.set_defaults(func=_serve)

@@ -3,7 +3,7 @@
     .venv/bin/python scripts/bench_api.py [--model runs/models/champion] [--calls 2000] [--clients 50]
                                           [--seconds 10] [--rate 4] [--out runs/reports/bench_api.json]
 
-1. In process: ``Planner.plan`` for the paper's cases, ``--calls`` calls each timed on its own (p50/p99 ms),
+1. In process (one torch thread, as the server): ``Planner.plan`` for the paper's cases, ``--calls`` calls each timed on its own (p50/p99 ms),
    against one ``Surrogate.predict`` call in the same process (the ratio is the cost of planning over one
    prediction). Goal: p99 <= 2 ms.
 2. Over HTTP: ``targetmotion serve`` started as a subprocess on loopback, ``scripts/loadgen.py`` as a
@@ -52,6 +52,9 @@ def _timed(fn, calls: int) -> np.ndarray:
 
 
 def in_process(model: str, calls: int) -> dict:
+    import torch
+
+    torch.set_num_threads(1)  # as the server runs
     planner = Planner.load(model)
     out = {}
     base = _timed(lambda: planner.model.predict(PhantomParams(), 6.0), calls)

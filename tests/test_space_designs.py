@@ -265,3 +265,25 @@ def test_design_json_round_trip(name, n):
     assert again == design
     assert again.points() == design.points()
     assert dataclasses.replace(again, seed=4) != design
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("offset_mm", "expected NAME=LOW:HIGH"),
+    ("colour=1:2", "not a dimension"),
+    ("offset_mm=a:b", "must be numbers"),
+    ("offset_mm=3:1", "inverted or empty"),
+])
+def test_range_override_errors_name_what_is_wrong(text, fragment):
+    from sampling.cli import parse_range
+
+    with pytest.raises(ValueError, match=fragment):
+        parse_range(text, table_i())
+
+
+def test_range_override_keeps_the_scale_and_changes_the_bounds():
+    from sampling.cli import parse_range
+
+    space = table_i()
+    dim = parse_range("offset_mm=-5:0", space)
+    assert (dim.low, dim.high, dim.scale) == (-5.0, 0.0, "linear")
+    assert parse_range("skin_modulus_mpa=0.1:1", space).scale == "log"
