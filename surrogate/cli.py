@@ -38,7 +38,7 @@ def _train(args: argparse.Namespace) -> int:
     train_tables = load_tables(args.campaign or list(TRAIN), root, required=bool(args.campaign))
     test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
     cfg = TrainConfig(members=args.members, width=args.width, depth=args.depth, max_epochs=args.epochs, seed=args.seed,
-                      patience=args.patience, threads=args.threads)
+                      patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch)
     r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote)
     m, history, info = r["metrics"], r["history"], r["mlflow"]
     if args.json:
@@ -79,6 +79,8 @@ def register(subparsers: Any) -> None:
     tr.add_argument("--depth", type=int, default=3)
     tr.add_argument("--epochs", type=int, default=2500)
     tr.add_argument("--patience", type=int, default=200)
+    tr.add_argument("--lr", type=float, default=3e-3, help="AdamW learning rate (halved on validation plateaus)")
+    tr.add_argument("--batch", type=int, default=512)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--threads", type=int, default=0)
     tr.add_argument("--no-mlflow", action="store_true")
