@@ -59,6 +59,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--test", default="test_cube_full")
     ap.add_argument("--out", default=str(Path("runs") / "reports" / "active_learning"))
+    ap.add_argument("--tag", default="al2", help="prefix of the refinement campaigns (a new selection rule gets a new tag)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     cfg = TrainConfig(members=5, width=64, depth=3, threads=2)
@@ -69,8 +70,8 @@ def main() -> int:
     if not (model / "model" / "surrogate.json").exists():
         fit(["al_base"], args.test, 0, model, cfg)
     for k in range(1, args.rounds + 1):
-        name = f"al_refine_r{k}"
-        refined = MODELS / f"active_r{k}"
+        name = f"{args.tag}_refine_r{k}"
+        refined = MODELS / f"{args.tag}_active_r{k}"
         bases = [x for c in arms["active"][-1] for x in ("--campaign", c)]
         rc = cli(["campaign", "refine", "--model", str(model / "model"), "--n", str(args.batch), "--name", name,
                   *bases, "--test-campaign", args.test,
@@ -88,7 +89,7 @@ def main() -> int:
             if arm == "random" and k == 0:
                 continue  # the same dataset as the active arm's round 0
             for seed in args.seeds:
-                m = fit(names, args.test, seed, MODELS / f"{arm}_r{k}_s{seed}", cfg)
+                m = fit(names, args.test, seed, MODELS / f"{args.tag}_{arm}_r{k}_s{seed}", cfg)
                 rows.append({"arm": arm if k else "both", "round": k, "seed": seed, "datasets": "+".join(names), **m})
                 print(json.dumps(rows[-1]), flush=True)
     df = pd.DataFrame(rows)

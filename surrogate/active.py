@@ -3,9 +3,11 @@
 Query by committee (Seung, Opper & Sompolinsky 1992) with the deep ensemble as the committee: a pool of
 scrambled Sobol' candidates in each space the model's training campaigns sampled is scored by the members'
 spread of ``log(U / delta)`` (a relative spread of the target motion), the largest over the trained
-indentation depths. A batch is picked greedily, each pick damping the scores of candidates near it
-(``score * (1 - exp(-(r / r0)^2))`` with ``r`` the unit-cube distance to the nearest pick), so that one batch
-does not pile onto a single uncertain corner.
+indentation depths. A batch is picked greedily, each pick damping the scores of candidates near it and the
+training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the unit-cube
+distance to the nearest pick or run), so that a batch neither piles onto one uncertain corner nor repeats
+what the model has already seen. The pool's seed defaults to one drawn from the model's data hash, so that
+successive rounds see different candidates.
 
 The picks are stored in the refinement campaign's manifest: a rerun of an interrupted refinement resumes
 the same points even if the model has changed since.
@@ -51,13 +53,24 @@ def disagreement(model: Surrogate, space: ParameterSpace, unit: np.ndarray, dept
     return members.std(axis=0, ddof=1).reshape(len(depths), n).max(axis=0)
 
 
-def pick_batch(unit: np.ndarray, score: np.ndarray, n: int, radius: float | None = None) -> np.ndarray:
-    """Indices of ``n`` rows chosen greedily by ``score``, damped near earlier picks within ``radius``
-    (default: half the spacing of ``n`` points spread evenly over the unit cube)."""
+def _damping(unit: np.ndarray, points: np.ndarray, r0: float) -> np.ndarray:
+    """``1 - exp(-(r / r0)^2)`` with ``r`` each row's distance to the nearest of ``points``."""
+    if points.size == 0:
+        return np.ones(unit.shape[0])
+    r2 = np.min(((unit[:, None, :] - points[None, :, :]) ** 2).sum(axis=2), axis=1)
+    return 1.0 - np.exp(-r2 / r0**2)
+
+
+def pick_batch(unit: np.ndarray, score: np.ndarray, n: int, radius: float | None = None,
+               existing: np.ndarray | None = None) -> np.ndarray:
+    """Indices of ``n`` rows chosen greedily by ``score``, damped near earlier picks and near ``existing``
+    points (the training data) within ``radius`` (default: half the spacing of all those points spread
+    evenly over the unit cube)."""
     if n > unit.shape[0]:
         raise ValueError(f"--n: asked for {n} points from a pool of {unit.shape[0]}; enlarge --pool")
-    r0 = radius if radius is not None else 0.5 * n ** (-1.0 / unit.shape[1])
-    damp = np.ones(unit.shape[0])
+    have = np.empty((0, unit.shape[1])) if existing is None else np.asarray(existing, dtype=float)
+    r0 = radius if radius is not None else 0.5 * (n + have.shape[0]) ** (-1.0 / unit.shape[1])
+    damp = _damping(unit, have, r0)
     chosen: list[int] = []
     for _ in range(n):
         eff = score * damp
@@ -86,12 +99,15 @@ class Selection:
         return [p for d in self.designs for p in d.points()]
 
 
-def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0) -> Selection:
-    """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most."""
+def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0,
+           existing: Sequence[np.ndarray] | None = None) -> Selection:
+    """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most, away from each
+    other and from ``existing`` (per space, the unit-cube rows of the runs already in the training data)."""
     if n < 1:
         raise ValueError(f"--n: got {n}; at least 1 point")
     depths = depths_of(model)
     units, scores, owner = [], [], []
+    have = [np.empty((0, s.d)) for s in spaces] if existing is None else [np.asarray(e, dtype=float) for e in existing]
     for k, space in enumerate(spaces):
         unit = qmc.Sobol(space.d, scramble=True, rng=seed + k).random(pool)
         units.append(unit)
@@ -102,7 +118,10 @@ def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int
     unit_all, score_all, owner_all = np.vstack(units), np.concatenate(scores), np.concatenate(owner)
     # Distances only count within one space: a pick in the hemisphere does not damp the cube.
     offset = 10.0 * owner_all[:, None]
-    picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * n ** (-1.0 / unit_all.shape[1]))
+    have_all = np.vstack([np.hstack([h, np.full((h.shape[0], 1), 10.0 * k)]) for k, h in enumerate(have)])
+    n_have = max(h.shape[0] for h in have)
+    picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * (n + n_have) ** (-1.0 / unit_all.shape[1]),
+                       existing=have_all)
     designs, chosen_scores = [], []
     for k, space in enumerate(spaces):
         mine = picks[owner_all[picks] == k]
@@ -133,6 +152,17 @@ def spaces_of(campaigns: Sequence[str], root: Path) -> list[ParameterSpace]:
         if space not in spaces:
             spaces.append(space)
     return spaces
+
+
+def existing_units(space: ParameterSpace, tables: Sequence[Any]) -> np.ndarray:
+    """Unit-cube rows of the runs in ``tables`` (campaign tables) that belong to ``space``'s case."""
+    import pandas as pd
+
+    df = pd.concat(list(tables), ignore_index=True)
+    df = df[(df["geometry"] == space.base.geometry) & (df["support"] == space.base.support)].drop_duplicates("key")
+    if df.empty:
+        return np.empty((0, space.d))
+    return np.clip(space.to_unit(df[list(space.names)].to_numpy(dtype=float)), 0.0, 1.0)
 
 
 def manifest_of(selection: Selection, model_ref: str, base: Sequence[str]) -> dict[str, Any]:

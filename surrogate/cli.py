@@ -101,7 +101,7 @@ def refine(args: argparse.Namespace) -> int:
     from sampling.campaign import run_tracked
     from sampling.executors import make_executor
     from sampling.store import ResultStore
-    from surrogate.active import manifest_of, select, spaces_of, stored_selection
+    from surrogate.active import existing_units, manifest_of, select, spaces_of, stored_selection
     from surrogate.pipeline import load_tables, train_evaluate_log
     from surrogate.registry import load
     from surrogate.train import TrainConfig
@@ -111,7 +111,7 @@ def refine(args: argparse.Namespace) -> int:
     root = Path(args.root)
     model = load(args.model)
     base = list(args.campaign or model.meta["campaigns"])
-    name = args.name or f"refine_{model.meta['data_hash'][:8]}_n{args.n}_s{args.seed}"
+    name = args.name or f"refine_{model.meta['data_hash'][:8]}_n{args.n}"
     if name in base:
         raise ValueError(f"--name: {name!r} is one of the campaigns the model was trained on; choose another")
     store = ResultStore(root / name)
@@ -124,10 +124,13 @@ def refine(args: argparse.Namespace) -> int:
         manifest = existing
     else:
         sampled = [b for b in base if (ResultStore(root / b).manifest() or {}).get("space") is not None]
-        selection = select(model, spaces_of(sampled, root), args.n, pool=args.pool, seed=args.seed)
+        spaces = spaces_of(sampled, root)
+        tables = list(load_tables(base, root).values())
+        seed = args.seed if args.seed is not None else int(model.meta["data_hash"][:8], 16) % 2**31
+        selection = select(model, spaces, args.n, pool=args.pool, seed=seed, existing=[existing_units(s, tables) for s in spaces])
         manifest = manifest_of(selection, args.model, base)
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": args.seed, "pool": args.pool, "model": args.model,
+    params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": selection.designs[0].seed, "pool": args.pool, "model": args.model,
                                           "base_campaigns": ",".join(base), "executor": repr(executor)}
     summary = run_tracked(store, selection.points(), manifest, executor, params, progress=not args.json)
     out: dict[str, Any] = {"campaign": name, "picked": selection.n, "ran": summary.ran, "failed": summary.failed,
@@ -162,9 +165,9 @@ def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> Non
     rf.add_argument("--n", type=int, required=True, help="number of FE points to add")
     rf.add_argument("--campaign", action="append", help="base campaigns (repeatable; default: those the model was trained on)")
     rf.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
-    rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>_s<seed>)")
+    rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>)")
     rf.add_argument("--pool", type=int, default=4096, help="candidates per space (scrambled Sobol')")
-    rf.add_argument("--seed", type=int, default=0, help="seed of the candidate pool")
+    rf.add_argument("--seed", type=int, default=None, help="seed of the candidate pool (default: from the model's data hash)")
     rf.add_argument("--train-seed", type=int, default=None, help="seed of the retraining (default: the model's)")
     rf.add_argument("--out", help="where the retrained model goes (default runs/models/<name>)")
     rf.add_argument("--executor", choices=executors, default="process")

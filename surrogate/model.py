@@ -24,6 +24,8 @@ logger = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 WEIGHTS, META = "weights.pt", "surrogate.json"
+METRICS = "test_metrics.json"
+"""Optional: the model's scores on its test campaigns, read into ``meta["test_metrics"]``."""
 BOUND_SLACK = 0.02
 """A query within this fraction of a feature's span beyond the training data's range still counts as inside
 (a space-filling design of the Table I box comes that close to its faces)."""
@@ -218,4 +220,10 @@ class Surrogate:
             raise ModelFileError(f"model {d}: {WEIGHTS} could not be loaded ({type(exc).__name__}: {exc})") from exc
         if not all(bool(torch.isfinite(t).all()) for t in net.state_dict().values()):
             raise ModelFileError(f"model {d}: {WEIGHTS} holds non-finite weights")
-        return cls(net, {k: v for k, v in meta.items() if k not in ("schema_version", "network")})
+        meta = {k: v for k, v in meta.items() if k not in ("schema_version", "network")}
+        if (d / METRICS).is_file():
+            try:
+                meta["test_metrics"] = json.loads((d / METRICS).read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+                raise ModelFileError(f"model {d}: {METRICS} is not valid JSON ({exc})") from exc
+        return cls(net, meta)

@@ -13,6 +13,7 @@ import pandas as pd
 from fem.io import atomic_write_text
 from surrogate.dataset import from_tables
 from surrogate.evaluate import evaluate, figures
+from surrogate.model import METRICS
 from surrogate.train import TrainConfig, train
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,8 @@ def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Ma
     metrics, pred = evaluate(model, test_tables)
     figs = figures(pred, out / "figures")
     atomic_write_text(out / "test_metrics.json", json.dumps(metrics, indent=1))
+    # A copy travels with the model (the registry's artifact, the planner's /v1/model).
+    atomic_write_text(out / "model" / METRICS, json.dumps({k: metrics[k] for k in ("overall", "per_case")}, indent=1))
     info: dict[str, Any] = {}
     if mlflow:
         from surrogate.registry import log_training, registered_champion

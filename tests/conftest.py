@@ -1,5 +1,7 @@
 """Fixtures shared across test modules."""
 
+import json
+
 import pytest
 
 
@@ -14,4 +16,10 @@ def planning_model_dir(tmp_path_factory):
     tables = [synthetic_table(160, 21), synthetic_table(200, 22, support="partial", offset=(-5.0, 5.0))]
     data = from_tables(tables, ["syn_full", "syn_partial"])
     model, _ = train(data, TrainConfig(members=4, width=48, depth=2, max_epochs=500, patience=60, threads=1))
-    return model.save(tmp_path_factory.mktemp("models") / "planning")
+    out = model.save(tmp_path_factory.mktemp("models") / "planning")
+    # Scored on fresh synthetic runs, as the pipeline does, so /v1/model has metrics to show.
+    from surrogate.evaluate import evaluate
+
+    metrics, _ = evaluate(model, {"syn_test": synthetic_table(40, 23, support="partial", offset=(-5.0, 5.0))})
+    (out / "test_metrics.json").write_text(json.dumps({k: metrics[k] for k in ("overall", "per_case")}))
+    return out

@@ -54,7 +54,7 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     data = from_tables(list(load_tables(["base"], campaigns).values()), ["base"])
     model, _ = train(data, TrainConfig(members=3, width=32, depth=2, max_epochs=150, patience=40, threads=1))
     model.save(tmp_path / "m0")
-    args = ["campaign", "refine", "--model", str(tmp_path / "m0"), "--n", "4", "--pool", "256", "--name", "ref",
+    args = ["campaign", "refine", "--model", str(tmp_path / "m0"), "--n", "4", "--pool", "256", "--seed", "0", "--name", "ref",
             "--test-campaign", "test", "--root", str(campaigns), "--executor", "inprocess", "--no-promote",
             "--out", str(tmp_path / "m1"), "--json"]
     assert main(args) == 0
@@ -87,3 +87,13 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
 
     assert main([*args[:5], "5", *args[6:]]) == 2
     assert "refinement 'ref' exists with 4 points, not 5" in capsys.readouterr().err
+
+
+def test_pick_batch_keeps_away_from_the_training_data():
+    rng = np.random.default_rng(1)
+    unit = rng.uniform(size=(500, 2))
+    score = 1.0 + np.exp(-np.sum((unit - 0.2) ** 2, axis=1) / 0.02)  # most uncertain near (0.2, 0.2)
+    free = pick_batch(unit, score, 1)
+    assert np.linalg.norm(unit[free[0]] - 0.2) < 0.1
+    seen = pick_batch(unit, score, 1, existing=np.array([[0.2, 0.2]]))  # a run already sits there
+    assert np.linalg.norm(unit[seen[0]] - 0.2) > np.linalg.norm(unit[free[0]] - 0.2)

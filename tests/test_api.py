@@ -67,6 +67,7 @@ def test_plan_predict_model_and_health(server):
     assert p["motion_lo_mm"] < p["motion_mm"] < p["motion_hi_mm"] and not p["extrapolating"]
     info = requests.get(f"{server}/v1/model", timeout=5).json()
     assert info["campaigns"] == ["syn_full", "syn_partial"] and info["data_hash"]
+    assert 0 < info["test_metrics"]["overall"]["p95_rel_error"] < 1
     assert requests.get(f"{server}/v1/health", timeout=5).json()["status"] == "ok"
 
 
