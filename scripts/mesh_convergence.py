@@ -1,6 +1,8 @@
-"""Mesh-convergence study of the baseline cube (paper's case 1): target motion and force against DOFs.
+"""Mesh-convergence study of one of the paper's cases (default: the baseline cube, case 1): target motion
+and force against DOFs.
 
-    .venv/bin/python scripts/mesh_convergence.py [--out runs/convergence] [--refinements 0.7071 1 1.4142 2 2.8284]
+    .venv/bin/python scripts/mesh_convergence.py [--case cube_full|cube_partial|hemisphere] [--out runs/convergence]
+                                                 [--refinements 0.7071 1 1.4142 2 2.8284] [--orders 1 2]
 
 Writes ``mesh_convergence.csv`` (one row per mesh), ``mesh_convergence.json`` (the rows, the Richardson
 estimates and the production mesh's error against them) and ``mesh_convergence.png``.
@@ -26,8 +28,11 @@ from fem.params import ModelConfig, PhantomParams
 PRODUCTION = 1.0
 
 
-def main(refinements=(0.7071, 1.0, 1.4142, 2.0, 2.8284), orders=(1, 2), out: Path = Path("runs/convergence")) -> dict:
-    params = PhantomParams()
+def main(refinements=(0.7071, 1.0, 1.4142, 2.0, 2.8284), orders=(1, 2), out: Path = Path("runs/convergence"),
+         case: str = "cube_full") -> dict:
+    from fem.cases import paper_cases
+
+    params = paper_cases()[case]
     rows = convergence_study(params, refinements, orders, ModelConfig())
     table = pd.DataFrame([dataclasses.asdict(r) for r in rows])
     summary: dict = {"params": params.to_dict(), "config": ModelConfig().to_dict(), "rows": table.to_dict("records")}
@@ -53,11 +58,11 @@ def main(refinements=(0.7071, 1.0, 1.4142, 2.0, 2.8284), orders=(1, 2), out: Pat
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "mesh_convergence.csv", table.to_csv(index=False))
     atomic_write_text(out / "mesh_convergence.json", json.dumps(summary, indent=2))
-    _figure(table, summary, out / "mesh_convergence.png")
+    _figure(table, summary, out / "mesh_convergence.png", case)
     return summary
 
 
-def _figure(table: pd.DataFrame, summary: dict, path: Path) -> None:
+def _figure(table: pd.DataFrame, summary: dict, path: Path, case: str = "cube_full") -> None:
     fig = Figure(figsize=(9.0, 3.6))
     for k, (quantity, label) in enumerate((("target_motion_mm", "target motion (mm)"), ("force_n", "indentor force (N)"))):
         ax = fig.add_subplot(1, 2, k + 1)
@@ -76,7 +81,9 @@ def _figure(table: pd.DataFrame, summary: dict, path: Path) -> None:
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="x-small", frameon=False)
-    fig.suptitle("Mesh convergence, cube with full support, 6 mm indentation", fontsize="medium")
+    from fem.cases import CASE_LABELS
+
+    fig.suptitle(f"Mesh convergence, {CASE_LABELS[case]}, 6 mm indentation", fontsize="medium")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=150, bbox_inches="tight")
     atomic_write_bytes(path, buf.getvalue())
@@ -87,7 +94,8 @@ if __name__ == "__main__":
     ap.add_argument("--out", type=Path, default=Path("runs/convergence"))
     ap.add_argument("--refinements", type=float, nargs="+", default=[0.7071, 1.0, 1.4142, 2.0, 2.8284])
     ap.add_argument("--orders", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--case", choices=("cube_full", "cube_partial", "hemisphere"), default="cube_full")
     a = ap.parse_args()
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(message)s")
-    s = main(tuple(a.refinements), tuple(a.orders), a.out)
+    s = main(tuple(a.refinements), tuple(a.orders), a.out, a.case)
     print(json.dumps({k: v for k, v in s.items() if k.startswith("P")}, indent=2))
