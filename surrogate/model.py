@@ -188,6 +188,12 @@ class Surrogate:
         for case, value in per_case.items():
             if case != "all":
                 q[self._case_rows(allf, case)] = value
+        bands = self.meta.get("conformal_q_bands")
+        if bands:  # per case and depth band, where calibrated
+            band = np.searchsorted(np.asarray(self.meta["conformal_bands_mm"]), allf["indentation_mm"], side="right")
+            for case, per_band in bands.items():
+                rows = self._case_rows(allf, case)
+                q[rows] = np.asarray(per_band)[band[rows]]
         return q
 
     # --- files -------------------------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from surrogate.network import EnsembleMLP
 
 logger = logging.getLogger(__name__)
 
+DEPTH_BANDS_MM = (1.0, 2.5)
+"""Edges of the depth bands calibrated separately (shallow, middle, deep)."""
 CASES = {"cube_full": (0.0, 0.0), "cube_partial": (0.0, 1.0), "hemisphere_full": (1.0, 0.0), "hemisphere_partial": (1.0, 1.0)}
 
 
@@ -150,13 +152,32 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
         "history": {"epochs": history["epochs"], "best_val_loss": best, "train_s": history["train_s"]},
         "conformal_q": {},
     }
-    model = Surrogate(net, meta)
+    calibrate(Surrogate(net, meta), data, ca, cfg.level)
+    return Surrogate(net, meta), history
+
+
+def calibrate(model: Surrogate, data: Dataset, ca: np.ndarray, level: float) -> None:
+    """Split-conformal quantiles from the calibration rows ``ca`` into ``model.meta``: pooled, per case, and
+    per case and depth band (``DEPTH_BANDS_MM``): the ensemble's spread is not equally honest at every depth
+    (contact onset on the hemisphere), and a pooled quantile would over-cover deep and under-cover shallow."""
+    meta = model.meta
+    cases = _case_of(data.X, data.features)
     mu, sd = model.mean_and_spread(data.X[ca])
     scores = np.abs(data.Y[ca] - mu) / sd
-    meta["conformal_q"]["all"] = conformal_quantile(scores, cfg.level).tolist()
+    depth = data.X[ca][:, data.features.index("indentation_mm")]
+    band = np.searchsorted(DEPTH_BANDS_MM, depth, side="right")
+    meta["conformal_q"] = {"all": conformal_quantile(scores, level).tolist()}
+    meta["conformal_bands_mm"] = list(DEPTH_BANDS_MM)
+    meta["conformal_q_bands"] = {}
     for c in CASES:
         rows = cases[ca] == c
-        if np.unique(data.run[ca][rows]).size >= 10:
-            meta["conformal_q"][c] = conformal_quantile(scores[rows], cfg.level).tolist()
+        if np.unique(data.run[ca][rows]).size < 10:
+            continue
+        meta["conformal_q"][c] = conformal_quantile(scores[rows], level).tolist()
+        per_band = []
+        for b in range(len(DEPTH_BANDS_MM) + 1):
+            sel = rows & (band == b)
+            per_band.append(conformal_quantile(scores[sel], level).tolist() if np.unique(data.run[ca][sel]).size >= 10
+                            else meta["conformal_q"][c])
+        meta["conformal_q_bands"][c] = per_band
     meta["calibration_rows"] = int(ca.sum())
-    return Surrogate(net, meta), history
