@@ -58,6 +58,11 @@ GEL_GRADING = 1.0
 SPHERE_MAX_REL = 0.15
 """Whatever the refinement, the hemisphere's skin size is at most this fraction of its radius (keeps its
 volume, as ``TARGET_MAX_REL`` does the target's)."""
+CUT_SIZE_MM = 0.8
+"""Along the partial support's cut line on the back face (where the support ends: a stress singularity) ..."""
+CUT_GRADING = 0.5
+"""... growing with the distance from that line. Without it the production motion of the partial-support cube
+was 7-9 % low and jittered by 2-4 % between meshes (fem-1.1)."""
 FAR_SIZE_MM = {"cube": 10.0, "hemisphere": 16.0}
 """Largest size, reached far from the indentor, the skin and the target."""
 
@@ -143,7 +148,7 @@ def set_size_field(g: PhantomGeometry, refinement: float) -> float:
 
     One MathEval field, the minimum of: the punch zone and the rim circle (each growing with the distance
     from them), the skin (near and far size, growing with depth below it), the target's surface (growing
-    with the distance from it) and the far size. Distances are analytic, so no sampling is involved.
+    with the distance from it), the partial support's cut line, and the far size. Distances are analytic, so no sampling is involved.
     """
     t, R, target_radius_mm = g.skin_thickness_mm, g.indentor_radius_mm, g.target_radius_mm
     rho, depth = _distance_expressions(g)
@@ -167,6 +172,8 @@ def set_size_field(g: PhantomGeometry, refinement: float) -> float:
         f"{h_target!r}+{k * TARGET_GRADING!r}*{d_target}",
         f"{far!r}",
     ]
+    if g.support_cut_mm is not None:  # the cut line x = c on the supported face z = 0
+        terms.append(f"{k * CUT_SIZE_MM!r}+{k * CUT_GRADING!r}*Sqrt((x-({float(g.support_cut_mm)!r}))^2+z^2)")
     field = gmsh.model.mesh.field
     tag = field.add("MathEval")
     field.setString(tag, "F", "Min(" + ",".join(terms) + ")")

@@ -25,7 +25,7 @@ from fem.errors import SolverError
 from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
 from fem.params import ModelConfig, PhantomParams
-from fem.result import FEResult, StepResult
+from fem.result import FEResult, StepResult, model_version_of
 
 logger = logging.getLogger(__name__)
 
@@ -143,6 +143,7 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
         elements=pm.mesh.t.shape[1],
         timings_s=timings,
         contact_iterations=tuple(iterations),
+        model_version=model_version_of(params),
     )
     logger.info("FE run: %d DOFs, %d contact DOFs, %.2f s", DIM * ns, DIM * nodes.size, timings["total"])
     return Solution(result, pm, basis, displacement)

@@ -14,9 +14,24 @@ import numpy as np
 from fem.params import SCHEMA_VERSION, ModelConfig, PhantomParams
 from fem.validation import check_choice, check_known_fields, check_schema
 
-MODEL_VERSION = "fem-1.0"
+MODEL_VERSION = "fem-1.1"
 """Version of the FE model's physics and discretisation; campaign keys include it, so bump it whenever a
-change alters results."""
+change alters results. A change that alters only some phantoms' results records which in ``CHANGES``, and
+``model_version_of`` gives the others their earlier version, so that their stored runs stay valid."""
+CHANGES = {
+    "fem-1.1": ("partial", "partial support: the mesh is refined along the support's cut line on the back face, "
+                "where the boundary condition changes (production motion was 7-9 % low)"),
+}
+"""For each version after fem-1.0: the support whose results it changed, and what changed."""
+
+
+def model_version_of(params: PhantomParams) -> str:
+    """The newest version whose change touches ``params``' phantom (full support: unchanged since fem-1.0)."""
+    version = "fem-1.0"
+    for v, (support, _) in CHANGES.items():
+        if params.support == support:
+            version = v
+    return version
 
 STATUSES = ("ok", "failed")
 

@@ -27,7 +27,7 @@ import pandas as pd
 
 from fem.io import atomic_write_text
 from fem.params import ModelConfig, PhantomParams
-from fem.result import MODEL_VERSION, FEResult
+from fem.result import FEResult, model_version_of
 
 logger = logging.getLogger(__name__)
 
@@ -53,9 +53,10 @@ STEP_COLUMNS = (
 )
 
 
-def run_key(params: PhantomParams, config: ModelConfig, model_version: str = MODEL_VERSION) -> str:
+def run_key(params: PhantomParams, config: ModelConfig, model_version: str | None = None) -> str:
     """Hash of a run's inputs and the model version (hex, 20 characters)."""
-    doc = {"params": params.to_dict(), "config": config.to_dict(), "model_version": model_version}
+    version = model_version_of(params) if model_version is None else model_version
+    doc = {"params": params.to_dict(), "config": config.to_dict(), "model_version": version}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:20]
 
 
@@ -106,7 +107,7 @@ def result_rows(key: str, index: int, result: FEResult) -> pd.DataFrame:
 def failure_rows(key: str, index: int, params: PhantomParams, config: ModelConfig, reason: str, wall_s: float) -> pd.DataFrame:
     """The single row of a failed run: its inputs and the reason."""
     row = _common(key, index, params, config)
-    row.update(status="failed", failure_reason=reason, model_version=MODEL_VERSION, dofs=0, wall_s=wall_s)
+    row.update(status="failed", failure_reason=reason, model_version=model_version_of(params), dofs=0, wall_s=wall_s)
     row.update({c: float("nan") for c in STEP_COLUMNS})
     row["step"] = -1
     return pd.DataFrame([row])

@@ -235,3 +235,30 @@ def test_meshing_leaves_a_callers_gmsh_session_alone():
         assert pm.mesh.nelements > 0
     finally:
         gmsh.finalize()
+
+
+def test_partial_support_mesh_is_refined_along_the_cut_line():
+    """The support ends on a line of the back face (a stress singularity): elements there are small."""
+    from fem.geometry import phantom_geometry
+
+    p = PhantomParams(support="partial")
+    pm = mesh_phantom(p, 1.0)
+    c = phantom_geometry(p).support_cut_mm
+    mesh = pm.mesh
+    centres = mesh.p[:, mesh.t].mean(axis=1)
+    edges = np.linalg.norm(mesh.p[:, mesh.t[0]] - mesh.p[:, mesh.t[1]], axis=0)
+    near = (np.abs(centres[0] - c) < 1.5) & (centres[2] < 1.5)
+    far = (np.abs(centres[0] - c) > 15.0) & (centres[2] < 3.0)
+    assert near.sum() > 50 and np.median(edges[near]) < 1.5 < 3.0 < np.median(edges[far])
+
+
+def test_model_version_moves_only_for_the_phantoms_a_change_touched():
+    from fem.params import ModelConfig
+    from fem.result import CHANGES, MODEL_VERSION, model_version_of
+    from sampling.store import run_key
+
+    assert MODEL_VERSION in CHANGES and model_version_of(PhantomParams(support="partial")) == MODEL_VERSION
+    assert model_version_of(PhantomParams()) == "fem-1.0"  # full-support meshes unchanged since fem-1.0
+    partial = PhantomParams(support="partial")
+    assert run_key(partial, ModelConfig()) != run_key(partial, ModelConfig(), model_version="fem-1.0")
+    assert run_key(PhantomParams(), ModelConfig()) == run_key(PhantomParams(), ModelConfig(), model_version="fem-1.0")
