@@ -182,6 +182,14 @@ CONTACT_LIMITS = ("frictionless", "bonded")
 SOLVERS = ("pardiso", "superlu")
 
 
+def phantom_columns(params: PhantomParams, n: int) -> dict[str, Any]:
+    """Every ``PhantomParams`` field of ``params`` repeated ``n`` times as a numpy column (vectorised queries)."""
+    import numpy as np
+
+    return {f.name: np.full(n, getattr(params, f.name), dtype=object if isinstance(getattr(params, f.name), str) else float)
+            for f in dataclasses.fields(PhantomParams)}
+
+
 @dataclass(frozen=True)
 class EffectSpec(_Record):
     """One optional physical effect switched on in the model, with its parameters."""

@@ -68,7 +68,7 @@ _ESTIMATE_BOUNDS = {
 PhantomEstimateModel = create_model(
     "PhantomEstimate",
     __config__=ConfigDict(extra="forbid", strict=True, title="PhantomEstimate"),
-    **{k: v for k, v in _numeric_fields(PhantomEstimate, _ESTIMATE_BOUNDS, {}).items()},
+    **_numeric_fields(PhantomEstimate, _ESTIMATE_BOUNDS, {}),
 )
 """``PhantomEstimate`` (elastography output, with standard deviations) as a request model."""
 

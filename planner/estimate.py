@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from fem.params import GEOMETRIES, SUPPORTS, PhantomParams
+from fem.params import GEOMETRIES, SUPPORTS, PhantomParams, phantom_columns
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 
 SCHEMA_VERSION = 1
@@ -96,9 +96,7 @@ class PhantomEstimate:
         if n < 1:
             raise ValueError(f"samples: got {n}; at least 1")
         rng = np.random.default_rng(seed)
-        p = base or self.mean_params()
-        cols: dict[str, np.ndarray] = {f.name: np.full(n, getattr(p, f.name), dtype=object if isinstance(getattr(p, f.name), str) else float)
-                                       for f in dataclasses.fields(PhantomParams)}
+        cols = phantom_columns(base or self.mean_params(), n)
         gel_mpa = 1e-3 * self.gel_modulus_kpa
         for f, out in (("skin_modulus_ratio", "skin_modulus_mpa"), ("target_modulus_ratio", "target_modulus_mpa")):
             mean, sd = getattr(self, f), self.sd_of(f)

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fem.geometry import phantom_geometry
-from fem.params import PhantomParams
+from fem.params import PhantomParams, phantom_columns
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 from planner.estimate import PhantomEstimate
 
@@ -167,11 +167,6 @@ class Plan:
         return "\n".join(lines)
 
 
-def _columns(p: PhantomParams, n: int) -> dict[str, np.ndarray]:
-    return {f.name: np.full(n, getattr(p, f.name), dtype=object if isinstance(getattr(p, f.name), str) else float)
-            for f in dataclasses.fields(PhantomParams)}
-
-
 def _tile(cols: Mapping[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
     return {c: np.tile(v, k) for c, v in cols.items()}
 
@@ -200,7 +195,7 @@ class Planner:
     def predict(self, params: PhantomParams, indentation_mm: float = DEFAULT_INDENTATION_MM) -> dict[str, Any]:
         """Target motion and force for one phantom at one depth, with intervals and the extrapolation flag."""
         _check_indentation(indentation_mm)
-        cols = _columns(params, 1)
+        cols = phantom_columns(params, 1)
         cols["indentation_mm"] = np.array([float(indentation_mm)])
         p = self.model.predict_columns(cols)
         return {
@@ -228,7 +223,7 @@ class Planner:
         else:
             raise TypeError(f"plan: got {type(target).__name__}; expected PhantomParams or PhantomEstimate")
         n = 1 if draws is None else samples
-        base = _columns(params, 1) if draws is None else draws
+        base = phantom_columns(params, 1) if draws is None else draws
         o = base["offset_mm"].astype(float)
         d = base["target_depth_mm"].astype(float)
         case = f"{params.geometry}_{params.support}"

@@ -154,7 +154,7 @@ def _sobol_surrogate(args: argparse.Namespace, space) -> int:  # noqa: ANN001 - 
     t_design = time.perf_counter()
     y, extrapolating = surrogate_motion(design, model, args.depths)
     t_predict = time.perf_counter()
-    ns = [n for n in (2**k for k in range(3, 30)) if n <= args.n and (n == args.n or n >= 64 and k_is_even(n))]
+    ns = [n for n in (2**k for k in range(3, 30)) if n <= args.n and (n == args.n or n >= 64 and _is_power_of_4(n))]
     table = indices_table(design, y, args.depths, seed=args.seed, ns=ns, n_resamples=args.resamples or 100)
     t_analyse = time.perf_counter()
     timing = {"design_s": t_design - tic, "predict_s": t_predict - t_design, "analyse_s": t_analyse - t_predict,
@@ -178,8 +178,8 @@ def _sobol_surrogate(args: argparse.Namespace, space) -> int:  # noqa: ANN001 - 
     return 0
 
 
-def k_is_even(n: int) -> bool:
-    """Every other power of 2 (4^k): the convergence table of a large N stays short."""
+def _is_power_of_4(n: int) -> bool:
+    """Every other power of 2: the surrogate's convergence table over a large N stays short."""
     return (n.bit_length() - 1) % 2 == 0
 
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from fem.params import EffectSpec, ModelConfig, PhantomParams
+from fem.params import EffectSpec, ModelConfig, PhantomParams, phantom_columns
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 
 logger = logging.getLogger(__name__)
@@ -253,11 +253,7 @@ class ParameterSpace:
         if other:
             raise ValueError(f"ParameterSpace.phantom_columns: dimension(s) {', '.join(other)} are not PhantomParams "
                              "fields; only a space over the phantom's fields maps onto phantom columns")
-        n = values.shape[0]
-        cols: dict[str, np.ndarray] = {}
-        for f in dataclasses.fields(PhantomParams):
-            value = getattr(self.base, f.name)
-            cols[f.name] = np.full(n, value, dtype=object if isinstance(value, str) else float)
+        cols = phantom_columns(self.base, values.shape[0])
         for j, name in enumerate(self.names):
             cols[name] = values[:, j].astype(float)
         return cols
