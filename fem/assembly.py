@@ -69,6 +69,46 @@ class ElasticOperator:
         return sp.bsr_matrix((data, self.block_cols, self.block_ptr), shape=(self.ndofs, self.ndofs)).tocsr()
 
 
+@dataclass(frozen=True)
+class BlockPattern:
+    """The sparsity of a vector field on ``basis``: the scalar DOF pairs, each a 3 x 3 block (vector DOF
+    ``3 s + i``, as in ``ElementVector``), and where each element's local pair ``(a, b)`` lands."""
+
+    block_ptr: np.ndarray
+    block_cols: np.ndarray
+    position: np.ndarray
+    """(ne * nloc * nloc,): block index of element ``e``'s local pair ``(a, b)``, in ``(e, a, b)`` order."""
+    n: int
+    """Number of scalar DOFs."""
+
+    @property
+    def n_blocks(self) -> int:
+        return self.block_cols.size
+
+    @classmethod
+    def of(cls, sbasis: Basis) -> BlockPattern:
+        # Sort only the scalar pairs, then scatter the blocks.
+        sdofs = sbasis.element_dofs.T  # (ne, nloc)
+        ns, nloc = sbasis.N, sdofs.shape[1]
+        keys = (np.repeat(sdofs, nloc, axis=1).astype(np.int64) * ns + np.tile(sdofs, (1, nloc))).ravel()
+        unique_keys, position = np.unique(keys, return_inverse=True)
+        block_cols = (unique_keys % ns).astype(np.int32)
+        block_ptr = np.searchsorted(unique_keys // ns, np.arange(ns + 1)).astype(np.int32)
+        return cls(block_ptr, block_cols, position, ns)
+
+    def scatter(self, material: np.ndarray | None = None, n_materials: int = 1) -> sp.csr_matrix:
+        """Sums every element's blocks into their place in the pattern, one copy per material."""
+        n_entries = self.position.size
+        nloc2 = n_entries // (1 if material is None else material.size)
+        mat = np.zeros(n_entries, dtype=np.int64) if material is None else np.repeat(np.asarray(material, dtype=np.int64), nloc2)
+        row = self.position + self.n_blocks * mat
+        return sp.csr_matrix((np.ones(n_entries), (row, np.arange(n_entries))), shape=(n_materials * self.n_blocks, n_entries))
+
+    def matrix(self, blocks: np.ndarray) -> sp.csr_matrix:
+        """The CSR matrix of the summed ``(n_blocks, 3, 3)`` blocks."""
+        return sp.bsr_matrix((blocks, self.block_cols, self.block_ptr), shape=(DIM * self.n, DIM * self.n)).tocsr()
+
+
 def elastic_operator(mesh: MeshTet, material: np.ndarray, n_materials: int, order: int = 2) -> ElasticOperator:
     """Assemble the material-split stiffness on ``mesh`` with elements of the given ``order``.
 
@@ -92,27 +132,16 @@ def elastic_operator(mesh: MeshTet, material: np.ndarray, n_materials: int, orde
     b_e = b_e.reshape(ne, nloc * DIM, nloc * DIM)
     del m, lap
 
-    # The pattern is that of the scalar DOFs with 3 x 3 blocks (vector DOF 3 s + i, as in ElementVector):
-    # sort only the scalar pairs, then scatter the blocks.
-    sdofs = sbasis.element_dofs.T  # (ne, nloc)
-    ns = sbasis.N
-    keys = (np.repeat(sdofs, nloc, axis=1).astype(np.int64) * ns + np.tile(sdofs, (1, nloc))).ravel()
-    unique_keys, position = np.unique(keys, return_inverse=True)
-    block_cols = (unique_keys % ns).astype(np.int32)
-    block_ptr = np.searchsorted(unique_keys // ns, np.arange(ns + 1)).astype(np.int32)
-    # One scatter matrix sums every element's block into its place in the pattern, one copy per material.
-    n_entries, n_blocks = ne * nloc * nloc, unique_keys.size
-    row = position + n_blocks * np.repeat(material.astype(np.int64), nloc * nloc)
-    scatter = sp.csr_matrix(
-        (np.ones(n_entries), (row, np.arange(n_entries))), shape=(n_materials * n_blocks, n_entries)
-    )
+    n_entries = ne * nloc * nloc
+    pattern = BlockPattern.of(sbasis)
+    scatter = pattern.scatter(material, n_materials)
     data = {}
     for name, ke in (("lam", a_e), ("mu", b_e)):
         # (ne, a, i, b, j) -> (ne, a, b, i, j): one 3 x 3 block per local pair (a, b).
         kb = ke.reshape(ne, nloc, DIM, nloc, DIM).transpose(0, 1, 3, 2, 4).reshape(n_entries, DIM * DIM)
-        data[name] = (scatter @ kb).reshape(n_materials, n_blocks, DIM, DIM)
-    logger.debug("assembled %d elements, %d DOFs, %d blocks", ne, DIM * ns, unique_keys.size)
-    return ElasticOperator(sbasis, block_ptr, block_cols, data["lam"], data["mu"])
+        data[name] = (scatter @ kb).reshape(n_materials, pattern.n_blocks, DIM, DIM)
+    logger.debug("assembled %d elements, %d DOFs, %d blocks", ne, DIM * sbasis.N, pattern.n_blocks)
+    return ElasticOperator(sbasis, pattern.block_ptr, pattern.block_cols, data["lam"], data["mu"])
 
 
 def naive_stiffness(mesh: MeshTet, E_element: np.ndarray, nu: float, order: int = 2) -> tuple[sp.csr_matrix, Basis]:

@@ -81,22 +81,25 @@ def parse_friction(text: str) -> float | str:
 
 
 def parse_effect(text: str) -> dict[str, Any]:
-    """``NAME[:k=v,...]`` to an ``EffectSpec`` mapping ``{"name": NAME, "params": {k: float(v)}}``."""
+    """``NAME[:k=v,...]`` to an ``EffectSpec`` mapping ``{"name": NAME, "params": {k: v}}``: numbers as
+    floats (``inf`` too), anything else as a string (a choice, e.g. ``law=bonded``); the effect checks them."""
     name, _, rest = text.partition(":")
     name = name.strip()
     if not name:
         raise ValueError(f"--effect: got {text!r}; expected NAME or NAME:key=value,...")
-    params: dict[str, float] = {}
+    params: dict[str, float | str] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, eq, value = (s.strip() for s in item.partition("="))
         if not key or not eq:
             raise ValueError(f"--effect {name}: got {item!r}; expected key=value")
         if key in params:
             raise ValueError(f"--effect {name}: parameter {key!r} given twice")
+        if not value:
+            raise ValueError(f"--effect {name}: parameter {key}: no value; expected key=value")
         try:
             params[key] = float(value)
         except ValueError:
-            raise ValueError(f"--effect {name}: parameter {key}: got {value!r}; expected a number") from None
+            params[key] = value
     return {"name": name, "params": params}
 
 
@@ -392,8 +395,38 @@ def _demo(args: argparse.Namespace) -> int:
 # --- registration ---------------------------------------------------------------------------------------
 
 
+def _effects(args: argparse.Namespace) -> int:
+    from fem.effects import describe_effects
+
+    effects = describe_effects()
+    if args.json:
+        print(dumps_json({"effects": effects}))
+        return 0
+    for e in effects:
+        print(f"{e['name']}: {e['description']}")
+        for p in e["parameters"]:
+            allowed = "|".join(p["choices"]) if "choices" in p else f"[{p['bounds'][0]}, {p['bounds'][1]}] {p['unit']}".rstrip()
+            print(f"    {p['name']:<18} {allowed:<34} default {p['default']}, baseline {p['baseline']}: {p['description']}")
+        if not e["parameters"]:
+            print("    (no parameters: on or off)")
+        print(f"    revealed by: {', '.join(e['revealed_by'])}")
+        for other, why in e["incompatible_with"].items():
+            print(f"    not with {other}: {why}")
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``simulate`` and ``demo`` to the ``targetmotion`` dispatcher."""
+    """Add ``simulate``, ``effects`` and ``fe-demo`` to the ``targetmotion`` dispatcher."""
+    eff = subparsers.add_parser(
+        "effects",
+        help="the library of optional physical effects, with their parameters",
+        description="List every physical effect that --effect NAME:key=value,... can switch on: its parameters "
+        "with units, bounds, default and baseline value (at which it reduces to the baseline model), and which "
+        "measurements reveal it.",
+        allow_abbrev=False,
+    )
+    eff.add_argument("--json", action="store_true", help="print one JSON object")
+    eff.set_defaults(func=_effects)
     sim = subparsers.add_parser(
         "simulate",
         help="one FE run of an indentation",

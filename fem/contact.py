@@ -54,6 +54,8 @@ class ContactStep:
     active: np.ndarray
     stick: np.ndarray
     iterations: int
+    face_position: float = math.nan
+    """Where the indentor face stands when the step was solved at a given force instead (rupture)."""
 
     @property
     def normal_force(self) -> float:
@@ -76,16 +78,23 @@ class ContactProblem:
         self.r = 1.0 / float(np.mean(np.diag(compliance)[0::3]))
         self.n = n
 
-    def solve_step(self, delta: float, previous: ContactStep | None, guess: np.ndarray | None = None) -> ContactStep:
-        """Contact forces at indentation ``delta`` given the previous converged step (for the slip)."""
+    def solve_step(
+        self, delta: float, previous: ContactStep | None, guess: np.ndarray | None = None, offset: np.ndarray | None = None
+    ) -> ContactStep:
+        """Contact forces at indentation ``delta`` given the previous converged step (for the slip).
+
+        ``offset`` (n_c, 3), local: displacement of the nodes that does not come from the contact forces
+        (a viscoelastic history, a Newton iterate's out-of-balance load), so that ``w = C f + offset``.
+        """
         n, C, r, mu = self.n, self.C, self.r, self.mu
+        w0 = np.zeros(3 * n) if offset is None else np.asarray(offset, dtype=float).ravel()
         w_prev_t = previous.displacement[:, 1:] if previous is not None else np.zeros((n, 2))
         f = np.zeros(3 * n) if guess is None else np.asarray(guess, dtype=float).ravel().copy()
         scale = r * max(abs(delta), 1e-12)
         history: list[float] = []
         sets_before = None
         for it in range(1, MAX_ITERATIONS + 1):
-            F, J, sets = self._residual(f, delta, w_prev_t, jacobian=True)
+            F, J, sets = self._residual(f, delta, w_prev_t, w0, jacobian=True)
             norm = float(np.max(np.abs(F))) / scale
             history.append(norm)
             if norm < TOLERANCE and sets == sets_before:
@@ -95,7 +104,7 @@ class ContactProblem:
                 step = np.linalg.solve(J, -F)
             except np.linalg.LinAlgError as exc:
                 raise SolverError(f"contact Newton: singular Jacobian at delta={delta:g} mm ({exc})") from exc
-            f = self._line_search(f, step, delta, w_prev_t, norm * scale)
+            f = self._line_search(f, step, delta, w_prev_t, w0, norm * scale)
         else:
             raise SolverError(
                 f"contact Newton did not converge at indentation {delta:g} mm in {MAX_ITERATIONS} iterations; "
@@ -103,23 +112,23 @@ class ContactProblem:
                 "Hint: more load steps make each step's contact change smaller."
             )
         f3 = f.reshape(n, 3)
-        w = (C @ f).reshape(n, 3)
+        w = (C @ f + w0).reshape(n, 3)
         active, stick = sets
         return ContactStep(f3.copy(), w, np.array(active), np.array(stick), it)
 
-    def _line_search(self, f: np.ndarray, step: np.ndarray, delta: float, w_prev_t: np.ndarray, norm0: float) -> np.ndarray:
+    def _line_search(self, f: np.ndarray, step: np.ndarray, delta: float, w_prev_t: np.ndarray, w0: np.ndarray, norm0: float) -> np.ndarray:
         t = 1.0
         for _ in range(12):
             trial = f + t * step
-            F, _, _ = self._residual(trial, delta, w_prev_t, jacobian=False)
+            F, _, _ = self._residual(trial, delta, w_prev_t, w0, jacobian=False)
             if np.max(np.abs(F)) <= (1.0 - 1e-4 * t) * norm0 or norm0 == 0.0:
                 return trial
             t *= 0.5
         return f + step  # a semi-smooth step may raise the residual before the sets settle: take it
 
-    def _residual(self, f: np.ndarray, delta: float, w_prev_t: np.ndarray, jacobian: bool):  # noqa: ANN202
+    def _residual(self, f: np.ndarray, delta: float, w_prev_t: np.ndarray, w0: np.ndarray, jacobian: bool):  # noqa: ANN202
         n, C, r, mu = self.n, self.C, self.r, self.mu
-        w = C @ f
+        w = C @ f + w0
         fl = f.reshape(n, 3)
         wl = w.reshape(n, 3)
         p, ft = fl[:, 0], fl[:, 1:]

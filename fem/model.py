@@ -9,18 +9,22 @@ recovered once, at the last step, when asked for.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as la
+from scipy.optimize import brentq
 from skfem import Basis
 
-from fem.assembly import elastic_operator, lame_parameters
+from fem.body import Body, build_body
 from fem.contact import ContactProblem, ContactStep, local_frame
 from fem.contact_zone import ContactZone, contact_zone
+from fem.effects import Physics, resolve_physics
+from fem.effects.gravity import body_force_vector
+from fem.effects.viscoelastic import PronyIntegrator
 from fem.errors import SolverError
 from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
@@ -45,11 +49,17 @@ class Solution:
     """(3, n_scalar_dofs) displacement at the last load step, global components; ``None`` if not kept."""
 
 
-def tracked_points(pm: PhantomMesh) -> np.ndarray:
+INSIDE_FRACTION = 0.95
+"""With the target split from the gel (``interface_slip``), its boundary points are tracked at this fraction
+of its radius, inside the faceted target, so that they move with the target and not with the gel."""
+
+
+def tracked_points(pm: PhantomMesh, inside: bool = False) -> np.ndarray:
     """(3, 9): the target's boundary points on its image-plane equator, then its centre."""
     g = pm.geometry
     angles = 2.0 * np.pi * np.arange(TRACKED_POINTS) / TRACKED_POINTS
-    rim = g.target_center[:, None] + g.target_radius_mm * (
+    radius = g.target_radius_mm * (INSIDE_FRACTION if inside else 1.0)
+    rim = g.target_center[:, None] + radius * (
         np.outer(g.lateral, np.cos(angles)) + np.outer(g.axis, np.sin(angles))
     )
     return np.column_stack([rim, g.target_center])
@@ -58,35 +68,36 @@ def tracked_points(pm: PhantomMesh) -> np.ndarray:
 def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_field: bool = True) -> Solution:
     """Run the FE model of ``params`` under ``config``; raise ``FEError`` if meshing or solving fails."""
     config = config or ModelConfig()
-    if config.effects:
-        raise NotImplementedError("physical effects are validated but not yet simulated by this model version")
+    physics = resolve_physics(params, config)
+    if physics.large_deformation:
+        from fem.effects.large_deformation import solve_large_deformation
+
+        return solve_large_deformation(params, physics, config, keep_field=keep_field)
     timings: dict[str, float] = {}
     t_start = tic = time.perf_counter()
 
-    pm = mesh_phantom(params, config.mesh_refinement)
+    pm = mesh_phantom(physics.phantom, config.mesh_refinement)
     timings["mesh"] = time.perf_counter() - tic
 
     tic = time.perf_counter()
-    op = elastic_operator(pm.mesh, pm.material, 3, config.element_order)
-    E = np.array([params.skin_modulus_mpa, 1e-3 * params.gel_modulus_kpa, params.target_modulus_mpa])
-    K = op.stiffness(*lame_parameters(E, params.poisson_ratio))
-    basis = op.basis
+    body = build_body(pm, physics, config.element_order)
+    pm, basis = body.pm, body.basis
     ns = basis.N
-    fixed_s = basis.get_dofs(pm.support_facets).all()
-    fixed = (DIM * fixed_s[:, None] + np.arange(DIM)).ravel()
-    free = np.setdiff1d(np.arange(DIM * ns), fixed)
-    free_index = np.full(DIM * ns, -1)
-    free_index[free] = np.arange(free.size)
-    K_free = K[free][:, free].tocsr()
     zone = contact_zone(pm, basis, config.element_order, config.indentation_mm)
     nodes = zone.dofs
-    contact_dofs = free_index[(DIM * nodes[:, None] + np.arange(DIM)).ravel()]
+    contact_dofs = body.index_of((DIM * nodes[:, None] + np.arange(DIM)).ravel())
     if (contact_dofs < 0).any():
         raise SolverError("contact nodes coincide with the support: the phantom is too thin for this indentor")
+    integrator = None
+    K = body.K
+    if physics.prony:
+        dt = config.indentation_mm / physics.speed_mm_s / config.load_steps
+        integrator = PronyIntegrator(body.K_gel, physics.prony, dt)
+        K = (K + integrator.extra_stiffness).tocsr()
     timings["assembly"] = time.perf_counter() - tic
 
     tic = time.perf_counter()
-    factor = factorize(K_free, contact_dofs, config.solver)
+    factor = factorize(K, contact_dofs, config.solver)
     try:
         nc = nodes.size
         R = local_frame(pm.geometry.axis)
@@ -100,37 +111,36 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
         timings["factorization"] = time.perf_counter() - tic
 
         tic = time.perf_counter()
-        points = tracked_points(pm)
-        probes = basis.probes(points).tocsr()  # (n_points, n_scalar)
-        n_pts = points.shape[1]
-        rhs = np.zeros((free.size, DIM * n_pts))
-        pr = probes.tocoo()
-        for i in range(DIM):
-            rows = free_index[DIM * pr.col + i]
-            ok = rows >= 0
-            rhs[rows[ok], DIM * pr.row[ok] + i] += pr.data[ok]
-        x = factor.solve(rhs)
+        points = tracked_points(pm, inside=body.tie is not None)
+        probe = body.probe_matrix(points)  # (3 n_pts, n_reduced)
+        x = factor.solve(probe.T.toarray())
         # Point displacements (global) = T_local @ f_local for local contact forces f_local.
         T = x[contact_dofs].T  # (3 n_pts, 3 nc) in global force components
+        n_pts = points.shape[1]
         T_hat = np.einsum("pbn,qn,jb->pjq", T.reshape(DIM * n_pts, nc, DIM), R, zone.weights, optimize=True)
         T_hat = T_hat.reshape(DIM * n_pts, DIM * nv)
         timings["tracking"] = time.perf_counter() - tic
 
         tic = time.perf_counter()
-        friction = math.inf if config.friction == "bonded" else float(config.friction)
-        problem = ContactProblem(c_hat, zone.gap0, friction)
-        steps, iterations, last = _ramp(problem, config, T_hat, pm, zone)
+        outputs: dict[str, float | list[float]] = {}
+        if physics.body_force is not None:
+            # Linear: the preload superposes and the contact geometry is the reference one (fem.effects.gravity).
+            u_g = factor.solve(body.reduce(body_force_vector(basis, physics.body_force)))
+            d = (probe @ u_g).reshape(-1, DIM) @ _image_frame(pm).T
+            outputs["gravity_target_displacement_mm"] = [float(c) for c in d[:TRACKED_POINTS].mean(axis=0)]
+        problem = ContactProblem(c_hat, zone.gap0, physics.friction)
+        history = _History(integrator, factor, body, contact_dofs, zone, R, probe) if integrator is not None else None
+        steps, iterations, last, extra = _ramp(problem, config, physics, T_hat, pm, zone, history)
+        outputs.update(extra)
         timings["contact"] = time.perf_counter() - tic
 
         displacement = None
         if keep_field:
             tic = time.perf_counter()
-            f_global = (zone.weights.T @ last.force @ R).ravel()
-            load = np.zeros(free.size)
-            load[contact_dofs] = f_global
-            u = np.zeros(DIM * ns)
-            u[free] = factor.solve(load)
-            displacement = u.reshape(ns, DIM).T
+            q = _contact_solution(factor, body, contact_dofs, zone, R, last.force)
+            if history is not None:
+                q = q + history.last_offset_field
+            displacement = body.expand(q).reshape(ns, DIM).T
             timings["field"] = time.perf_counter() - tic
     finally:
         factor.close()
@@ -143,25 +153,76 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
         elements=pm.mesh.t.shape[1],
         timings_s=timings,
         contact_iterations=tuple(iterations),
-        model_version=model_version_of(params),
+        model_version=model_version_of(physics.phantom),
+        effect_outputs=outputs,
     )
     logger.info("FE run: %d DOFs, %d contact DOFs, %.2f s", DIM * ns, DIM * nodes.size, timings["total"])
     return Solution(result, pm, basis, displacement)
 
 
-def _ramp(problem: ContactProblem, config: ModelConfig, T_hat: np.ndarray, pm: PhantomMesh, zone: ContactZone):  # noqa: ANN202
+def _image_frame(pm: PhantomMesh) -> np.ndarray:
     g = pm.geometry
-    frame = np.stack([g.lateral, g.axis, g.out_of_plane])  # image frame rows: u, v, w
+    return np.stack([g.lateral, g.axis, g.out_of_plane])  # rows: u, v, w
 
+
+def _contact_solution(factor, body: Body, contact_dofs: np.ndarray, zone: ContactZone, R: np.ndarray, force: np.ndarray) -> np.ndarray:  # noqa: ANN001
+    """Reduced displacement under the local multiplier forces ``force`` (n_v, 3)."""
+    load = np.zeros(body.n)
+    load[contact_dofs] = (zone.weights.T @ force @ R).ravel()
+    return factor.solve(load)
+
+
+class _History:
+    """The viscoelastic history load of each step, as the contact solve's offset and the points' share."""
+
+    def __init__(self, integrator: PronyIntegrator, factor, body: Body, contact_dofs, zone: ContactZone, R, probe) -> None:  # noqa: ANN001
+        self.integrator, self.factor, self.body = integrator, factor, body
+        self.contact_dofs, self.zone, self.R, self.probe = contact_dofs, zone, R, probe
+        self.last_offset_field = np.zeros(body.n)
+
+    def offset(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(contact offset (n_v, 3) local, point displacements (3 n_pts,))`` of the coming step's history."""
+        x = self.factor.solve(-self.integrator.history_force())
+        self.last_offset_field = x
+        nc = self.contact_dofs.size // DIM
+        w = self.zone.weights @ (x[self.contact_dofs].reshape(nc, DIM) @ self.R.T)
+        return w, self.probe @ x
+
+    def advance(self, force: np.ndarray) -> None:
+        q = _contact_solution(self.factor, self.body, self.contact_dofs, self.zone, self.R, force) + self.last_offset_field
+        self.integrator.advance(q)
+
+
+def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat: np.ndarray, pm: PhantomMesh,
+          zone: ContactZone, history: _History | None):  # noqa: ANN202
+    """The quasi-static (or, viscoelastic, timed) steps, with the skin's rupture when it is on."""
+    frame = _image_frame(pm)
+    n = config.load_steps
+    schedule = [(config.indentation_mm * k / n, None) for k in range(1, n + 1)]
+    if history is not None:
+        dt = config.indentation_mm / physics.speed_mm_s / n
+        n_hold = int(round(physics.hold_s / dt))
+        schedule = [(d, k * dt) for k, (d, _) in enumerate(schedule, 1)]
+        schedule += [(config.indentation_mm, (n + k) * dt) for k in range(1, n_hold + 1)]
+    threshold, residual = physics.rupture_threshold_n, physics.rupture_threshold_n * physics.rupture_residual_fraction
     steps: list[StepResult] = []
     iterations: list[int] = []
+    outputs: dict[str, float] = {}
     previous: ContactStep | None = None
     last_delta = 0.0
-    for k in range(1, config.load_steps + 1):
-        delta = config.indentation_mm * k / config.load_steps
-        guess = None if previous is None else previous.force * (delta / last_delta)
-        state = problem.solve_step(delta, previous, guess)
-        d = (T_hat @ state.force.ravel()).reshape(-1, DIM) @ frame.T  # (n_pts, 3) in (u, v, w)
+    ruptured = False
+    for delta, time_s in schedule:
+        offset, point_offset = history.offset() if history is not None else (None, 0.0)
+        guess = None if previous is None or last_delta == 0 else previous.force * (delta / last_delta)
+        if not ruptured:
+            state = problem.solve_step(delta, previous, guess, offset)
+            if state.normal_force > threshold:
+                at = _indentation_at_force(problem, previous, offset, threshold, 0.0 if previous is None else last_delta, delta)
+                outputs["rupture_indentation_mm"] = at
+                ruptured = True
+        if ruptured:
+            state = _force_controlled(problem, previous, offset, residual, delta)
+        d = (T_hat @ state.force.ravel() + point_offset).reshape(-1, DIM) @ frame.T  # (n_pts, 3) in (u, v, w)
         rim, centre = d[:TRACKED_POINTS], d[TRACKED_POINTS]
         area = float(zone.vertex_areas[state.active].sum())
         steps.append(
@@ -176,11 +237,33 @@ def _ramp(problem: ContactProblem, config: ModelConfig, T_hat: np.ndarray, pm: P
                 contact_nodes=int(state.active.sum()),
                 contact_area_mm2=area,
                 stick_nodes=int(state.stick.sum()),
+                time_s=time_s,
+                penetration_mm=max(0.0, delta - state.face_position) if ruptured else 0.0,
             )
         )
         iterations.append(state.iterations)
+        if history is not None:
+            history.advance(state.force)
         previous, last_delta = state, delta
-    return steps, iterations, previous
+    return steps, iterations, previous, outputs
+
+
+def _indentation_at_force(problem: ContactProblem, previous: ContactStep | None, offset, force: float, lo: float, hi: float) -> float:  # noqa: ANN001
+    """The indentation in ``[lo, hi]`` at which the normal force reaches ``force`` (monotone in the indentation)."""
+
+    def excess(d: float) -> float:
+        return problem.solve_step(d, previous, None, offset).normal_force - force
+
+    if excess(lo) >= 0.0:
+        return lo
+    return brentq(excess, lo, hi, xtol=1e-9)
+
+
+def _force_controlled(problem: ContactProblem, previous: ContactStep | None, offset, force: float, delta: float) -> ContactStep:  # noqa: ANN001
+    """The step at which the tissue carries ``force``: the face's position is found, not imposed."""
+    at = _indentation_at_force(problem, previous, offset, force, 0.0, delta)
+    state = problem.solve_step(at, previous, None, offset)
+    return dataclasses.replace(state, face_position=at)
 
 
 def simulate(params: PhantomParams, config: ModelConfig | None = None) -> FEResult:

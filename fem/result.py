@@ -62,12 +62,19 @@ class StepResult:
     contact_nodes: int
     contact_area_mm2: float
     stick_nodes: int
+    time_s: float | None = None
+    """Time since the indentation started (time-dependent effects: ``viscoelastic``); ``None`` if quasi-static."""
+    penetration_mm: float = 0.0
+    """How far the indentor has cut into the tissue past the skin's rupture (``rupture``)."""
 
     def __post_init__(self) -> None:
         for name in ("indentation_mm", "force_n", "target_motion_mm", "target_motion_3d_mm", "centroid_motion_mm", "contact_area_mm2"):
             object.__setattr__(self, name, float(getattr(self, name)))
         for name in ("contact_nodes", "stick_nodes"):
             object.__setattr__(self, name, int(getattr(self, name)))
+        object.__setattr__(self, "penetration_mm", float(self.penetration_mm))
+        if self.time_s is not None:
+            object.__setattr__(self, "time_s", float(self.time_s))
         object.__setattr__(self, "target_displacement_mm", _vec3("target_displacement_mm", self.target_displacement_mm))
         object.__setattr__(self, "centroid_displacement_mm", _vec3("centroid_displacement_mm", self.centroid_displacement_mm))
 
@@ -91,6 +98,8 @@ class FEResult:
     status: str = "ok"
     failure_reason: str = ""
     model_version: str = MODEL_VERSION
+    effect_outputs: Mapping[str, Any] = field(default_factory=dict)
+    """What the enabled effects report beside the steps (e.g. ``rupture_indentation_mm``)."""
 
     def __post_init__(self) -> None:
         check_choice("FEResult", "status", self.status, STATUSES)
@@ -146,6 +155,7 @@ class FEResult:
             "status": self.status,
             "failure_reason": self.failure_reason,
             "model_version": self.model_version,
+            "effect_outputs": dict(self.effect_outputs),
         }
 
     def summary(self) -> dict[str, Any]:
@@ -168,6 +178,7 @@ class FEResult:
             wall_s=self.wall_s,
             timings_s=dict(self.timings_s),
             model_version=self.model_version,
+            effect_outputs=dict(self.effect_outputs),
             params=self.params.to_dict(),
             config=self.config.to_dict(),
         )

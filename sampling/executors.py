@@ -19,6 +19,18 @@ logger = logging.getLogger(__name__)
 
 SINGLE_THREADED = {"MKL_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "5s",
+}
+"""Dask defaults that cost CPU on a worker busy with one long FE run: the statistical profiler samples every
+thread's stack every 10 ms, the GIL monitor polls every 1 ms and the system and memory monitors poll every
+0.1-0.5 s. With one run per core they slowed each run by 1.26x against 1.10x in a plain process pool
+(scripts/bench_campaign.py); a FE run needs none of them. Applied to the LocalCluster we start (an existing
+cluster keeps its own configuration)."""
+
 
 class Executor(Protocol):
     def map_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
@@ -79,7 +91,8 @@ class DaskExecutor:
 
         self._cluster = None
         if scheduler is None:
-            with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in SINGLE_THREADED.items()}):
+            environ = {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in SINGLE_THREADED.items()}
+            with dask.config.set({**environ, **QUIET_WORKERS}):
                 self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
             self._client = Client(self._cluster)
         else:

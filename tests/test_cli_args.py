@@ -107,12 +107,10 @@ def test_geometry_flag_takes_its_default_depth_unless_a_file_sets_one(tmp_path):
 
 
 def test_effect_flags_replace_the_files_effects(tmp_path, monkeypatch):
-    monkeypatch.setitem(fem.effects.REGISTRY, "a", object())
-    monkeypatch.setitem(fem.effects.REGISTRY, "b", object())
-    cfile = write(tmp_path / "c.json", {"effects": [{"name": "a", "params": {"x": 1.0}}]})
-    assert [e.name for e in inputs("--config", cfile)[1].effects] == ["a"]
-    c = inputs("--config", cfile, "--effect", "b:k=2", "--effect", "a")[1]
-    assert [(e.name, dict(e.params)) for e in c.effects] == [("b", {"k": 2.0}), ("a", {})]
+    cfile = write(tmp_path / "c.json", {"effects": [{"name": "gravity", "params": {"density_kg_m3": 1000.0}}]})
+    assert [e.name for e in inputs("--config", cfile)[1].effects] == ["gravity"]
+    c = inputs("--config", cfile, "--effect", "rupture:threshold_n=2", "--effect", "contact_friction:law=bonded")[1]
+    assert [(e.name, dict(e.params)) for e in c.effects] == [("rupture", {"threshold_n": 2.0}), ("contact_friction", {"law": "bonded"})]
 
 
 @pytest.mark.parametrize(
@@ -122,8 +120,9 @@ def test_effect_flags_replace_the_files_effects(tmp_path, monkeypatch):
         ("damage:", {"name": "damage", "params": {}}),
         ("damage:threshold=0.2", {"name": "damage", "params": {"threshold": 0.2}}),
         ("visco: tau = 1.5 , g=0.3", {"name": "visco", "params": {"tau": 1.5, "g": 0.3}}),
+        ("c:law=bonded,k=inf", {"name": "c", "params": {"law": "bonded", "k": float("inf")}}),
     ],
-    ids=["bare", "colon", "one", "spaces"],
+    ids=["bare", "colon", "one", "spaces", "choice-and-inf"],
 )
 def test_parse_effect(text, expected):
     assert parse_effect(text) == expected
@@ -134,10 +133,10 @@ def test_parse_effect(text, expected):
     [
         (":k=1", "expected NAME"),
         ("d:k", "expected key=value"),
-        ("d:k=x", "parameter k: got 'x'; expected a number"),
+        ("d:k=", "parameter k: no value"),
         ("d:k=1,k=2", "'k' given twice"),
     ],
-    ids=["no-name", "no-value", "not-a-number", "duplicate"],
+    ids=["no-name", "no-value", "empty-value", "duplicate"],
 )
 def test_parse_effect_rejects(text, message):
     with pytest.raises(ValueError, match="--effect"):

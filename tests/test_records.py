@@ -51,13 +51,13 @@ def test_config_json_round_trip(changes):
         assert getattr(again, name) == value
 
 
-def test_config_round_trip_with_effect(monkeypatch):
-    monkeypatch.setitem(fem.effects.REGISTRY, "fake_effect", object())
-    c = ModelConfig(effects=[{"name": "fake_effect", "params": {"k": 2.0}}])
+def test_config_round_trip_with_effect():
+    c = ModelConfig(effects=[{"name": "rupture", "params": {"threshold_n": 2.0}}, {"name": "contact_friction", "params": {"law": "bonded"}}])
     again = ModelConfig.from_json(c.to_json())
     assert again == c
-    assert again.effects[0].name == "fake_effect"
-    assert dict(again.effects[0].params) == {"k": 2.0}
+    assert again.effects[0].name == "rupture"
+    assert dict(again.effects[0].params) == {"threshold_n": 2.0}
+    assert dict(again.effects[1].params) == {"law": "bonded"}
 
 
 def _step(i: int) -> StepResult:

@@ -1,0 +1,132 @@
+"""The linear body of one FE run: the stiffness with every linear effect in it, and its reduction.
+
+``build_body`` meshes nothing; it takes the meshed phantom and the resolved ``Physics`` and returns the
+reduced stiffness (support held, interface tied) together with the maps between the mesh's vector DOFs
+(interleaved ``3 s + i``) and the reduced unknowns ``q``: ``u = expand(q)``, ``f_q = reduce(f)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from skfem import Basis
+
+from fem.assembly import elastic_operator, lame_parameters
+from fem.effects import Physics
+from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
+from fem.effects.near_incompressible import volumetric_stiffness
+from fem.effects.support_condition import foundation_matrix, sliding_fixed_dofs
+from fem.mesh import MATERIALS, PhantomMesh
+
+DIM = 3
+GEL = MATERIALS.index("gel")
+
+
+@dataclass(frozen=True)
+class Body:
+    pm: PhantomMesh
+    basis: Basis
+    K: sp.csr_matrix
+    """Reduced stiffness (SPD)."""
+    K_gel: sp.csr_matrix | None
+    """The gel's part of ``K`` (reduced), for the viscoelastic integrator (``None`` without it)."""
+    free: np.ndarray
+    tie: InterfaceTie | None
+    springs: sp.csr_matrix
+    """The reduced elastic foundation (zero unless ``support_condition`` is ``foundation``)."""
+
+    @property
+    def n(self) -> int:
+        return self.K.shape[0]
+
+    def reduce(self, f: np.ndarray) -> np.ndarray:
+        """Full-space loads (n_full,) or (n_full, k) to the reduced unknowns."""
+        ff = f[self.free]
+        return ff if self.tie is None else self.tie.T.T @ ff
+
+    def reduce_matrix(self, K: sp.csr_matrix) -> sp.csr_matrix:
+        return _reduce_matrix(K, self.free, self.tie, springs=False)
+
+    def expand(self, q: np.ndarray) -> np.ndarray:
+        u = np.zeros(DIM * self.basis.N)
+        u[self.free] = q if self.tie is None else self.tie.T @ q
+        return u
+
+    def index_of(self, full_dofs: np.ndarray) -> np.ndarray:
+        """Reduced index of each full DOF that maps one to one (``-1`` where held or eliminated)."""
+        pos = np.full(DIM * self.basis.N, -1)
+        pos[self.free] = np.arange(self.free.size) if self.tie is None else self.tie.identity_index
+        return pos[np.asarray(full_dofs)]
+
+    def probe_matrix(self, points: np.ndarray) -> sp.csr_matrix:
+        """(3 n_points, n_reduced): the displacement components at ``points`` as a map of ``q``."""
+        P = self.basis.probes(points).tocsr()
+        full = sp.kron(P, sp.identity(DIM), format="csr")  # rows 3 p + i, columns 3 s + i
+        cols = full[:, self.free]
+        return (cols if self.tie is None else cols @ self.tie.T).tocsr()
+
+
+def _reduce_matrix(K: sp.csr_matrix, free: np.ndarray, tie: InterfaceTie | None, springs: bool = True) -> sp.csr_matrix:
+    Kf = K[free][:, free].tocsr()
+    if tie is None:
+        return Kf
+    out = tie.T.T @ Kf @ tie.T
+    return (out + tie.springs if springs else out).tocsr()
+
+
+def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
+    """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``."""
+    p = physics.phantom
+    gel_side = copy = None
+    if math.isfinite(physics.interface_shear_stiffness):
+        pm, gel_side, copy = split_target(pm)
+    op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)
+    basis = op.basis
+    E = np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
+    nu = np.full(3, p.poisson_ratio)
+    lam0, mu = lame_parameters(E, nu)
+    K = op.stiffness(lam0, mu)
+    one_gel = np.zeros(3)
+    one_gel[GEL] = 1.0
+    gel = np.flatnonzero(pm.material == GEL)
+    mu_gel, extra_gel = mu, 0.0
+    if physics.gel_poisson_ratio is not None:
+        nu_new = nu.copy()
+        scope = [GEL] if physics.incompressible_scope == "gel" else list(range(3))
+        nu_new[scope] = physics.gel_poisson_ratio
+        lam_new, mu_new = lame_parameters(E, nu_new)
+        # Shear at the new ratio (same E), bulk beyond lambda_0 on the element means.
+        K = op.stiffness(lam0, mu_new)
+        extra = (lam_new - lam0)[pm.material]
+        elements = np.flatnonzero(extra != 0.0)
+        K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
+        mu_gel, extra_gel = mu_new, (lam_new - lam0)[GEL]
+    ns = basis.N
+    if physics.support_mode == "bonded":
+        fixed_s = basis.get_dofs(pm.support_facets).all()
+        fixed = (DIM * fixed_s[:, None] + np.arange(DIM)).ravel()
+    elif physics.support_mode == "sliding":
+        normal = int(np.argmax(np.abs(pm.geometry.axis)))
+        fixed = sliding_fixed_dofs(basis, pm.support_facets, normal)
+    else:  # foundation
+        fixed = np.zeros(0, dtype=np.int64)
+        foundation = foundation_matrix(pm.mesh, basis.elem, pm.support_facets, physics.foundation_stiffness)
+        K = (K + foundation).tocsr()
+    free = np.setdiff1d(np.arange(DIM * ns), fixed)
+    springs = sp.csr_matrix((free.size, free.size))
+    if physics.support_mode == "foundation":
+        springs = foundation[free][:, free].tocsr()
+    tie = None
+    if gel_side is not None:
+        tie = interface_tie(basis, pm, gel_side, copy, free, pm.geometry.target_center, physics.interface_shear_stiffness)
+    K_red = _reduce_matrix(K, free, tie)
+    K_gel = None
+    if physics.prony:
+        K_gel_full = op.stiffness(lam0 * one_gel, mu_gel * one_gel)
+        if extra_gel:
+            K_gel_full = K_gel_full + volumetric_stiffness(basis, gel, np.full(gel.size, extra_gel))
+        K_gel = _reduce_matrix(K_gel_full.tocsr(), free, tie, springs=False)
+    return Body(pm, basis, K_red, K_gel, free, tie, springs)

@@ -1,0 +1,47 @@
+"""Gravity: the phantom's weight as a body force (density times g along -z), applied before indentation.
+
+Both phantoms rest on their supported face with ``z`` up. The preload is solved first and the indentation
+starts from the preloaded state, with the indentor placed against the skin; target motion is reported
+relative to the preloaded state, as an image sequence would see it. In the linear model the two load cases
+superpose and the contact geometry is the reference one, so gravity cancels out of the reported motion
+exactly (a test shows it); it matters only with ``large_deformation``, where the preload changes the
+geometry and the tangent stiffness. The preload's own target displacement is reported either way
+(``effect_outputs["gravity_target_displacement_mm"]``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from skfem import Basis, LinearForm
+
+from fem.effects.base import Effect, Parameter, Physics
+
+G_M_S2 = 9.81
+KG_M3_TO_N_MM3 = G_M_S2 * 1e-9
+"""Weight density: (kg/m^3) x g -> N/m^3 -> N/mm^3."""
+
+
+class Gravity(Effect):
+    name = "gravity"
+    description = "the phantom's own weight (body force) applied as a preload before the indentation"
+    parameters = (Parameter("density_kg_m3", "kg/m^3", "mass density of every material", 1000.0, 0.0, 0.0, 3000.0),)
+    revealed_by = ("large indentation", "boundary case")
+
+    @classmethod
+    def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
+        w = float(values["density_kg_m3"]) * KG_M3_TO_N_MM3
+        return physics.set(cls.name, body_force=(0.0, 0.0, -w) if w > 0 else None)
+
+
+def body_force_vector(basis: Basis, force: tuple[float, float, float]) -> np.ndarray:
+    """Consistent nodal loads (interleaved ``3 s + i``) of a uniform body force on ``basis``' mesh."""
+
+    @LinearForm
+    def one(v, w):  # noqa: ANN001, ANN202
+        return v
+
+    scalar = one.assemble(basis)
+    return (scalar[:, None] * np.asarray(force)[None, :]).ravel()

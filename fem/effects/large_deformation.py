@@ -1,0 +1,301 @@
+"""Large deformation: geometric nonlinearity with a compressible neo-Hookean material (total Lagrangian).
+
+Each material keeps its Young's modulus and Poisson ratio through the Lamé parameters of the strain energy
+
+    W(F) = mu/2 (I_1 - 3) - mu ln J + lambda/2 (ln J)^2,   P = mu (F - F^-T) + lambda ln J F^-T,
+
+which linearises to the baseline's linear elasticity, so a small indentation gives the baseline's answer.
+Every load step of the 20-step ramp is solved by Newton's method with the contact in it: the tangent is
+factorised and condensed onto the contact DOFs (as the linear model does once), the out-of-balance force
+becomes a displacement offset of the contact solve, and the contact forces and the displacement increment
+come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
+the deformed configuration; the candidate nodes are those under the face in the reference one. A tangent
+is reused across iterations (and steps) while it keeps converging fast; it is refactorised when the
+residual falls by less than ``REFACTOR_RATIO`` per iteration. A step that does not converge raises a
+``SolverError`` with the step, the residual history and a hint, never a hang.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg as la
+import scipy.sparse as sp
+from skfem import Basis
+
+from fem.assembly import BlockPattern, lame_parameters, scalar_element
+from fem.effects.base import Effect, Physics
+from fem.errors import SolverError
+
+logger = logging.getLogger(__name__)
+
+DIM = 3
+TOLERANCE = 1e-8
+"""Newton converges when the out-of-balance force is below this fraction of the load scale."""
+MAX_ITERATIONS = 30
+REFACTOR_RATIO = 0.2
+"""Refactorise the tangent when one iteration reduces the residual by less than this factor."""
+
+
+class LargeDeformation(Effect):
+    name = "large_deformation"
+    description = "geometric nonlinearity: compressible neo-Hookean material, total Lagrangian, Newton per load step"
+    revealed_by = ("large indentation", "force")
+    nonlinear = True
+    incompatible = {
+        "viscoelastic": "finite-strain viscoelasticity is not implemented (the Prony integrator is linear)",
+        "near_incompressible": "the mean-dilatation formulation is linear; a finite-strain mixed element is not implemented",
+        "interface_slip": "the interface tie is linearised about the reference configuration",
+        "rupture": "the force-release model is solved on the linear body only",
+    }
+
+    @classmethod
+    def is_baseline(cls, values: Mapping[str, Any]) -> bool:
+        return False
+
+    @classmethod
+    def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
+        return physics.set(cls.name, large_deformation=True)
+
+
+@dataclass
+class NeoHookean:
+    """Internal force and tangent of a compressible neo-Hookean body on a vector P1/P2 basis."""
+
+    basis: Basis
+    lam: np.ndarray
+    """(n_elements,) Lamé lambda of each element."""
+    mu: np.ndarray
+
+    def __post_init__(self) -> None:
+        b = self.basis
+        self.grads = np.stack([np.asarray(phi[0].grad) for phi in b.basis], axis=0).transpose(2, 3, 0, 1)  # (ne, nq, nloc, 3)
+        self.dx = np.asarray(b.dx)
+        self.dofs = b.element_dofs.T  # (ne, nloc)
+        self.pattern = BlockPattern.of(b)
+        self.scatter = self.pattern.scatter()
+
+    def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
+        """(ne, nq, 3, 3) for ``u`` of shape (n_scalar, 3)."""
+        ue = u[self.dofs]  # (ne, nloc, 3)
+        return np.eye(DIM) + np.einsum("eai,eqaj->eqij", ue, self.grads, optimize=True)
+
+    def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` (raises if an element inverts)."""
+        J = np.linalg.det(F)
+        if (J <= 0).any():
+            raise SolverError(f"large deformation: {int((J <= 0).sum())} quadrature points inverted (det F <= 0)")
+        Finv = np.linalg.inv(F)
+        FinvT = Finv.swapaxes(-1, -2)
+        lnJ = np.log(J)
+        lam, mu = self.lam[:, None, None, None], self.mu[:, None, None, None]
+        P = mu * (F - FinvT) + lam * lnJ[..., None, None] * FinvT
+        return P, Finv, lnJ
+
+    def internal_force(self, u: np.ndarray) -> np.ndarray:
+        """(n_scalar * 3,) interleaved."""
+        P, _, _ = self.stress(self.deformation_gradient(u))
+        fe = np.einsum("eq,eqij,eqaj->eai", self.dx, P, self.grads, optimize=True)
+        out = np.zeros((self.basis.N, DIM))
+        np.add.at(out, self.dofs, fe)
+        return out.ravel()
+
+    def tangent(self, u: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """The consistent tangent ``dR/du`` (CSR, interleaved) and the internal force."""
+        F = self.deformation_gradient(u)
+        P, Finv, lnJ = self.stress(F)
+        g, dx = self.grads, self.dx
+        fe = np.einsum("eq,eqij,eqaj->eai", dx, P, g, optimize=True)
+        out = np.zeros((self.basis.N, DIM))
+        np.add.at(out, self.dofs, fe)
+        # A_iJkL = mu d_ik d_JL + (mu - lam lnJ) Finv_Li Finv_Jk + lam Finv_Ji Finv_Lk
+        lam = self.lam[:, None]
+        mu = self.mu[:, None]
+        # h[e,q,a,i] = Finv_Ji g_aJ  (the spatial gradient of N_a)
+        h = np.einsum("eqJi,eqaJ->eqai", Finv, g, optimize=True)
+        w1 = dx * mu
+        w2 = dx * (mu - lam * lnJ)
+        w3 = dx * lam
+        gg = np.einsum("eq,eqaJ,eqbJ->eab", w1, g, g, optimize=True)
+        nloc = g.shape[2]
+        K = np.einsum("eab,ik->eabik", gg, np.eye(DIM))
+        K += np.einsum("eq,eqak,eqbi->eabik", w2, h, h, optimize=True)
+        K += np.einsum("eq,eqai,eqbk->eabik", w3, h, h, optimize=True)
+        blocks = self.scatter @ K.reshape(-1, DIM * DIM)
+        del nloc
+        return self.pattern.matrix(blocks.reshape(-1, DIM, DIM)), out.ravel()
+
+
+def element_lame(pm, physics: Physics) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    p = physics.phantom
+    E = np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
+    lam, mu = lame_parameters(E, np.full(3, p.poisson_ratio))
+    return lam[pm.material], mu[pm.material]
+
+
+def solve_large_deformation(params, physics: Physics, config, *, keep_field: bool = True):  # noqa: ANN001, ANN201
+    """The FE run of ``physics`` with geometric nonlinearity (see module); returns a ``fem.model.Solution``."""
+    from fem.body import build_body
+    from fem.contact import ContactProblem, ContactStep, local_frame
+    from fem.contact_zone import contact_zone
+    from fem.effects.gravity import body_force_vector
+    from fem.mesh import mesh_phantom
+    from fem.model import TRACKED_POINTS, Solution, _image_frame, tracked_points
+    from fem.result import FEResult, StepResult, model_version_of
+
+    timings: dict[str, float] = {}
+    t_start = tic = time.perf_counter()
+    pm = mesh_phantom(physics.phantom, config.mesh_refinement)
+    timings["mesh"] = time.perf_counter() - tic
+
+    tic = time.perf_counter()
+    body = build_body(pm, physics, config.element_order)  # the linear body: support, springs, reduction
+    basis = body.basis
+    ns = basis.N
+    material = NeoHookean(basis, *element_lame(pm, physics))
+    zone = contact_zone(pm, basis, config.element_order, config.indentation_mm)
+    contact_dofs = body.index_of((DIM * zone.dofs[:, None] + np.arange(DIM)).ravel())
+    if (contact_dofs < 0).any():
+        raise SolverError("contact nodes coincide with the support: the phantom is too thin for this indentor")
+    R = local_frame(pm.geometry.axis)
+    probe = body.probe_matrix(tracked_points(pm))
+    f_body = body.reduce(body_force_vector(basis, physics.body_force)) if physics.body_force is not None else np.zeros(body.n)
+    timings["assembly"] = time.perf_counter() - tic
+
+    newton = Newton(body, material, contact_dofs, zone.weights, R, config.solver)
+    frame = _image_frame(pm)
+    outputs: dict[str, Any] = {}
+    steps, iterations = [], []
+    tic = time.perf_counter()
+    try:
+        q = np.zeros(body.n)
+        gap0 = zone.gap0
+        if physics.body_force is not None:
+            # Preload: the weight in its own ramp, before the indentor touches.
+            for k in range(1, 6):
+                q, _, _ = newton.step(q, f_body * k / 5, None, 0.0, None, f"gravity preload step {k}/5")
+            w_pre = newton.contact_displacement(q)
+            gap0 = gap0 + w_pre[:, 0]
+            gap0 = gap0 - gap0.min()  # the indentor is placed against the preloaded skin
+            d_pre = (probe @ q).reshape(-1, DIM) @ frame.T
+            outputs["gravity_target_displacement_mm"] = [float(c) for c in d_pre[:TRACKED_POINTS].mean(axis=0)]
+        q_pre = q.copy()
+        w_ref = newton.contact_displacement(q_pre)
+        previous: ContactStep | None = None
+        for k in range(1, config.load_steps + 1):
+            delta = config.indentation_mm * k / config.load_steps
+            problem = lambda C: ContactProblem(C, gap0, physics.friction)  # noqa: E731
+            q, contact, its = newton.step(q, f_body, problem, delta, previous, f"load step {k}/{config.load_steps} ({delta:g} mm)", w_ref)
+            d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
+            rim, centre = d[:TRACKED_POINTS], d[TRACKED_POINTS]
+            steps.append(StepResult(
+                indentation_mm=delta, force_n=contact.normal_force,
+                target_motion_mm=float(np.mean(np.hypot(rim[:, 0], rim[:, 1]))),
+                target_motion_3d_mm=float(np.mean(np.linalg.norm(rim, axis=1))),
+                target_displacement_mm=tuple(rim.mean(axis=0)),
+                centroid_motion_mm=float(np.linalg.norm(centre)),
+                centroid_displacement_mm=tuple(centre),
+                contact_nodes=int(contact.active.sum()),
+                contact_area_mm2=float(zone.vertex_areas[contact.active].sum()),
+                stick_nodes=int(contact.stick.sum()),
+            ))
+            iterations.append(its)
+            previous = contact
+    finally:
+        newton.close()
+    timings["newton"] = time.perf_counter() - tic
+    outputs["newton_iterations"] = int(sum(iterations))
+    outputs["tangent_factorizations"] = newton.factorizations
+    timings["total"] = time.perf_counter() - t_start
+    result = FEResult(
+        params=params, config=config, steps=tuple(steps), dofs=DIM * ns, elements=pm.mesh.t.shape[1], timings_s=timings,
+        contact_iterations=tuple(iterations), model_version=model_version_of(physics.phantom), effect_outputs=outputs,
+    )
+    return Solution(result, pm, basis, body.expand(q).reshape(ns, DIM).T if keep_field else None)
+
+
+class Newton:
+    """Newton's method on the reduced unknowns, with the contact solved on each condensed tangent."""
+
+    def __init__(self, body, material: NeoHookean, contact_dofs: np.ndarray, W: np.ndarray, R: np.ndarray, solver: str) -> None:  # noqa: ANN001
+        self.body, self.material, self.contact_dofs, self.W, self.R, self.solver = body, material, contact_dofs, W, R, solver
+        self.factor = None
+        self.C_hat = None
+        self.factorizations = 0
+
+    def close(self) -> None:
+        if self.factor is not None:
+            self.factor.close()
+            self.factor = None
+
+    def contact_displacement(self, q: np.ndarray) -> np.ndarray:
+        """(n_v, 3) local, multiplier-weighted displacement of the contact zone."""
+        nc = self.contact_dofs.size // DIM
+        return self.W @ (q[self.contact_dofs].reshape(nc, DIM) @ self.R.T)
+
+    def _contact_load(self, force: np.ndarray) -> np.ndarray:
+        load = np.zeros(self.body.n)
+        load[self.contact_dofs] = (self.W.T @ force @ self.R).ravel()
+        return load
+
+    def _residual_tangent(self, q: np.ndarray, tangent: bool):  # noqa: ANN202
+        u = self.body.expand(q).reshape(-1, DIM)
+        if tangent:
+            Kt, f_int = self.material.tangent(u)
+            K = self.body.reduce_matrix(Kt) + self.body.springs
+            return self.body.reduce(f_int) + self.body.springs @ q, K
+        return self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q, None
+
+    def _refactor(self, K: sp.csr_matrix) -> None:
+        from fem.linsolve import factorize
+
+        self.close()
+        self.factor = factorize(K, self.contact_dofs, self.solver)
+        nc = self.contact_dofs.size // DIM
+        compliance = la.cho_solve(la.cho_factor(self.factor.schur), np.eye(DIM * nc)).reshape(nc, DIM, nc, DIM)
+        W, R = self.W, self.R
+        c = np.einsum("ia,pm,ambn,qn,jb->ipjq", W, R, compliance, R, W, optimize=True)
+        nv = W.shape[0]
+        c = c.reshape(DIM * nv, DIM * nv)
+        self.C_hat = 0.5 * (c + c.T)
+        self.factorizations += 1
+
+    def step(self, q, f_ext, problem_of, delta, previous, where, w_ref=None):  # noqa: ANN001, ANN201
+        """Equilibrium at ``delta`` (contact if ``problem_of`` is given): ``(q, contact step, iterations)``."""
+        history: list[float] = []
+        contact = previous
+        force = np.zeros((self.W.shape[0], DIM)) if previous is None else previous.force
+        for it in range(1, MAX_ITERATIONS + 1):
+            r_int, _ = self._residual_tangent(q, tangent=False)
+            contact_load = self._contact_load(force) if problem_of is not None else 0.0
+            out_of_balance = f_ext + contact_load - r_int
+            scale = max(float(np.abs(f_ext).max()), float(np.abs(contact_load).max()) if problem_of is not None else 0.0, 1e-12)
+            history.append(float(np.abs(out_of_balance).max()) / scale)
+            if it > 1 and history[-1] < TOLERANCE:
+                break
+            slow = len(history) > 1 and history[-1] > REFACTOR_RATIO * history[-2]
+            if self.factor is None or slow or it == 1 and previous is None:
+                self._refactor(self._residual_tangent(q, tangent=True)[1])
+            x = self.factor.solve(f_ext - r_int)
+            if problem_of is None:
+                q = q + x
+                continue
+            offset = self.contact_displacement(q + x) - (0.0 if w_ref is None else w_ref)
+            contact = problem_of(self.C_hat).solve_step(delta, previous, force, offset)
+            force = contact.force
+            q = q + x + self.factor.solve(self._contact_load(force))
+        else:
+            raise SolverError(
+                f"large deformation: Newton did not converge at {where} in {MAX_ITERATIONS} iterations; "
+                f"residual history {', '.join(f'{h:.1e}' for h in history[-10:])}. "
+                "Hint: more load steps (ModelConfig.load_steps) make each step smaller; a very soft gel under a "
+                "stiff skin may need a smaller indentation."
+            )
+        if problem_of is not None:
+            contact = type(contact)(contact.force, contact.displacement, contact.active, contact.stick, it)
+        return q, contact, it

@@ -1,0 +1,69 @@
+"""Near-incompressibility: the gel's Poisson ratio up to 0.4999 without volumetric locking.
+
+A displacement formulation locks as ``nu -> 0.5``: the volumetric term ``lambda int div u div v`` asks the
+quadratic field to be divergence-free at every quadrature point, more constraints than the mesh can meet.
+Here the bulk stiffness beyond the baseline's is enforced on each element's *mean* dilatation only,
+
+    K = K(lambda_0, mu) + sum_e (lambda - lambda_0) V_e  bbar_e^T bbar_e,   bbar_e = (1/V_e) int_e div N,
+
+which is the P2/P0 mixed (u-p) element with its discontinuous pressure condensed out element by element
+(the mean-dilatation method, Nagtegaal, Parks & Rice 1974; Hughes 1980's B-bar), stable for quadratic
+tetrahedra and symmetric positive definite, so the condensed contact solve is unchanged. ``lambda_0`` is
+the phantom's (``poisson_ratio``), so at the baseline value the added term vanishes and the model is the
+baseline's exactly. ``scope`` ``all`` applies the ratio to skin and target too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from skfem import Basis
+
+from fem.effects.base import Effect, Parameter, Physics
+
+
+class NearIncompressible(Effect):
+    name = "near_incompressible"
+    description = "Poisson ratio up to 0.4999 for the gel (mean-dilatation P2/P0 mixed formulation, no locking)"
+    parameters = (
+        Parameter("poisson_ratio", "1", "Poisson ratio of the gel (of every material with scope 'all')", 0.495, 0.3, 0.0, 0.4999),
+        Parameter("scope", "", "which materials: the gel only, or all", "gel", "gel", choices=("gel", "all")),
+    )
+    revealed_by = ("force", "boundary case")
+
+    @classmethod
+    def is_baseline(cls, values: Mapping[str, Any]) -> bool:
+        return values["poisson_ratio"] == 0.3
+
+    @classmethod
+    def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
+        nu = float(values["poisson_ratio"])
+        if nu == physics.phantom.poisson_ratio:
+            return physics
+        return physics.set(cls.name, gel_poisson_ratio=nu, incompressible_scope=values["scope"])
+
+
+def mean_dilatation_operator(basis: Basis, elements: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``(Bbar, V)``: row ``e`` of ``Bbar`` is element ``e``'s mean divergence operator on the interleaved
+    vector DOFs, ``V`` the element volumes, for the given ``elements``."""
+    grads = np.stack([np.asarray(phi[0].grad) for phi in basis.basis], axis=0)  # (nloc, 3, ne, nq)
+    dx = np.asarray(basis.dx)  # (ne, nq)
+    elements = np.asarray(elements)
+    g = grads[:, :, elements, :]
+    w = dx[elements]
+    vol = w.sum(axis=1)
+    mean_grad = np.einsum("aieq,eq->eai", g, w) / vol[:, None, None]  # (ne, nloc, 3)
+    dofs = basis.element_dofs[:, elements].T  # (ne, nloc)
+    cols = (3 * dofs[:, :, None] + np.arange(3)).reshape(elements.size, -1)
+    rows = np.repeat(np.arange(elements.size), cols.shape[1])
+    B = sp.csr_matrix((mean_grad.reshape(-1), (rows, cols.ravel())), shape=(elements.size, 3 * basis.N))
+    return B, vol
+
+
+def volumetric_stiffness(basis: Basis, elements: np.ndarray, extra_lambda: np.ndarray) -> sp.csr_matrix:
+    """``sum_e extra_lambda_e V_e bbar_e^T bbar_e`` over ``elements``."""
+    B, vol = mean_dilatation_operator(basis, elements)
+    return (B.T @ sp.diags(np.asarray(extra_lambda) * vol) @ B).tocsr()

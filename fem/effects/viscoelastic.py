@@ -1,0 +1,100 @@
+"""Viscoelastic gel: Prony-series relaxation, driven at a constant indentation speed, then held.
+
+The gel's relaxation modulus is ``E(t) = E_inf (1 + sum_i (g_i / g_inf) exp(-t / tau_i))`` with
+``g_inf = 1 - sum_i g_i``: the phantom's ``gel_modulus_kpa`` is the relaxed (long-term) modulus, so
+infinitely slow loading gives the baseline's elastic answer and the instantaneous modulus is
+``E_inf / g_inf``. Skin and target stay elastic. The indentor advances at ``speed_mm_s`` to the
+indentation (``ModelConfig.load_steps`` equal time steps, the paper's 2 mm/s by default) and is then held for
+``hold_s`` (the paper's Fig. 7 records 4 s: 3 s of travel and 1 s of hold); every step's ``time_s`` is
+reported.
+
+The body is linear, so the hereditary integral can be carried on nodal force vectors instead of
+quadrature-point stresses: with ``K_g0`` the gel's stiffness at the instantaneous modulus, each branch's
+internal force obeys (Taylor, Pister & Goudreau 1970; Simo & Hughes 1998, section 10.3)
+
+    H_i^{n+1} = a_i H_i^n + b_i K_g0 (u^{n+1} - u^n),  a_i = exp(-dt/tau_i),  b_i = g_i (1 - a_i) / (dt/tau_i),
+
+exact for a displacement linear in time within a step. Equilibrium at step ``n+1`` is then
+``(K + sum_i b_i K_g0) u^{n+1} = f_contact - sum_i (a_i H_i^n - b_i K_g0 u^n)``: one constant matrix for a
+constant time step (one factorisation, one condensation), and a history load that enters the contact solve
+as a displacement offset.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from fem.effects.base import Effect, Parameter, Physics
+
+
+class Viscoelastic(Effect):
+    name = "viscoelastic"
+    description = "Prony-series relaxation of the gel, indented at a constant speed and then held (time series)"
+    parameters = (
+        Parameter("g1", "1", "relative modulus of the first relaxing branch", 0.5, 0.0, 0.0, 0.95),
+        Parameter("tau1_s", "s", "relaxation time of the first branch", 1.0, 1.0, 1e-3, 1e4),
+        Parameter("g2", "1", "relative modulus of the second branch (0: one term)", 0.0, 0.0, 0.0, 0.95),
+        Parameter("tau2_s", "s", "relaxation time of the second branch", 10.0, 10.0, 1e-3, 1e4),
+        Parameter("speed_mm_s", "mm/s", "indentation speed", 2.0, 2.0, 1e-4, 1e3),
+        Parameter("hold_s", "s", "hold at the final indentation after the travel", 1.0, 1.0, 0.0, 600.0),
+    )
+    revealed_by = ("time series", "force")
+
+    @classmethod
+    def is_baseline(cls, values: Mapping[str, Any]) -> bool:
+        return values["g1"] == 0.0 and values["g2"] == 0.0
+
+    @classmethod
+    def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
+        g = [(values["g1"], values["tau1_s"]), (values["g2"], values["tau2_s"])]
+        total = sum(gi for gi, _ in g)
+        if total >= 0.99:
+            raise ValueError(
+                f"effect 'viscoelastic': g1 + g2 = {total:g}; allowed: < 0.99 (the relaxed modulus fraction "
+                "1 - g1 - g2 must stay positive)"
+            )
+        prony = tuple((float(gi), float(ti)) for gi, ti in g if gi > 0.0)
+        return physics.set(cls.name, prony=prony, speed_mm_s=float(values["speed_mm_s"]), hold_s=float(values["hold_s"]))
+
+
+class PronyIntegrator:
+    """The recursive hereditary integral of a linear body whose ``K_relaxed`` part relaxes (see module)."""
+
+    def __init__(self, K_relaxed: sp.spmatrix, prony: tuple[tuple[float, float], ...], dt: float) -> None:
+        if dt <= 0 or not math.isfinite(dt):
+            raise ValueError(f"time step: got {dt!r}; expected a positive number of seconds")
+        g = np.array([gi for gi, _ in prony])
+        tau = np.array([ti for _, ti in prony])
+        g_inf = 1.0 - g.sum()
+        self.g_inf = float(g_inf)
+        self.K0 = sp.csr_matrix(K_relaxed) / g_inf
+        x = dt / tau
+        self.a = np.exp(-x)
+        self.b = g * -np.expm1(-x) / x
+        self.c = float(self.b.sum())
+        n = K_relaxed.shape[0]
+        self.H = np.zeros((g.size, n))
+        self.u = np.zeros(n)
+
+    @property
+    def extra_stiffness(self) -> sp.csr_matrix:
+        """Added to the elastic stiffness for the step's effective matrix."""
+        return self.c * self.K0
+
+    def history_force(self) -> np.ndarray:
+        """The known internal force of the coming step (move it to the right-hand side with a minus)."""
+        return self.a @ self.H - self.c * (self.K0 @ self.u)
+
+    def advance(self, u_new: np.ndarray) -> None:
+        du = self.K0 @ (u_new - self.u)
+        self.H = self.a[:, None] * self.H + self.b[:, None] * du[None, :]
+        self.u = np.array(u_new, dtype=float)
+
+    def relaxing_force(self) -> np.ndarray:
+        """Internal force of the relaxing part at the last ``advance``: ``g_inf K0 u + sum_i H_i``."""
+        return self.g_inf * (self.K0 @ self.u) + self.H.sum(axis=0)

@@ -1,0 +1,90 @@
+"""The signature of each physical effect: target motion and force at 2, 4 and 6 mm with the effect on at a
+representative value, beside the baseline, for the cube (full support) and the hemisphere; and each effect's
+cost as a ratio to the baseline's linear run on the same mesh, timed in this process.
+
+    .venv/bin/python scripts/effect_signatures.py [--refinement 1.0] [--out runs/reports/effects]
+
+Writes ``signatures.csv`` (one row per case, effect and depth), ``signatures.md`` (the table) and
+``cost.json``. Production mesh by default; run it on an idle machine (the cost ratios are timings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from fem.io import atomic_write_text
+from fem.model import simulate
+from fem.params import ModelConfig, PhantomParams
+
+DEPTHS_MM = (2.0, 4.0, 6.0)
+REPRESENTATIVE = {
+    "large_deformation": {},
+    "near_incompressible": {"poisson_ratio": 0.495},
+    "contact_friction": {"law": "bonded"},
+    "support_condition": {"mode": "foundation", "stiffness": 1e-3},
+    "rupture": {"threshold_n": 0.3, "residual_fraction": 0.5},
+    "viscoelastic": {"g1": 0.5, "tau1_s": 1.0, "speed_mm_s": 2.0, "hold_s": 0.0},
+    "interface_slip": {"shear_stiffness": 1e-5},
+    "gravity": {"density_kg_m3": 1000.0},
+}
+"""One value per effect, chosen inside its bounds and away from its baseline."""
+CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
+
+
+def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> pd.DataFrame:
+    rows, cost = [], {}
+    for case, params in CASES.items():
+        runs = {"baseline": None, **{name: [{"name": name, "params": values}] for name, values in REPRESENTATIVE.items()}}
+        base_wall = None
+        for label, effects in runs.items():
+            config = ModelConfig(mesh_refinement=refinement, effects=effects or ())
+            r = simulate(params, config)
+            wall = r.wall_s
+            base_wall = wall if label == "baseline" else base_wall
+            cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall}
+            for d in DEPTHS_MM:
+                rows.append({
+                    "case": case, "effect": label, "params": json.dumps(REPRESENTATIVE.get(label, {})), "indentation_mm": d,
+                    "target_motion_mm": r.value_at(d), "force_n": r.value_at(d, "force_n"),
+                })
+            print(f"{case:<20} {label:<20} {r.target_motion_mm:8.4f} mm {r.force_n:8.4f} N  {wall:7.2f} s "
+                  f"({wall / base_wall:5.2f}x linear)", flush=True)
+    table = pd.DataFrame(rows)
+    base = table[table.effect == "baseline"].set_index(["case", "indentation_mm"])
+    for q in ("target_motion_mm", "force_n"):
+        table[f"{q}_change_pct"] = [
+            100.0 * (v / base.loc[(c, d), q] - 1.0) if base.loc[(c, d), q] else math.nan
+            for c, d, v in zip(table.case, table.indentation_mm, table[q])
+        ]
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "signatures.csv", table.to_csv(index=False))
+    lines = ["# Effect signatures", "",
+             f"`python scripts/effect_signatures.py --refinement {refinement:g}`; each effect on at the value shown, "
+             "target motion (mm) and force (N) at each indentation, with the change from the baseline.", ""]
+    for case in CASES:
+        lines += [f"## {case}", "", "| effect | value | " + " | ".join(f"U at {d:g} mm" for d in DEPTHS_MM) + " | "
+                  + " | ".join(f"F at {d:g} mm" for d in DEPTHS_MM) + " | cost x linear |",
+                  "|---|---|" + "---|" * (2 * len(DEPTHS_MM) + 1)]
+        for label in runs:
+            sub = table[(table.case == case) & (table.effect == label)].set_index("indentation_mm")
+            cells = [f"{sub.loc[d, 'target_motion_mm']:.3f} ({sub.loc[d, 'target_motion_mm_change_pct']:+.1f} %)" for d in DEPTHS_MM]
+            cells += [f"{sub.loc[d, 'force_n']:.3f} ({sub.loc[d, 'force_n_change_pct']:+.1f} %)" for d in DEPTHS_MM]
+            value = ", ".join(f"{k}={v}" for k, v in REPRESENTATIVE.get(label, {}).items()) or ("—" if label == "baseline" else "on")
+            lines.append(f"| {label} | {value} | " + " | ".join(cells) + f" | {cost[case][label]['ratio_to_linear']:.2f} |")
+        lines.append("")
+    atomic_write_text(out / "signatures.md", "\n".join(lines))
+    atomic_write_text(out / "cost.json", json.dumps({"refinement": refinement, "cost": cost}, indent=2))
+    return table
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--refinement", type=float, default=1.0)
+    ap.add_argument("--out", type=Path, default=Path("runs/reports/effects"))
+    a = ap.parse_args()
+    main(a.refinement, a.out)

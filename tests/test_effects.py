@@ -1,0 +1,391 @@
+"""The library of physical effects: the interface, the errors, and each effect's verification.
+
+Every effect has a known-answer test and a test that at its baseline value the result is the baseline
+model's. Runs use a coarse mesh (``COARSE``); what needs the production mesh is marked ``slow``.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from fem.effects import REGISTRY, describe_effects, resolve_physics
+from fem.effects.gravity import KG_M3_TO_N_MM3, body_force_vector
+from fem.effects.near_incompressible import mean_dilatation_operator
+from fem.effects.viscoelastic import PronyIntegrator
+from fem.model import solve
+from fem.params import ModelConfig, PhantomParams
+from planner.cli import main
+
+COARSE = 0.5
+SOFT = dict(load_steps=5, mesh_refinement=COARSE)
+
+
+def run(params=None, effects=(), keep_field=False, **config):
+    config = {**SOFT, **config}
+    return solve(params or PhantomParams(), ModelConfig(effects=list(effects), **config), keep_field=keep_field)
+
+
+def final(params=None, effects=(), **config):
+    return run(params, effects, **config).result.final
+
+
+@pytest.fixture(scope="module")
+def baseline():
+    return run().result
+
+
+def same_steps(a, b, rel=1e-9):
+    for sa, sb in zip(a.steps, b.steps):
+        assert sa.force_n == pytest.approx(sb.force_n, rel=rel)
+        assert sa.target_motion_mm == pytest.approx(sb.target_motion_mm, rel=rel)
+        assert np.allclose(sa.target_displacement_mm, sb.target_displacement_mm, rtol=rel, atol=1e-12)
+
+
+# --- the interface ----------------------------------------------------------------------------------------
+
+
+EXPECTED = {"large_deformation", "near_incompressible", "contact_friction", "support_condition", "rupture",
+            "viscoelastic", "interface_slip", "gravity"}
+
+
+def test_every_effect_is_registered_and_described():
+    assert EXPECTED <= set(REGISTRY)
+    for e in describe_effects():
+        assert e["description"] and e["revealed_by"]
+        for p in e["parameters"]:
+            assert {"name", "unit", "description", "default", "baseline"} <= set(p)
+            assert ("choices" in p) != ("bounds" in p)
+
+
+def test_effects_cli_json(capsys):
+    assert main(["effects", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    by_name = {e["name"]: e for e in doc["effects"]}
+    assert EXPECTED <= set(by_name)
+    rupture = {p["name"]: p for p in by_name["rupture"]["parameters"]}
+    assert rupture["threshold_n"]["baseline"] == "inf"
+    assert rupture["threshold_n"]["bounds"][0] > 0
+
+
+def test_effects_cli_table(capsys):
+    assert main(["effects"]) == 0
+    out = capsys.readouterr().out
+    for name in EXPECTED:
+        assert f"{name}:" in out
+
+
+BAD = {
+    "unknown-name": ([{"name": "damage"}], "unknown effect 'damage'; known effects: contact_friction"),
+    "unknown-param": ([{"name": "rupture", "params": {"force": 1.0}}], "unknown parameter 'force'; allowed: threshold_n"),
+    "out-of-bounds": ([{"name": "near_incompressible", "params": {"poisson_ratio": 0.6}}], r"poisson_ratio'.*got 0.6.*\[0, 0.4999\]"),
+    "bad-choice": ([{"name": "contact_friction", "params": {"law": "sticky"}}], "law'.*'sticky'.*'frictionless', 'coulomb', 'bonded'"),
+    "not-a-number": ([{"name": "gravity", "params": {"density_kg_m3": "heavy"}}], "density_kg_m3'.*expected a number"),
+    "twice": ([{"name": "gravity"}, {"name": "gravity"}], "'gravity' is given 2 times"),
+    "incompatible": ([{"name": "large_deformation"}, {"name": "viscoelastic"}], "'large_deformation' cannot be combined with 'viscoelastic'"),
+}
+
+
+@pytest.mark.parametrize("effects, message", BAD.values(), ids=BAD.keys())
+def test_bad_effects_are_named(effects, message):
+    with pytest.raises(ValueError, match=message):
+        ModelConfig(effects=effects)
+
+
+def test_conflicts_found_when_resolving():
+    with pytest.raises(ValueError, match="friction 0.3 and the 'contact_friction' effect"):
+        resolve_physics(PhantomParams(), ModelConfig(friction=0.3, effects=[{"name": "contact_friction"}]))
+    with pytest.raises(ValueError, match="'sliding' cannot hold the hemisphere"):
+        resolve_physics(PhantomParams(geometry="hemisphere"), ModelConfig(effects=[{"name": "support_condition", "params": {"mode": "sliding"}}]))
+    with pytest.raises(ValueError, match="g1 \\+ g2 = 1.4"):
+        resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "viscoelastic", "params": {"g1": 0.7, "g2": 0.7}}]))
+    with pytest.raises(ValueError, match="contradicts PhantomParams.support_removed_fraction"):
+        resolve_physics(PhantomParams(support="partial", support_removed_fraction=0.3),
+                        ModelConfig(effects=[{"name": "support_condition", "params": {"mode": "partial", "removed_fraction": 0.6}}]))
+
+
+def test_simulate_cli_with_an_effect(capsys):
+    code = main(["simulate", "--mesh-refinement", "0.5", "--load-steps", "3", "--effect", "rupture:threshold_n=0.2", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["config"]["effects"] == [{"name": "rupture", "params": {"threshold_n": 0.2}}]
+    assert doc["effect_outputs"]["rupture_indentation_mm"] < 6.0
+
+
+def test_simulate_cli_rejects_a_bad_effect(capsys):
+    assert main(["simulate", "--effect", "rupture:threshold_n=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "threshold_n" in err and "-1" in err
+
+
+# --- at the baseline value, the baseline model -----------------------------------------------------------
+
+
+AT_BASELINE = {
+    "contact_friction": {"law": "coulomb", "coefficient": 0.1},
+    "support_condition": {"mode": "bonded"},
+    "near_incompressible": {"poisson_ratio": 0.3},
+    "rupture": {"threshold_n": math.inf},
+    "viscoelastic": {"g1": 0.0, "g2": 0.0},
+    "interface_slip": {"shear_stiffness": math.inf},
+    "gravity": {"density_kg_m3": 0.0},
+}
+
+
+@pytest.mark.parametrize("name", AT_BASELINE, ids=AT_BASELINE.keys())
+def test_effect_at_its_baseline_value_is_the_baseline_model(name, baseline):
+    values = AT_BASELINE[name]
+    effect = REGISTRY[name]
+    assert effect.is_baseline(effect.resolve(values))
+    r = run(effects=[{"name": name, "params": values}]).result
+    same_steps(r, baseline, rel=1e-12)
+
+
+# --- each effect against a known answer ------------------------------------------------------------------
+
+
+def test_friction_limits_bracket_coulomb():
+    laws = {law: final(PhantomParams(offset_mm=4.0), [{"name": "contact_friction", "params": {"law": law}}])
+            for law in ("frictionless", "coulomb", "bonded")}
+    f = {k: s.force_n for k, s in laws.items()}
+    assert f["frictionless"] < f["coulomb"] < f["bonded"]
+    m = sorted([laws["frictionless"].target_motion_mm, laws["bonded"].target_motion_mm])
+    assert m[0] <= laws["coulomb"].target_motion_mm <= m[1]
+    assert laws["bonded"].stick_nodes == laws["bonded"].contact_nodes
+
+
+def test_support_sliding_moves_the_target_more_than_bonded(baseline):
+    sliding = final(effects=[{"name": "support_condition", "params": {"mode": "sliding"}}])
+    assert sliding.target_motion_mm > 1.02 * baseline.final.target_motion_mm
+    assert sliding.force_n < baseline.final.force_n
+
+
+def test_support_foundation_tends_to_bonded(baseline):
+    soft = final(effects=[{"name": "support_condition", "params": {"mode": "foundation", "stiffness": 1e-4}}])
+    stiff = final(effects=[{"name": "support_condition", "params": {"mode": "foundation", "stiffness": 1e4}}])
+    b = baseline.final
+    assert soft.target_motion_mm > 1.05 * b.target_motion_mm
+    assert stiff.target_motion_mm == pytest.approx(b.target_motion_mm, rel=1e-3)
+    assert stiff.force_n == pytest.approx(b.force_n, rel=1e-3)
+
+
+def test_support_partial_is_the_partial_phantom():
+    via_effect = run(effects=[{"name": "support_condition", "params": {"mode": "partial", "removed_fraction": 0.5}}]).result
+    via_params = run(PhantomParams(support="partial", support_removed_fraction=0.5)).result
+    same_steps(via_effect, via_params, rel=1e-12)
+
+
+def _sneddon(nu, effects):
+    """Frictionless flat punch on a homogeneous block: F = 2 a E delta / (1 - nu^2) (Sneddon 1965)."""
+    E = 0.01
+    p = PhantomParams(skin_modulus_mpa=E, target_modulus_mpa=E, gel_modulus_kpa=1e3 * E)
+    s = final(p, effects, friction=0.0, load_steps=2, mesh_refinement=0.7071)
+    return s.force_n / (2.0 * p.indentor_radius_mm * E * 6.0 / (1.0 - nu**2))
+
+
+def test_near_incompressible_flat_punch_matches_sneddon():
+    nu = 0.4999
+    ratio = _sneddon(nu, [{"name": "near_incompressible", "params": {"poisson_ratio": nu, "scope": "all"}}])
+    assert abs(ratio - 1.0) < 0.03, ratio
+
+
+def _relative_dilatation(nu):
+    sol = run(effects=[{"name": "near_incompressible", "params": {"poisson_ratio": nu}}], keep_field=True)
+    gel = np.flatnonzero(sol.mesh.material == 1)
+    B, vol = mean_dilatation_operator(sol.basis, gel)
+    u = sol.displacement.T.ravel()
+    div = B @ u
+    return float(np.sum(vol * np.abs(div)) / np.sum(vol))
+
+
+def test_near_incompressible_volume_change_vanishes():
+    d3, d45, d4999 = (_relative_dilatation(nu) for nu in (0.3, 0.45, 0.4999))
+    assert d4999 < d45 < d3
+    assert d4999 < 2e-3 * d3
+
+
+def test_rupture_drops_the_force_and_stops_the_motion(baseline):
+    threshold = 0.47 * baseline.final.force_n
+    r = run(effects=[{"name": "rupture", "params": {"threshold_n": threshold, "residual_fraction": 0.5}}], load_steps=10).result
+    at = r.effect_outputs["rupture_indentation_mm"]
+    forces = [s.force_n for s in r.steps]
+    motion = [s.target_motion_mm for s in r.steps]
+    before = [s for s in r.steps if s.indentation_mm < at]
+    after = [s for s in r.steps if s.indentation_mm > at]
+    assert before and after
+    assert max(s.force_n for s in before) <= threshold * (1 + 1e-9)
+    assert all(s.force_n == pytest.approx(0.5 * threshold, rel=1e-6) for s in after)
+    assert max(s.target_motion_mm for s in after) < max(s.target_motion_mm for s in before) + 1e-12
+    assert after[-1].penetration_mm > 0 and before[-1].penetration_mm == 0
+    # Residual fraction 1: the motion stops growing exactly.
+    r1 = run(effects=[{"name": "rupture", "params": {"threshold_n": threshold, "residual_fraction": 1.0}}], load_steps=10).result
+    tail = [s.target_motion_mm for s in r1.steps if s.indentation_mm > at]
+    assert np.ptp(tail) < 1e-6 * tail[0]
+    assert forces[0] > 0 and motion[0] > 0
+
+
+def test_prony_integrator_matches_the_closed_form_relaxation():
+    """Homogeneous ramp-and-hold: sigma(t) = E_inf e' [t + sum (g_i/g_inf) tau_i (1 - exp(-t/tau_i))]."""
+    import scipy.sparse as sp
+
+    E_inf, prony, rate, t_ramp, dt = 2.0, ((0.3, 0.5), (0.2, 4.0)), 0.1, 3.0, 0.01
+    integ = PronyIntegrator(sp.csr_matrix([[E_inf]]), prony, dt)
+    g_inf = 1 - sum(g for g, _ in prony)
+    times = np.arange(1, int(round(5.0 / dt)) + 1) * dt
+    got = []
+    for t in times:
+        integ.advance(np.array([rate * min(t, t_ramp)]))
+        got.append(integ.relaxing_force()[0])
+
+    def closed(t):
+        s = E_inf * rate * min(t, t_ramp)
+        for g, tau in prony:
+            Ei = E_inf * g / g_inf
+            if t <= t_ramp:
+                s += Ei * rate * tau * (1 - math.exp(-t / tau))
+            else:
+                s += Ei * rate * tau * (math.exp(-(t - t_ramp) / tau) - math.exp(-t / tau))
+        return s
+
+    assert np.allclose(got, [closed(t) for t in times], rtol=1e-10)
+
+
+def test_viscoelastic_limits_are_the_relaxed_and_the_instantaneous_elastic_answers(baseline):
+    slow = run(effects=[{"name": "viscoelastic", "params": {"g1": 0.5, "tau1_s": 1.0, "speed_mm_s": 1e-4, "hold_s": 0.0}}]).result
+    same_steps(slow, baseline, rel=2e-3)
+    fast = run(effects=[{"name": "viscoelastic", "params": {"g1": 0.5, "tau1_s": 1.0, "speed_mm_s": 1e3, "hold_s": 0.0}}]).result
+    instantaneous = run(PhantomParams(gel_modulus_kpa=20.0)).result
+    same_steps(fast, instantaneous, rel=2e-3)
+
+
+def test_viscoelastic_time_series_relaxes_during_the_hold():
+    r = run(effects=[{"name": "viscoelastic", "params": {"g1": 0.6, "tau1_s": 0.5}}], load_steps=12).result
+    times = [s.time_s for s in r.steps]
+    assert times[11] == pytest.approx(3.0) and times[-1] == pytest.approx(4.0)
+    hold = r.steps[11:]
+    forces = [s.force_n for s in hold]
+    assert all(b < a for a, b in zip(forces, forces[1:]))  # the force relaxes at constant indentation
+    assert all(s.indentation_mm == 6.0 for s in hold)
+
+
+def test_interface_slip_stiff_interface_is_the_bonded_target(baseline):
+    # A very stiff but finite interface goes through the split mesh and the tie: it must give the bonded answer.
+    r = run(effects=[{"name": "interface_slip", "params": {"shear_stiffness": 1e3}}]).result
+    assert r.final.target_motion_mm == pytest.approx(baseline.final.target_motion_mm, rel=2e-2)
+    assert r.final.force_n == pytest.approx(baseline.final.force_n, rel=1e-3)
+
+
+def test_interface_slip_is_invisible_for_a_homogeneous_target_under_pressure():
+    # A homogeneous target (gel's modulus) in a pure indentation of a homogeneous block: slip changes the
+    # target's motion far less than it does for the stiff target.
+    homog = PhantomParams(target_modulus_mpa=0.01)
+    b = final(homog).target_motion_mm
+    s = final(homog, [{"name": "interface_slip", "params": {"shear_stiffness": 1e-5}}]).target_motion_mm
+    assert s == pytest.approx(b, rel=0.05)
+
+
+def test_interface_slip_frees_the_stiff_target_from_the_gels_shear():
+    """Under lateral load (a misaligned target) the bonded stiff target is held by the gel below it through
+    shear; sliding releases that hold, so the target moves further, sideways most (the issue expected less
+    motion: for a target 50x stiffer than the gel, pushed by the gel above, the physics says more)."""
+    p = PhantomParams(offset_mm=5.0)
+    bonded = final(p)
+    sliding = final(p, [{"name": "interface_slip", "params": {"shear_stiffness": 1e-5}}])
+    du = abs(sliding.target_displacement_mm[0]) / abs(bonded.target_displacement_mm[0]) - 1.0
+    dv = sliding.target_displacement_mm[1] / bonded.target_displacement_mm[1] - 1.0
+    assert du > 0.02 and dv > 0.0 and du > dv
+    # A soft interface in between: the motion moves monotonically from bonded towards sliding.
+    middle = final(p, [{"name": "interface_slip", "params": {"shear_stiffness": 1e-2}}])
+    assert bonded.target_displacement_mm[0] < middle.target_displacement_mm[0] < sliding.target_displacement_mm[0]
+
+
+def test_gravity_cancels_out_of_the_linear_model(baseline):
+    r = run(effects=[{"name": "gravity", "params": {"density_kg_m3": 1000.0}}]).result
+    same_steps(r, baseline, rel=1e-12)
+    sag = r.effect_outputs["gravity_target_displacement_mm"]
+    assert sag[1] > 0  # the cube is indented along -z: its weight moves the target along the indentor axis
+
+
+def test_gravity_load_is_the_weight():
+    sol = run(keep_field=True)
+    load = body_force_vector(sol.basis, (0.0, 0.0, -1000.0 * KG_M3_TO_N_MM3))
+    volume = 40.0**3 + 40.0**2 * 1.5
+    assert load[2::3].sum() == pytest.approx(-1000.0 * KG_M3_TO_N_MM3 * volume, rel=1e-3)
+    assert abs(load[0::3].sum()) < 1e-15
+
+
+# --- large deformation ----------------------------------------------------------------------------------
+
+
+def _neo_hookean_block(lam=0.6, mu=0.4):
+    from skfem import Basis, MeshTet
+
+    from fem.assembly import scalar_element
+    from fem.effects.large_deformation import NeoHookean
+
+    mesh = MeshTet.init_tensor(*(np.linspace(0.0, 1.0, 4),) * 3)
+    basis = Basis(mesh, scalar_element(2), intorder=2)
+    ne = mesh.t.shape[1]
+    return NeoHookean(basis, np.full(ne, lam), np.full(ne, mu)), basis
+
+
+def test_neo_hookean_uniaxial_stretch_matches_the_closed_form():
+    from scipy.optimize import brentq
+
+    lam, mu, l1 = 0.6, 0.4, 1.5
+    body, basis = _neo_hookean_block(lam, mu)
+
+    def p22(l2):  # lateral stress of F = diag(l1, l2, l2); zero for uniaxial stress
+        J = l1 * l2 * l2
+        return mu * (l2 - 1 / l2) + lam * math.log(J) / l2
+
+    l2 = brentq(p22, 0.3, 1.0)
+    J = l1 * l2 * l2
+    P11 = mu * (l1 - 1 / l1) + lam * math.log(J) / l1
+    x = basis.doflocs
+    u = np.column_stack([(l1 - 1) * x[0], (l2 - 1) * x[1], (l2 - 1) * x[2]])
+    f = body.internal_force(u).reshape(-1, 3)
+    interior = np.flatnonzero(np.all((x > 1e-9) & (x < 1 - 1e-9), axis=0))
+    assert np.abs(f[interior]).max() < 1e-10  # a homogeneous deformation is in equilibrium
+    right = np.flatnonzero(np.isclose(x[0], 1.0))
+    assert f[right, 0].sum() == pytest.approx(P11 * 1.0, rel=1e-10)  # reference area 1
+    lateral = np.flatnonzero(np.isclose(x[1], 1.0))
+    assert abs(f[lateral, 1].sum()) < 1e-10
+
+
+def test_neo_hookean_tangent_is_the_derivative_of_the_internal_force():
+    body, basis = _neo_hookean_block()
+    rng = np.random.default_rng(3)
+    u = 0.01 * rng.standard_normal((basis.N, 3))
+    du = rng.standard_normal((basis.N, 3))
+    K, f = body.tangent(u)
+    h = 1e-6
+    fd = (body.internal_force(u + h * du) - body.internal_force(u - h * du)) / (2 * h)
+    assert np.allclose(K @ du.ravel(), fd, rtol=1e-6, atol=1e-8 * np.abs(fd).max())
+    assert np.allclose(f, body.internal_force(u))
+    assert abs(K - K.T).max() < 1e-12 * abs(K).max()
+
+
+def test_large_deformation_small_indentation_is_the_linear_model():
+    lin = final(indentation_mm=0.1, load_steps=2)
+    nl = final(effects=[{"name": "large_deformation"}], indentation_mm=0.1, load_steps=2)
+    assert nl.target_motion_mm == pytest.approx(lin.target_motion_mm, rel=5e-3)
+    assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
+
+
+def test_large_deformation_newton_failure_is_reported(monkeypatch):
+    import fem.effects.large_deformation as ld
+    from fem.errors import SolverError
+
+    monkeypatch.setattr(ld, "MAX_ITERATIONS", 2)
+    with pytest.raises(SolverError, match=r"did not converge at load step 1/2 \(3 mm\) in 2 iterations; residual history .*Hint"):
+        run(effects=[{"name": "large_deformation"}], load_steps=2)
+
+
+def test_gravity_matters_with_large_deformation():
+    ld = [{"name": "large_deformation"}]
+    plain = final(effects=ld, load_steps=4)
+    heavy = run(effects=[*ld, {"name": "gravity", "params": {"density_kg_m3": 1000.0}}], load_steps=4).result
+    assert heavy.effect_outputs["gravity_target_displacement_mm"][1] > 0
+    assert heavy.final.target_motion_mm != pytest.approx(plain.target_motion_mm, rel=1e-6)
