@@ -24,3 +24,4 @@ test: venv
 
 bench: venv
 	$(VENV)/bin/python scripts/bench_fem.py
+	$(VENV)/bin/python scripts/effect_signatures.py

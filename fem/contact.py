@@ -97,7 +97,9 @@ class ContactProblem:
             F, J, sets = self._residual(f, delta, w_prev_t, w0, jacobian=True)
             norm = float(np.max(np.abs(F))) / scale
             history.append(norm)
-            if norm < TOLERANCE and sets == sets_before:
+            # Converged when the sets have settled, or when two successive iterates both solve the equations
+            # (a node exactly on the contact boundary can flip sets without changing anything).
+            if norm < TOLERANCE and (sets == sets_before or (len(history) > 1 and history[-2] < TOLERANCE)):
                 break
             sets_before = sets
             try:

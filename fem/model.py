@@ -223,29 +223,31 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
         if ruptured:
             state = _force_controlled(problem, previous, offset, residual, delta)
         d = (T_hat @ state.force.ravel() + point_offset).reshape(-1, DIM) @ frame.T  # (n_pts, 3) in (u, v, w)
-        rim, centre = d[:TRACKED_POINTS], d[TRACKED_POINTS]
-        area = float(zone.vertex_areas[state.active].sum())
-        steps.append(
-            StepResult(
-                indentation_mm=delta,
-                force_n=state.normal_force,
-                target_motion_mm=float(np.mean(np.hypot(rim[:, 0], rim[:, 1]))),
-                target_motion_3d_mm=float(np.mean(np.linalg.norm(rim, axis=1))),
-                target_displacement_mm=tuple(rim.mean(axis=0)),
-                centroid_motion_mm=float(np.linalg.norm(centre)),
-                centroid_displacement_mm=tuple(centre),
-                contact_nodes=int(state.active.sum()),
-                contact_area_mm2=area,
-                stick_nodes=int(state.stick.sum()),
-                time_s=time_s,
-                penetration_mm=max(0.0, delta - state.face_position) if ruptured else 0.0,
-            )
-        )
+        penetration = max(0.0, delta - state.face_position) if ruptured else 0.0
+        steps.append(step_record(d, state, zone, delta, time_s=time_s, penetration_mm=penetration))
         iterations.append(state.iterations)
         if history is not None:
             history.advance(state.force)
         previous, last_delta = state, delta
     return steps, iterations, previous, outputs
+
+
+def step_record(d: np.ndarray, state: ContactStep, zone: ContactZone, delta: float, **extra: float | None) -> StepResult:
+    """The step's record from the tracked points' displacements ``d`` (n_pts, 3) in the image frame (u, v, w)."""
+    rim, centre = d[:TRACKED_POINTS], d[TRACKED_POINTS]
+    return StepResult(
+        indentation_mm=delta,
+        force_n=state.normal_force,
+        target_motion_mm=float(np.mean(np.hypot(rim[:, 0], rim[:, 1]))),
+        target_motion_3d_mm=float(np.mean(np.linalg.norm(rim, axis=1))),
+        target_displacement_mm=tuple(rim.mean(axis=0)),
+        centroid_motion_mm=float(np.linalg.norm(centre)),
+        centroid_displacement_mm=tuple(centre),
+        contact_nodes=int(state.active.sum()),
+        contact_area_mm2=float(zone.vertex_areas[state.active].sum()),
+        stick_nodes=int(state.stick.sum()),
+        **extra,
+    )
 
 
 def _indentation_at_force(problem: ContactProblem, previous: ContactStep | None, offset, force: float, lo: float, hi: float) -> float:  # noqa: ANN001

@@ -13,10 +13,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from pathlib import Path
 
 import pandas as pd
 
+from fem.errors import FEError
 from fem.io import atomic_write_text
 from fem.model import simulate
 from fem.params import ModelConfig, PhantomParams
@@ -37,13 +39,22 @@ CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geom
 
 
 def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> pd.DataFrame:
-    rows, cost = [], {}
+    rows, cost, failures = [], {}, {}
+    simulate(PhantomParams(), ModelConfig(mesh_refinement=refinement))  # warm-up: imports, gmsh, MKL (not timed)
     for case, params in CASES.items():
         runs = {"baseline": None, **{name: [{"name": name, "params": values}] for name, values in REPRESENTATIVE.items()}}
         base_wall = None
         for label, effects in runs.items():
             config = ModelConfig(mesh_refinement=refinement, effects=effects or ())
-            r = simulate(params, config)
+            tic = time.perf_counter()
+            try:
+                r = simulate(params, config)
+            except FEError as exc:  # reported in the table, not hidden
+                wall = time.perf_counter() - tic
+                cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall, "failed": str(exc)}
+                failures[(case, label)] = str(exc)
+                print(f"{case:<20} {label:<20} FAILED after {wall:.1f} s: {exc}", flush=True)
+                continue
             wall = r.wall_s
             base_wall = wall if label == "baseline" else base_wall
             cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall}
@@ -71,6 +82,10 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                   + " | ".join(f"F at {d:g} mm" for d in DEPTHS_MM) + " | cost x linear |",
                   "|---|---|" + "---|" * (2 * len(DEPTHS_MM) + 1)]
         for label in runs:
+            if (case, label) in failures:
+                lines.append(f"| {label} | " + ", ".join(f"{k}={v}" for k, v in REPRESENTATIVE[label].items()) + " | failed: "
+                             + failures[(case, label)].replace("|", "/") + " |" + " |" * (2 * len(DEPTHS_MM)))
+                continue
             sub = table[(table.case == case) & (table.effect == label)].set_index("indentation_mm")
             cells = [f"{sub.loc[d, 'target_motion_mm']:.3f} ({sub.loc[d, 'target_motion_mm_change_pct']:+.1f} %)" for d in DEPTHS_MM]
             cells += [f"{sub.loc[d, 'force_n']:.3f} ({sub.loc[d, 'force_n_change_pct']:+.1f} %)" for d in DEPTHS_MM]

@@ -28,7 +28,7 @@ import scipy.linalg as la
 import scipy.sparse as sp
 from skfem import Basis
 
-from fem.assembly import BlockPattern, lame_parameters, scalar_element
+from fem.assembly import BlockPattern, lame_parameters
 from fem.effects.base import Effect, Physics
 from fem.errors import SolverError
 
@@ -37,7 +37,7 @@ logger = logging.getLogger(__name__)
 DIM = 3
 TOLERANCE = 1e-8
 """Newton converges when the out-of-balance force is below this fraction of the load scale."""
-MAX_ITERATIONS = 30
+MAX_ITERATIONS = 60
 REFACTOR_RATIO = 0.2
 """Refactorise the tangent when one iteration reduces the residual by less than this factor."""
 
@@ -145,8 +145,8 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     from fem.contact_zone import contact_zone
     from fem.effects.gravity import body_force_vector
     from fem.mesh import mesh_phantom
-    from fem.model import TRACKED_POINTS, Solution, _image_frame, tracked_points
-    from fem.result import FEResult, StepResult, model_version_of
+    from fem.model import TRACKED_POINTS, Solution, _image_frame, step_record, tracked_points
+    from fem.result import FEResult, model_version_of
 
     timings: dict[str, float] = {}
     t_start = tic = time.perf_counter()
@@ -192,18 +192,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             problem = lambda C: ContactProblem(C, gap0, physics.friction)  # noqa: E731
             q, contact, its = newton.step(q, f_body, problem, delta, previous, f"load step {k}/{config.load_steps} ({delta:g} mm)", w_ref)
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
-            rim, centre = d[:TRACKED_POINTS], d[TRACKED_POINTS]
-            steps.append(StepResult(
-                indentation_mm=delta, force_n=contact.normal_force,
-                target_motion_mm=float(np.mean(np.hypot(rim[:, 0], rim[:, 1]))),
-                target_motion_3d_mm=float(np.mean(np.linalg.norm(rim, axis=1))),
-                target_displacement_mm=tuple(rim.mean(axis=0)),
-                centroid_motion_mm=float(np.linalg.norm(centre)),
-                centroid_displacement_mm=tuple(centre),
-                contact_nodes=int(contact.active.sum()),
-                contact_area_mm2=float(zone.vertex_areas[contact.active].sum()),
-                stick_nodes=int(contact.stick.sum()),
-            ))
+            steps.append(step_record(d, contact, zone, delta))
             iterations.append(its)
             previous = contact
     finally:
@@ -211,6 +200,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     timings["newton"] = time.perf_counter() - tic
     outputs["newton_iterations"] = int(sum(iterations))
     outputs["tangent_factorizations"] = newton.factorizations
+    outputs["indefinite_tangents"] = newton.indefinite_tangents
     timings["total"] = time.perf_counter() - t_start
     result = FEResult(
         params=params, config=config, steps=tuple(steps), dofs=DIM * ns, elements=pm.mesh.t.shape[1], timings_s=timings,
@@ -227,6 +217,7 @@ class Newton:
         self.factor = None
         self.C_hat = None
         self.factorizations = 0
+        self.indefinite_tangents = 0
 
     def close(self) -> None:
         if self.factor is not None:
@@ -254,8 +245,9 @@ class Newton:
     def _refactor(self, K: sp.csr_matrix) -> None:
         from fem.linsolve import factorize
 
+        factor = factorize(K, self.contact_dofs, self.solver)  # the old one stays usable if this fails
         self.close()
-        self.factor = factorize(K, self.contact_dofs, self.solver)
+        self.factor = factor
         nc = self.contact_dofs.size // DIM
         compliance = la.cho_solve(la.cho_factor(self.factor.schur), np.eye(DIM * nc)).reshape(nc, DIM, nc, DIM)
         W, R = self.W, self.R
@@ -270,6 +262,7 @@ class Newton:
         history: list[float] = []
         contact = previous
         force = np.zeros((self.W.shape[0], DIM)) if previous is None else previous.force
+        indefinite = False
         for it in range(1, MAX_ITERATIONS + 1):
             r_int, _ = self._residual_tangent(q, tangent=False)
             contact_load = self._contact_load(force) if problem_of is not None else 0.0
@@ -279,8 +272,22 @@ class Newton:
             if it > 1 and history[-1] < TOLERANCE:
                 break
             slow = len(history) > 1 and history[-1] > REFACTOR_RATIO * history[-2]
-            if self.factor is None or slow or it == 1 and previous is None:
-                self._refactor(self._residual_tangent(q, tangent=True)[1])
+            if self.factor is None or (slow and not indefinite) or it == 1 and previous is None:
+                try:
+                    self._refactor(self._residual_tangent(q, tangent=True)[1])
+                except SolverError as exc:
+                    if self.factor is None:
+                        raise SolverError(
+                            f"large deformation: the tangent at {where}, Newton iteration {it}, cannot be factorised "
+                            f"({exc}); residual history {', '.join(f'{h:.1e}' for h in history)}. Hint: the body may "
+                            "have lost stability (a buckling skin); more load steps, or a smaller indentation"
+                        ) from exc
+                    # Indefinite here (the compressed skin, which the contact holds): iterate on the last positive
+                    # definite tangent. Only the rate of convergence depends on it; the converged state is
+                    # checked against the true residual.
+                    indefinite = True
+                    self.indefinite_tangents += 1
+                    logger.debug("large deformation: indefinite tangent at %s, iteration %d; keeping the last one", where, it)
             x = self.factor.solve(f_ext - r_int)
             if problem_of is None:
                 q = q + x
