@@ -15,11 +15,14 @@ import scipy.sparse as sp
 from skfem import Basis
 
 from fem.assembly import elastic_operator, lame_parameters
+from fem.contact_zone import ContactZone
 from fem.effects import Physics
 from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
 from fem.effects.near_incompressible import volumetric_stiffness
 from fem.effects.support_condition import foundation_matrix, sliding_fixed_dofs
+from fem.errors import SolverError
 from fem.mesh import MATERIALS, PhantomMesh
+from fem.params import PhantomParams
 
 DIM = 3
 GEL = MATERIALS.index("gel")
@@ -48,7 +51,7 @@ class Body:
         return ff if self.tie is None else self.tie.T.T @ ff
 
     def reduce_matrix(self, K: sp.csr_matrix) -> sp.csr_matrix:
-        return _reduce_matrix(K, self.free, self.tie, springs=False)
+        return _reduce_matrix(K, self.free, self.tie, interface_springs=False)
 
     def expand(self, q: np.ndarray) -> np.ndarray:
         u = np.zeros(DIM * self.basis.N)
@@ -61,6 +64,13 @@ class Body:
         pos[self.free] = np.arange(self.free.size) if self.tie is None else self.tie.identity_index
         return pos[np.asarray(full_dofs)]
 
+    def zone_dofs(self, zone: ContactZone) -> np.ndarray:
+        """Reduced indices of the contact zone's displacement components (node-major)."""
+        dofs = self.index_of((DIM * zone.dofs[:, None] + np.arange(DIM)).ravel())
+        if (dofs < 0).any():
+            raise SolverError("contact nodes coincide with the support: the phantom is too thin for this indentor")
+        return dofs
+
     def probe_matrix(self, points: np.ndarray) -> sp.csr_matrix:
         """(3 n_points, n_reduced): the displacement components at ``points`` as a map of ``q``."""
         P = self.basis.probes(points).tocsr()
@@ -69,12 +79,17 @@ class Body:
         return (cols if self.tie is None else cols @ self.tie.T).tocsr()
 
 
-def _reduce_matrix(K: sp.csr_matrix, free: np.ndarray, tie: InterfaceTie | None, springs: bool = True) -> sp.csr_matrix:
+def _reduce_matrix(K: sp.csr_matrix, free: np.ndarray, tie: InterfaceTie | None, interface_springs: bool = True) -> sp.csr_matrix:
     Kf = K[free][:, free].tocsr()
     if tie is None:
         return Kf
     out = tie.T.T @ Kf @ tie.T
-    return (out + tie.springs if springs else out).tocsr()
+    return (out + tie.springs if interface_springs else out).tocsr()
+
+
+def moduli(p: PhantomParams) -> np.ndarray:
+    """Young's moduli (MPa) of the materials, in ``MATERIALS`` order."""
+    return np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
 
 
 def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
@@ -85,25 +100,19 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
         pm, gel_side, copy = split_target(pm)
     op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)
     basis = op.basis
-    E = np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
-    nu = np.full(3, p.poisson_ratio)
-    lam0, mu = lame_parameters(E, nu)
-    K = op.stiffness(lam0, mu)
-    one_gel = np.zeros(3)
-    one_gel[GEL] = 1.0
-    gel = np.flatnonzero(pm.material == GEL)
-    mu_gel, extra_gel = mu, 0.0
+    E = moduli(p)
+    lam0, mu0 = lame_parameters(E, np.full(3, p.poisson_ratio))
+    lam, mu = lam0, mu0
     if physics.gel_poisson_ratio is not None:
-        nu_new = nu.copy()
-        scope = [GEL] if physics.incompressible_scope == "gel" else list(range(3))
-        nu_new[scope] = physics.gel_poisson_ratio
-        lam_new, mu_new = lame_parameters(E, nu_new)
-        # Shear at the new ratio (same E), bulk beyond lambda_0 on the element means.
-        K = op.stiffness(lam0, mu_new)
-        extra = (lam_new - lam0)[pm.material]
+        # Shear at the new ratio (same E); the bulk stiffness beyond lambda_0 acts on the element means.
+        nu = np.full(3, p.poisson_ratio)
+        nu[[GEL] if physics.incompressible_scope == "gel" else slice(None)] = physics.gel_poisson_ratio
+        lam, mu = lame_parameters(E, nu)
+    K = op.stiffness(lam0, mu)
+    extra = (lam - lam0)[pm.material]
+    if extra.any():
         elements = np.flatnonzero(extra != 0.0)
         K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
-        mu_gel, extra_gel = mu_new, (lam_new - lam0)[GEL]
     ns = basis.N
     if physics.support_mode == "bonded":
         fixed_s = basis.get_dofs(pm.support_facets).all()
@@ -125,8 +134,10 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
     K_red = _reduce_matrix(K, free, tie)
     K_gel = None
     if physics.prony:
-        K_gel_full = op.stiffness(lam0 * one_gel, mu_gel * one_gel)
-        if extra_gel:
-            K_gel_full = K_gel_full + volumetric_stiffness(basis, gel, np.full(gel.size, extra_gel))
-        K_gel = _reduce_matrix(K_gel_full.tocsr(), free, tie, springs=False)
+        gel = (np.arange(3) == GEL).astype(float)
+        K_gel_full = op.stiffness(lam0 * gel, mu * gel)
+        gel_elements = np.flatnonzero(pm.material == GEL)
+        if extra[gel_elements].any():
+            K_gel_full = K_gel_full + volumetric_stiffness(basis, gel_elements, extra[gel_elements])
+        K_gel = _reduce_matrix(K_gel_full.tocsr(), free, tie, interface_springs=False)
     return Body(pm, basis, K_red, K_gel, free, tie, springs)

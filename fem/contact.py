@@ -86,7 +86,7 @@ class ContactProblem:
         ``offset`` (n_c, 3), local: displacement of the nodes that does not come from the contact forces
         (a viscoelastic history, a Newton iterate's out-of-balance load), so that ``w = C f + offset``.
         """
-        n, C, r, mu = self.n, self.C, self.r, self.mu
+        n, C, r = self.n, self.C, self.r
         w0 = np.zeros(3 * n) if offset is None else np.asarray(offset, dtype=float).ravel()
         w_prev_t = previous.displacement[:, 1:] if previous is not None else np.zeros((n, 2))
         f = np.zeros(3 * n) if guess is None else np.asarray(guess, dtype=float).ravel().copy()

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as la
 from skfem import Basis
 
 from fem.errors import SolverError
@@ -89,3 +90,34 @@ def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: floa
     gap_dofs = np.maximum(g.initial_gap(basis.doflocs[:, dofs].T), 0.0)
     vertex_areas = np.bincount(facet_vertices.ravel(), weights=np.tile(areas / 3.0, 3), minlength=vertices.size)
     return ContactZone(dofs, vertices, W, W @ gap_dofs, facets, vertex_areas)
+
+
+@dataclass(frozen=True)
+class MultiplierMap:
+    """Between the body's reduced unknowns and the zone's multipliers in the indentor's local frame.
+
+    ``weights`` (n_v, n_c) are the mortar weights, ``R`` the local frame's rows ``(n, t1, t2)``, ``dofs`` the
+    reduced indices of the zone's ``3 n_c`` displacement components (node-major), ``n`` the reduced size.
+    """
+
+    weights: np.ndarray
+    R: np.ndarray
+    dofs: np.ndarray
+    n: int
+
+    def compliance(self, schur: np.ndarray) -> np.ndarray:
+        """``C_hat = W R S^-1 R^T W^T`` (3 n_v, 3 n_v), symmetric, from the stiffness condensed onto ``dofs``."""
+        nc, W, R = self.dofs.size // 3, self.weights, self.R
+        c4 = la.cho_solve(la.cho_factor(schur), np.eye(3 * nc)).reshape(nc, 3, nc, 3)
+        c = np.einsum("ia,pm,ambn,qn,jb->ipjq", W, R, c4, R, W, optimize=True).reshape(3 * W.shape[0], -1)
+        return 0.5 * (c + c.T)
+
+    def load(self, force: np.ndarray) -> np.ndarray:
+        """Reduced load vector of the local multiplier forces ``force`` (n_v, 3)."""
+        out = np.zeros(self.n)
+        out[self.dofs] = (self.weights.T @ force @ self.R).ravel()
+        return out
+
+    def displacement(self, q: np.ndarray) -> np.ndarray:
+        """(n_v, 3) local, multiplier-weighted displacement of the zone in the reduced field ``q``."""
+        return self.weights @ (q[self.dofs].reshape(-1, 3) @ self.R.T)

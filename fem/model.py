@@ -15,17 +15,15 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as la
 from scipy.optimize import brentq
 from skfem import Basis
 
-from fem.body import Body, build_body
+from fem.body import build_body
 from fem.contact import ContactProblem, ContactStep, local_frame
-from fem.contact_zone import ContactZone, contact_zone
+from fem.contact_zone import ContactZone, MultiplierMap, contact_zone
 from fem.effects import Physics, resolve_physics
 from fem.effects.gravity import body_force_vector
 from fem.effects.viscoelastic import PronyIntegrator
-from fem.errors import SolverError
 from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
 from fem.params import ModelConfig, PhantomParams
@@ -85,9 +83,7 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
     ns = basis.N
     zone = contact_zone(pm, basis, config.element_order, config.indentation_mm)
     nodes = zone.dofs
-    contact_dofs = body.index_of((DIM * nodes[:, None] + np.arange(DIM)).ravel())
-    if (contact_dofs < 0).any():
-        raise SolverError("contact nodes coincide with the support: the phantom is too thin for this indentor")
+    contact_dofs = body.zone_dofs(zone)
     integrator = None
     K = body.K
     if physics.prony:
@@ -99,15 +95,10 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
     tic = time.perf_counter()
     factor = factorize(K, contact_dofs, config.solver)
     try:
-        nc = nodes.size
+        nc, nv = nodes.size, zone.vertices.size
         R = local_frame(pm.geometry.axis)
-        compliance = la.cho_solve(la.cho_factor(factor.schur), np.eye(DIM * nc))
-        c4 = compliance.reshape(nc, DIM, nc, DIM)
-        # Rotate to the local frame (n, t1, t2), then map onto the multipliers: C_hat = W C W^T.
-        c_hat = np.einsum("ia,pm,ambn,qn,jb->ipjq", zone.weights, R, c4, R, zone.weights, optimize=True)
-        nv = zone.vertices.size
-        c_hat = c_hat.reshape(DIM * nv, DIM * nv)
-        c_hat = 0.5 * (c_hat + c_hat.T)
+        zmap = MultiplierMap(zone.weights, R, contact_dofs, body.n)
+        c_hat = zmap.compliance(factor.schur)
         timings["factorization"] = time.perf_counter() - tic
 
         tic = time.perf_counter()
@@ -129,7 +120,7 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
             d = (probe @ u_g).reshape(-1, DIM) @ _image_frame(pm).T
             outputs["gravity_target_displacement_mm"] = [float(c) for c in d[:TRACKED_POINTS].mean(axis=0)]
         problem = ContactProblem(c_hat, zone.gap0, physics.friction)
-        history = _History(integrator, factor, body, contact_dofs, zone, R, probe) if integrator is not None else None
+        history = _History(integrator, factor, zmap, probe) if integrator is not None else None
         steps, iterations, last, extra = _ramp(problem, config, physics, T_hat, pm, zone, history)
         outputs.update(extra)
         timings["contact"] = time.perf_counter() - tic
@@ -137,7 +128,7 @@ def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_fiel
         displacement = None
         if keep_field:
             tic = time.perf_counter()
-            q = _contact_solution(factor, body, contact_dofs, zone, R, last.force)
+            q = factor.solve(zmap.load(last.force))
             if history is not None:
                 q = q + history.last_offset_field
             displacement = body.expand(q).reshape(ns, DIM).T
@@ -165,32 +156,21 @@ def _image_frame(pm: PhantomMesh) -> np.ndarray:
     return np.stack([g.lateral, g.axis, g.out_of_plane])  # rows: u, v, w
 
 
-def _contact_solution(factor, body: Body, contact_dofs: np.ndarray, zone: ContactZone, R: np.ndarray, force: np.ndarray) -> np.ndarray:  # noqa: ANN001
-    """Reduced displacement under the local multiplier forces ``force`` (n_v, 3)."""
-    load = np.zeros(body.n)
-    load[contact_dofs] = (zone.weights.T @ force @ R).ravel()
-    return factor.solve(load)
-
-
 class _History:
     """The viscoelastic history load of each step, as the contact solve's offset and the points' share."""
 
-    def __init__(self, integrator: PronyIntegrator, factor, body: Body, contact_dofs, zone: ContactZone, R, probe) -> None:  # noqa: ANN001
-        self.integrator, self.factor, self.body = integrator, factor, body
-        self.contact_dofs, self.zone, self.R, self.probe = contact_dofs, zone, R, probe
-        self.last_offset_field = np.zeros(body.n)
+    def __init__(self, integrator: PronyIntegrator, factor, zmap: MultiplierMap, probe) -> None:  # noqa: ANN001
+        self.integrator, self.factor, self.zmap, self.probe = integrator, factor, zmap, probe
+        self.last_offset_field = np.zeros(zmap.n)
 
     def offset(self) -> tuple[np.ndarray, np.ndarray]:
         """``(contact offset (n_v, 3) local, point displacements (3 n_pts,))`` of the coming step's history."""
         x = self.factor.solve(-self.integrator.history_force())
         self.last_offset_field = x
-        nc = self.contact_dofs.size // DIM
-        w = self.zone.weights @ (x[self.contact_dofs].reshape(nc, DIM) @ self.R.T)
-        return w, self.probe @ x
+        return self.zmap.displacement(x), self.probe @ x
 
     def advance(self, force: np.ndarray) -> None:
-        q = _contact_solution(self.factor, self.body, self.contact_dofs, self.zone, self.R, force) + self.last_offset_field
-        self.integrator.advance(q)
+        self.integrator.advance(self.factor.solve(self.zmap.load(force)) + self.last_offset_field)
 
 
 def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat: np.ndarray, pm: PhantomMesh,

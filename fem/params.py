@@ -13,7 +13,7 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 
@@ -56,18 +56,21 @@ def _check_fields(cls: type, data: Mapping[str, Any]) -> dict[str, Any]:
     name = cls.__name__
     if not isinstance(data, Mapping):
         raise TypeError(f"{name}: expected a JSON object (mapping), got {type(data).__name__}")
-    check_schema(name, data, SCHEMA_VERSION)
+    check_schema(name, data, cls.record_schema)
     known = {f.name for f in dataclasses.fields(cls)}
     body = {k: v for k, v in data.items() if k != "schema_version"}
     check_known_fields(name, body, known)
     return body
 
 
-class _Record:
-    """JSON round-trip shared by the records (``to_dict``/``from_dict``/``to_json``/``from_json``)."""
+class Record:
+    """JSON round-trip shared by the records (``to_dict``/``from_dict``/``to_json``/``from_json``), for frozen
+    dataclasses; ``record_schema`` is the schema version they write and accept."""
+
+    record_schema: ClassVar[int] = SCHEMA_VERSION
 
     def to_dict(self) -> dict[str, Any]:
-        out = {"schema_version": SCHEMA_VERSION}
+        out = {"schema_version": self.record_schema}
         out.update(dataclasses.asdict(self))  # type: ignore[call-overload]
         return out
 
@@ -88,7 +91,7 @@ class _Record:
 
 
 @dataclass(frozen=True)
-class PhantomParams(_Record):
+class PhantomParams(Record):
     """Geometry, materials and alignment of one phantom.
 
     The target sits on the indentor axis at ``target_depth_mm`` below the outer skin surface, shifted by
@@ -191,7 +194,7 @@ def phantom_columns(params: PhantomParams, n: int) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class EffectSpec(_Record):
+class EffectSpec(Record):
     """One optional physical effect switched on in the model, with its parameters."""
 
     name: str
@@ -207,7 +210,7 @@ class EffectSpec(_Record):
 
 
 @dataclass(frozen=True)
-class ModelConfig(_Record):
+class ModelConfig(Record):
     """How the phantom is modelled and loaded.
 
     ``friction`` is the Coulomb coefficient between indentor and skin; ``0`` is frictionless and the

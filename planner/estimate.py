@@ -15,16 +15,13 @@ their errors multiplicative), lengths normal, truncated to the phantom's valid r
 
 from __future__ import annotations
 
-import dataclasses
-import json
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from fem.params import GEOMETRIES, SUPPORTS, PhantomParams, phantom_columns
-from fem.validation import check_choice, check_known_fields, check_number, check_schema
+from fem.params import GEOMETRIES, SUPPORTS, PhantomParams, Record, phantom_columns
+from fem.validation import check_choice, check_number
 
 SCHEMA_VERSION = 1
 LENGTHS = ("skin_thickness_mm", "target_depth_mm", "target_diameter_mm", "offset_mm")
@@ -32,13 +29,15 @@ RATIOS = ("skin_modulus_ratio", "target_modulus_ratio")
 
 
 @dataclass(frozen=True)
-class PhantomEstimate:
+class PhantomEstimate(Record):
     """Means and standard deviations of what elastography measures; the rest as in ``PhantomParams``.
 
     Moduli are given as ratios to the gel (``gel_modulus_kpa``, supplied by the user, 10 kPa by default):
     ``skin_modulus_mpa = skin_modulus_ratio * gel_modulus_kpa / 1000``. A standard deviation of 0 means
     the value is known exactly.
     """
+
+    record_schema: ClassVar[int] = SCHEMA_VERSION
 
     skin_modulus_ratio: float = 50.0
     skin_modulus_ratio_sd: float = 0.0
@@ -107,22 +106,3 @@ class PhantomEstimate:
         cols["skin_thickness_mm"] = np.maximum(cols["skin_thickness_mm"], 0.05)
         cols["target_diameter_mm"] = np.maximum(cols["target_diameter_mm"], 0.5)
         return cols
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"schema_version": SCHEMA_VERSION, **dataclasses.asdict(self)}
-
-    def to_json(self, **kwargs: Any) -> str:
-        return json.dumps(self.to_dict(), **kwargs)
-
-    @classmethod
-    def from_json(cls, text: str) -> PhantomEstimate:
-        return cls.from_dict(json.loads(text))
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> PhantomEstimate:
-        if not isinstance(data, Mapping):
-            raise TypeError(f"PhantomEstimate: expected a JSON object (mapping), got {type(data).__name__}")
-        check_schema("PhantomEstimate", data, SCHEMA_VERSION)
-        body = {k: v for k, v in data.items() if k != "schema_version"}
-        check_known_fields("PhantomEstimate", body, {f.name for f in dataclasses.fields(cls)})
-        return cls(**body)

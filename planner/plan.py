@@ -31,7 +31,6 @@ for information, but an aiming system must not use them.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from statistics import NormalDist
@@ -42,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from fem.geometry import phantom_geometry
-from fem.params import PhantomParams, phantom_columns
+from fem.params import PhantomParams, Record, phantom_columns
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 from planner.estimate import PhantomEstimate
 
@@ -62,7 +61,7 @@ EXTRAPOLATING_FRACTION = 0.05
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(Record):
     """A proposed insertion: predicted target motion, the aim that compensates it, and the residual miss.
 
     Lengths in mm, in the image frame (lateral, axial into the tissue, out of plane) unless they are
@@ -129,13 +128,6 @@ class Plan:
         for name in ("displacement_mm", "entry_point_mm", "needle_direction", "lateral_axis"):
             out[name] = list(out[name])
         return out
-
-    def to_json(self, **kwargs: Any) -> str:
-        return json.dumps(self.to_dict(), **kwargs)
-
-    @classmethod
-    def from_json(cls, text: str) -> Plan:
-        return cls.from_dict(json.loads(text))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Plan:

@@ -276,9 +276,9 @@ def test_interface_slip_stiff_interface_is_the_bonded_target(baseline):
     assert r.final.force_n == pytest.approx(baseline.final.force_n, rel=1e-3)
 
 
-def test_interface_slip_is_invisible_for_a_homogeneous_target_under_pressure():
-    # A homogeneous target (gel's modulus) in a pure indentation of a homogeneous block: slip changes the
-    # target's motion far less than it does for the stiff target.
+def test_interface_slip_barely_moves_a_homogeneous_target():
+    # A target with the gel's modulus, centred under the indentor: the gel around it deforms as if it were not
+    # there, so the interface carries little shear and letting it slide changes the motion by under 5 %.
     homog = PhantomParams(target_modulus_mpa=0.01)
     b = final(homog).target_motion_mm
     s = final(homog, [{"name": "interface_slip", "params": {"shear_stiffness": 1e-5}}]).target_motion_mm

@@ -45,9 +45,19 @@ class InterfaceSlip(Effect):
         return physics.set(cls.name, interface_shear_stiffness=float(values["shear_stiffness"]))
 
 
-def _facet_keys(facets: np.ndarray, n: int) -> np.ndarray:
-    f = np.sort(facets, axis=0).astype(np.int64)
-    return (f[0] * n + f[1]) * n + f[2]
+def _locate(entities: np.ndarray, wanted: np.ndarray, n: int) -> np.ndarray:
+    """Column index in ``entities`` (k, m) of each column of ``wanted`` (k, w), as unordered vertex sets of a
+    mesh with ``n`` vertices (edges k = 2, facets k = 3)."""
+
+    def keys(cols: np.ndarray) -> np.ndarray:
+        out = np.zeros(cols.shape[1], dtype=np.int64)
+        for row in np.sort(cols, axis=0).astype(np.int64):
+            out = out * n + row
+        return out
+
+    have = keys(entities)
+    order = np.argsort(have)
+    return order[np.searchsorted(have[order], keys(wanted))]
 
 
 def split_target(pm: PhantomMesh) -> tuple[PhantomMesh, np.ndarray, np.ndarray]:
@@ -75,13 +85,9 @@ def split_target(pm: PhantomMesh) -> tuple[PhantomMesh, np.ndarray, np.ndarray]:
     p = np.hstack([mesh.p, mesh.p[:, verts]])
     new = MeshTet(p, t)
     # The outer surface and the support are far from the target: find their facets in the new numbering.
-    keys_new = _facet_keys(new.facets, p.shape[1])
-    order = np.argsort(keys_new)
 
     def renumber(facets: np.ndarray) -> np.ndarray:
-        k = _facet_keys(mesh.facets[:, facets], p.shape[1])
-        pos = np.searchsorted(keys_new[order], k)
-        return order[pos]
+        return _locate(new.facets, mesh.facets[:, facets], p.shape[1])
 
     gel_side = renumber(interface)
     split = dataclasses.replace(pm, mesh=new, surface_facets=renumber(pm.surface_facets), support_facets=renumber(pm.support_facets))
@@ -110,11 +116,7 @@ def interface_tie(basis: Basis, split: PhantomMesh, gel_side: np.ndarray, copy: 
     if basis.edge_dofs.size:
         edges = np.unique(mesh.f2e[:, gel_side])
         ev = mesh.edges[:, edges]
-        partner = np.sort(copy[ev], axis=0)
-        ekeys = mesh.edges.astype(np.int64)
-        ekeys = np.sort(ekeys, axis=0)
-        lookup = {(int(i), int(j)): k for k, (i, j) in enumerate(ekeys.T)}
-        target_edges = np.array([lookup[(int(i), int(j))] for i, j in partner.T])
+        target_edges = _locate(mesh.edges, copy[ev], mesh.nvertices)
         pairs.append(np.column_stack([basis.edge_dofs[0][edges], basis.edge_dofs[0][target_edges]]))
     pairs = np.vstack(pairs)
     x = basis.doflocs[:, pairs[:, 0]].T

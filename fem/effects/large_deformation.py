@@ -17,6 +17,7 @@ residual falls by less than ``REFACTOR_RATIO`` per iteration. A step that does n
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Mapping
@@ -24,7 +25,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg as la
 import scipy.sparse as sp
 from skfem import Basis
 
@@ -132,9 +132,10 @@ class NeoHookean:
 
 
 def element_lame(pm, physics: Physics) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    from fem.body import moduli
+
     p = physics.phantom
-    E = np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
-    lam, mu = lame_parameters(E, np.full(3, p.poisson_ratio))
+    lam, mu = lame_parameters(moduli(p), np.full(3, p.poisson_ratio))
     return lam[pm.material], mu[pm.material]
 
 
@@ -142,7 +143,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     """The FE run of ``physics`` with geometric nonlinearity (see module); returns a ``fem.model.Solution``."""
     from fem.body import build_body
     from fem.contact import ContactProblem, ContactStep, local_frame
-    from fem.contact_zone import contact_zone
+    from fem.contact_zone import MultiplierMap, contact_zone
     from fem.effects.gravity import body_force_vector
     from fem.mesh import mesh_phantom
     from fem.model import TRACKED_POINTS, Solution, _image_frame, step_record, tracked_points
@@ -159,15 +160,13 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     ns = basis.N
     material = NeoHookean(basis, *element_lame(pm, physics))
     zone = contact_zone(pm, basis, config.element_order, config.indentation_mm)
-    contact_dofs = body.index_of((DIM * zone.dofs[:, None] + np.arange(DIM)).ravel())
-    if (contact_dofs < 0).any():
-        raise SolverError("contact nodes coincide with the support: the phantom is too thin for this indentor")
+    contact_dofs = body.zone_dofs(zone)
     R = local_frame(pm.geometry.axis)
     probe = body.probe_matrix(tracked_points(pm))
     f_body = body.reduce(body_force_vector(basis, physics.body_force)) if physics.body_force is not None else np.zeros(body.n)
     timings["assembly"] = time.perf_counter() - tic
 
-    newton = Newton(body, material, contact_dofs, zone.weights, R, config.solver)
+    newton = Newton(body, material, MultiplierMap(zone.weights, R, contact_dofs, body.n), config.solver)
     frame = _image_frame(pm)
     outputs: dict[str, Any] = {}
     steps, iterations = [], []
@@ -179,13 +178,13 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             # Preload: the weight in its own ramp, before the indentor touches.
             for k in range(1, 6):
                 q, _, _ = newton.step(q, f_body * k / 5, None, 0.0, None, f"gravity preload step {k}/5")
-            w_pre = newton.contact_displacement(q)
+            w_pre = newton.zmap.displacement(q)
             gap0 = gap0 + w_pre[:, 0]
             gap0 = gap0 - gap0.min()  # the indentor is placed against the preloaded skin
             d_pre = (probe @ q).reshape(-1, DIM) @ frame.T
             outputs["gravity_target_displacement_mm"] = [float(c) for c in d_pre[:TRACKED_POINTS].mean(axis=0)]
         q_pre = q.copy()
-        w_ref = newton.contact_displacement(q_pre)
+        w_ref = newton.zmap.displacement(q_pre)
         previous: ContactStep | None = None
         for k in range(1, config.load_steps + 1):
             delta = config.indentation_mm * k / config.load_steps
@@ -212,8 +211,8 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
 class Newton:
     """Newton's method on the reduced unknowns, with the contact solved on each condensed tangent."""
 
-    def __init__(self, body, material: NeoHookean, contact_dofs: np.ndarray, W: np.ndarray, R: np.ndarray, solver: str) -> None:  # noqa: ANN001
-        self.body, self.material, self.contact_dofs, self.W, self.R, self.solver = body, material, contact_dofs, W, R, solver
+    def __init__(self, body, material: NeoHookean, zmap, solver: str) -> None:  # noqa: ANN001
+        self.body, self.material, self.zmap, self.solver = body, material, zmap, solver
         self.factor = None
         self.C_hat = None
         self.factorizations = 0
@@ -223,16 +222,6 @@ class Newton:
         if self.factor is not None:
             self.factor.close()
             self.factor = None
-
-    def contact_displacement(self, q: np.ndarray) -> np.ndarray:
-        """(n_v, 3) local, multiplier-weighted displacement of the contact zone."""
-        nc = self.contact_dofs.size // DIM
-        return self.W @ (q[self.contact_dofs].reshape(nc, DIM) @ self.R.T)
-
-    def _contact_load(self, force: np.ndarray) -> np.ndarray:
-        load = np.zeros(self.body.n)
-        load[self.contact_dofs] = (self.W.T @ force @ self.R).ravel()
-        return load
 
     def _residual_tangent(self, q: np.ndarray, tangent: bool):  # noqa: ANN202
         u = self.body.expand(q).reshape(-1, DIM)
@@ -245,27 +234,21 @@ class Newton:
     def _refactor(self, K: sp.csr_matrix) -> None:
         from fem.linsolve import factorize
 
-        factor = factorize(K, self.contact_dofs, self.solver)  # the old one stays usable if this fails
+        factor = factorize(K, self.zmap.dofs, self.solver)  # the old one stays usable if this fails
         self.close()
         self.factor = factor
-        nc = self.contact_dofs.size // DIM
-        compliance = la.cho_solve(la.cho_factor(self.factor.schur), np.eye(DIM * nc)).reshape(nc, DIM, nc, DIM)
-        W, R = self.W, self.R
-        c = np.einsum("ia,pm,ambn,qn,jb->ipjq", W, R, compliance, R, W, optimize=True)
-        nv = W.shape[0]
-        c = c.reshape(DIM * nv, DIM * nv)
-        self.C_hat = 0.5 * (c + c.T)
+        self.C_hat = self.zmap.compliance(factor.schur)
         self.factorizations += 1
 
     def step(self, q, f_ext, problem_of, delta, previous, where, w_ref=None):  # noqa: ANN001, ANN201
         """Equilibrium at ``delta`` (contact if ``problem_of`` is given): ``(q, contact step, iterations)``."""
         history: list[float] = []
         contact = previous
-        force = np.zeros((self.W.shape[0], DIM)) if previous is None else previous.force
+        force = np.zeros((self.zmap.weights.shape[0], DIM)) if previous is None else previous.force
         indefinite = False
         for it in range(1, MAX_ITERATIONS + 1):
             r_int, _ = self._residual_tangent(q, tangent=False)
-            contact_load = self._contact_load(force) if problem_of is not None else 0.0
+            contact_load = self.zmap.load(force) if problem_of is not None else 0.0
             out_of_balance = f_ext + contact_load - r_int
             scale = max(float(np.abs(f_ext).max()), float(np.abs(contact_load).max()) if problem_of is not None else 0.0, 1e-12)
             history.append(float(np.abs(out_of_balance).max()) / scale)
@@ -292,10 +275,10 @@ class Newton:
             if problem_of is None:
                 q = q + x
                 continue
-            offset = self.contact_displacement(q + x) - (0.0 if w_ref is None else w_ref)
+            offset = self.zmap.displacement(q + x) - (0.0 if w_ref is None else w_ref)
             contact = problem_of(self.C_hat).solve_step(delta, previous, force, offset)
             force = contact.force
-            q = q + x + self.factor.solve(self._contact_load(force))
+            q = q + x + self.factor.solve(self.zmap.load(force))
         else:
             raise SolverError(
                 f"large deformation: Newton did not converge at {where} in {MAX_ITERATIONS} iterations; "
@@ -304,5 +287,5 @@ class Newton:
                 "stiff skin may need a smaller indentation."
             )
         if problem_of is not None:
-            contact = type(contact)(contact.force, contact.displacement, contact.active, contact.stick, it)
+            contact = dataclasses.replace(contact, iterations=it)
         return q, contact, it
