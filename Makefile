@@ -25,3 +25,4 @@ test: venv
 bench: venv
 	$(VENV)/bin/python scripts/bench_fem.py
 	$(VENV)/bin/python scripts/effect_signatures.py
+	$(VENV)/bin/python scripts/bench_elastography.py

@@ -60,7 +60,7 @@ class PardisoSchur:
             10: 8,  # pivot perturbation 1e-8 (unused for SPD)
             11: 0,
             13: 0,
-            36: 2,  # Schur complement, and keep the factor for later solves
+            36: 2 if len(schur_dofs) else 0,  # Schur complement, and keep the factor for later solves
         }.items():
             self._iparm[one_based - 1] = value
         self._upper = sp.triu(K, format="csr")
@@ -178,3 +178,13 @@ def factorize(K: sp.csr_matrix, schur_dofs: np.ndarray, solver: str = "pardiso")
     if solver == "superlu":
         return SuperLUSchur(K, schur_dofs)
     raise ValueError(f"solver: got {solver!r}; allowed: 'pardiso', 'superlu'")
+
+
+def solve_spd(K: sp.csr_matrix, b: np.ndarray, solver: str | None = None) -> np.ndarray:
+    """``K^-1 b`` for an SPD ``K`` in one call: PARDISO where MKL is present, else SuperLU."""
+    solver = solver or ("pardiso" if pardiso_available() else "superlu")
+    fact = factorize(sp.csr_matrix(K), np.zeros(0, dtype=np.int64), solver)
+    try:
+        return fact.solve(b)
+    finally:
+        fact.close()

@@ -16,6 +16,8 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -110,10 +112,13 @@ def mesh_phantom(params: PhantomParams, refinement: float = 1.0) -> PhantomMesh:
     return pm
 
 
-def _mesh_half(g: PhantomGeometry, refinement: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mesh the symmetric part in gmsh; nodes ``(n, 3)``, positively oriented tets ``(ne, 4)``, materials."""
+@contextmanager
+def gmsh_model(name: str, what: str) -> Iterator[None]:
+    """One gmsh model, alone in the process: gmsh's failures become ``MeshGenerationError`` naming ``what``.
+
+    A caller's own gmsh session is left running (only this model is removed); else the session is ours.
+    """
     with _GMSH_LOCK:
-        # A caller's own gmsh session is left running (only our model is removed); else we own one.
         owner = not gmsh.isInitialized()
         model_added = False
         try:
@@ -123,18 +128,15 @@ def _mesh_half(g: PhantomGeometry, refinement: float) -> tuple[np.ndarray, np.nd
                 gmsh.initialize(readConfigFiles=False, interruptible=False)
             gmsh.option.setNumber("General.Terminal", 0)
             gmsh.logger.start()
-            gmsh.model.add(f"phantom-{g.geometry}")
+            gmsh.model.add(name)
             model_added = True
-            materials = geo.build_phantom(g)
-            geo.mesh_options(geo.set_size_field(g, refinement))
-            gmsh.model.mesh.generate(3)
-            points, tets, material = geo.extract_tetrahedra(materials)
+            yield
         except Exception as exc:
-            # gmsh raises a bare Exception carrying its last error, the builder a RuntimeError. Anything
-            # else is a bug here, not a mesh failure, and propagates.
+            # gmsh raises a bare Exception carrying its last error, the builders a RuntimeError. Anything
+            # else is a bug, not a mesh failure, and propagates.
             if type(exc) not in (Exception, RuntimeError):
                 raise
-            raise MeshGenerationError(f"gmsh failed on the {g.geometry} phantom: {exc}") from exc
+            raise MeshGenerationError(f"gmsh failed on the {what}: {exc}") from exc
         finally:
             if gmsh.isInitialized():
                 for message in gmsh.logger.get():
@@ -145,6 +147,15 @@ def _mesh_half(g: PhantomGeometry, refinement: float) -> tuple[np.ndarray, np.nd
                     gmsh.finalize()
                 elif model_added:
                     gmsh.model.remove()
+
+
+def _mesh_half(g: PhantomGeometry, refinement: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mesh the symmetric part in gmsh; nodes ``(n, 3)``, positively oriented tets ``(ne, 4)``, materials."""
+    with gmsh_model(f"phantom-{g.geometry}", f"{g.geometry} phantom"):
+        materials = geo.build_phantom(g)
+        geo.mesh_options(geo.set_size_field(g, refinement))
+        gmsh.model.mesh.generate(3)
+        points, tets, material = geo.extract_tetrahedra(materials)
     # Orientation is only vertex order: put every tet's positive side out (degenerate ones fail the checks).
     flip = _signed_volumes(points.T, tets.T) < 0
     tets[flip] = tets[flip][:, [1, 0, 2, 3]]

@@ -15,6 +15,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
+from elastography import cli as elastography_cli
 from fem import cli as fem_cli
 from fem.errors import FEError
 from planner import commands as planner_cli
@@ -25,7 +26,7 @@ PROG = "targetmotion"
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 REGISTRARS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
-    fem_cli.register, sampling_cli.register, surrogate_cli.register, planner_cli.register)
+    fem_cli.register, sampling_cli.register, surrogate_cli.register, planner_cli.register, elastography_cli.register)
 """Every stage's ``register``, in the order their subcommands are listed in ``--help``."""
 
 PACKAGES = ("fem", "sampling", "surrogate", "planner", "elastography", "validation")

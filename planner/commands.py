@@ -25,8 +25,17 @@ def target_from_args(args: argparse.Namespace) -> Any:
     if args.elastography:
         if args.params_file:
             raise ValueError("--elastography: give either --params or --elastography, not both")
-        if not str(args.elastography).endswith(".json"):
-            raise ValueError(f"--elastography: got {args.elastography!r}; expected a PhantomEstimate .json file")
+        known = {"geometry", "support", "gel_modulus_kpa"}
+        extra = sorted(set(flags) - known)
+        if extra:
+            raise ValueError(f"--{extra[0].replace('_', '-')}: with --elastography only --geometry, --support and "
+                             "--gel-modulus-kpa may be given (the estimate holds the rest)")
+        if not str(args.elastography).endswith(".json"):  # a strain image: run the elastography first
+            from elastography.cli import elastography_from_args
+
+            result = elastography_from_args(args.elastography, args, **flags)
+            logger.info("elastography of %s:\n%s", args.elastography, result.segmentation.summary())
+            return result.estimate
         try:
             doc = read_json(args.elastography)
         except OSError as exc:
@@ -34,11 +43,6 @@ def target_from_args(args: argparse.Namespace) -> Any:
         if not isinstance(doc, dict):
             raise ValueError(f"--elastography {args.elastography}: expected a JSON object, got {type(doc).__name__}")
         est = PhantomEstimate.from_dict(doc.get("estimate", doc))
-        known = {"geometry", "support", "gel_modulus_kpa"}
-        extra = sorted(set(flags) - known)
-        if extra:
-            raise ValueError(f"--{extra[0].replace('_', '-')}: with --elastography only --geometry, --support and "
-                             "--gel-modulus-kpa may be given (the estimate holds the rest)")
         return est.__class__.from_dict({**est.to_dict(), **flags}) if flags else est
     return PhantomParams.from_dict({**load_record_file(args.params_file, "params", "--params"), **flags})
 
@@ -82,7 +86,11 @@ def register(subparsers: Any) -> None:
     pl = subparsers.add_parser("plan", help="predict target motion and propose the insertion offset (surrogate, milliseconds)")
     inputs = pl.add_argument_group("inputs")
     inputs.add_argument("--params", dest="params_file", metavar="P.json", help="PhantomParams as JSON (fields omitted take the defaults)")
-    inputs.add_argument("--elastography", metavar="FILE", help="a PhantomEstimate JSON (elastography output, with uncertainties)")
+    inputs.add_argument("--elastography", metavar="FILE",
+                        help="a strain image (.npz/.npy/.csv/DICOM: run the elastography on it) or a PhantomEstimate "
+                             "JSON (targetmotion elastography --out)")
+    inputs.add_argument("--pixel-spacing", nargs=2, type=float, metavar=("AXIAL_MM", "LATERAL_MM"),
+                        help="the strain image's pixel spacing, where its file does not carry it")
     record_flags(pl.add_argument_group("phantom (PhantomParams fields)"), PhantomParams, _PARAM)
     opts = pl.add_argument_group("planning")
     opts.add_argument("--indentation-mm", type=float, default=DEFAULT_INDENTATION_MM,

@@ -6,12 +6,15 @@ import pkgutil
 
 import pytest
 
+import elastography
 import fem
+import planner
 import sampling
 import surrogate
+import validation
 
 MODULES = sorted(
-    m.name for pkg in (fem, sampling, surrogate) for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")
+    m.name for pkg in (fem, sampling, surrogate, planner, elastography, validation) for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")
 )
 
 

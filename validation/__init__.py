@@ -1,1 +1,4 @@
-"""Model-vs-measurement comparison and diagnosis of missing effects: a placeholder for a later stage, not yet implemented."""
+"""Model against measurements: the measurement-file schema and I/O (:mod:`validation.measurements`).
+
+Comparison and the diagnosis of missing effects are a later stage, not yet implemented.
+"""

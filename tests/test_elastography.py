@@ -1,0 +1,310 @@
+"""Elastography on synthetic data with known truth: inverse FE, segmentation, RF strain, B-mode tracking."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from skfem import asm
+
+from elastography.forward import Phantom2D, plane_stress_lame, plane_stress_stiffness, simulate_strain_image, solve_forward
+from elastography.images import FrameStack, ImageError, StrainImage, read_frames, read_strain_image
+from elastography.inverse import InverseConfig, ReconstructionError, reconstruct, strain_problem
+from elastography.pipeline import CompressionSetup, run_elastography, save_figure
+from elastography.rf import RFConfig, estimate_displacement, simulate_rf, strain_image_from_rf
+from elastography.tracking import TrackingConfig, simulate_bmode, track_target
+from planner.cli import main
+from validation.measurements import MeasurementError, read_measurements, validate_measurements
+
+PX_MM = 0.09  # the paper's B-mode pixels
+
+
+# --- images and readers -------------------------------------------------------------------------------
+
+def _dicom(path, frames: np.ndarray, *, spacing=(0.2, 0.2), slope=1.0, frame_time_ms=None, pixels=True,
+           ultrasound_regions=False):
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    meta = FileMetaDataset()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.6.1"  # ultrasound image storage
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
+    ds.Modality = "US"
+    data = frames[None] if frames.ndim == 2 else frames
+    ds.Rows, ds.Columns = data.shape[-2:]
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    ds.RescaleSlope, ds.RescaleIntercept = slope, 0.0
+    if data.shape[0] > 1:
+        ds.NumberOfFrames = data.shape[0]
+    if frame_time_ms:
+        ds.FrameTime = frame_time_ms
+    if ultrasound_regions:
+        region = Dataset()
+        region.PhysicalUnitsXDirection, region.PhysicalUnitsYDirection = 3, 3  # cm
+        region.PhysicalDeltaX, region.PhysicalDeltaY = spacing[1] / 10.0, spacing[0] / 10.0
+        ds.SequenceOfUltrasoundRegions = [region]
+    elif spacing:
+        ds.PixelSpacing = list(spacing)
+    if pixels:
+        ds.PixelData = np.round(data / slope).astype("<i2").tobytes()
+    ds.save_as(path, enforce_file_format=True)
+    return path
+
+
+def test_strain_image_rejects_bad_arrays():
+    with pytest.raises(ImageError, match=r"shape \(10,\); expected 2D"):
+        StrainImage(np.zeros(10), (0.2, 0.2))
+    bad = np.full((8, 8), -0.02)
+    bad[3, 4] = np.nan
+    with pytest.raises(ImageError, match=r"1 non-finite value.*index \(3, 4\)"):
+        StrainImage(bad, (0.2, 0.2))
+    with pytest.raises(ImageError, match="lateral spacing -0.2"):
+        StrainImage(np.zeros((8, 8)), (0.2, -0.2))
+
+
+def test_readers_npz_npy_csv_and_missing_spacing(tmp_path):
+    strain = -0.02 * np.ones((12, 10)) - 0.001 * np.arange(10)
+    img = StrainImage(strain, (0.1, 0.3), (0.05, -1.35), source="x")
+    back = read_strain_image(img.save(tmp_path / "s.npz"))
+    np.testing.assert_array_equal(back.strain, strain)
+    assert back.pixel_spacing_mm == (0.1, 0.3) and back.origin_mm == (0.05, -1.35)
+    np.save(tmp_path / "s.npy", strain)
+    with pytest.raises(ImageError, match="no pixel spacing in the file.*--pixel-spacing"):
+        read_strain_image(tmp_path / "s.npy")
+    assert read_strain_image(tmp_path / "s.npy", pixel_spacing_mm=(0.1, 0.3)).shape == (12, 10)
+    csv = tmp_path / "s.csv"
+    csv.write_text("# pixel_spacing_mm: 0.1, 0.3\n" + "\n".join(",".join(map(str, r)) for r in strain))
+    np.testing.assert_allclose(read_strain_image(csv).strain, strain)
+    with pytest.raises(ImageError, match="expected a 2D array"):
+        np.save(tmp_path / "cube.npy", np.zeros((3, 4, 5)))
+        read_strain_image(tmp_path / "cube.npy", pixel_spacing_mm=(0.1, 0.1))
+    with pytest.raises(ImageError, match="unknown image format '.png'"):
+        (tmp_path / "s.png").write_bytes(b"x")
+        read_strain_image(tmp_path / "s.png")
+
+
+def test_dicom_strain_image_frames_and_errors(tmp_path):
+    strain = -0.0001 * np.arange(1, 201).reshape(10, 20)
+    path = _dicom(tmp_path / "strain.dcm", strain, spacing=(0.25, 0.5), slope=1e-4)
+    img = read_strain_image(path)
+    np.testing.assert_allclose(img.strain, strain, atol=1e-12)  # the modality LUT (rescale slope) applied
+    assert img.pixel_spacing_mm == (0.25, 0.5)
+    regions = _dicom(tmp_path / "us.dcm", strain, spacing=(0.09, 0.09), slope=1e-4, ultrasound_regions=True)
+    assert read_strain_image(regions).pixel_spacing_mm == pytest.approx((0.09, 0.09))
+    nospace = _dicom(tmp_path / "nospace.dcm", strain, spacing=None, slope=1e-4)
+    with pytest.raises(ImageError, match="no pixel spacing"):
+        read_strain_image(nospace)
+    empty = _dicom(tmp_path / "empty.dcm", strain, pixels=False)
+    with pytest.raises(ImageError, match=r"no pixel data \(PixelData"):
+        read_strain_image(empty)
+    (tmp_path / "junk.dcm").write_bytes(b"not a dicom file at all")
+    with pytest.raises(ImageError, match="not a readable DICOM"):
+        read_strain_image(tmp_path / "junk.dcm")
+    movie = np.stack([np.full((20, 24), 10 * k) for k in range(5)]).astype(float)
+    stack = read_frames(_dicom(tmp_path / "movie.dcm", movie, spacing=(0.09, 0.09), frame_time_ms=31.25))
+    assert stack.frames.shape == (5, 20, 24) and stack.frame_time_s == pytest.approx(1 / 32)
+    with pytest.raises(ImageError, match="no frame time"):
+        read_frames(_dicom(tmp_path / "movie2.dcm", movie, spacing=(0.09, 0.09)))
+    with pytest.raises(ImageError, match=r"at least 2"):
+        FrameStack(movie[:1], (0.09, 0.09), 0.03)
+
+
+# --- forward and inverse model ------------------------------------------------------------------------
+
+def test_forward_homogeneous_strain_is_uniform_closed_form():
+    ph = Phantom2D(skin_modulus_ratio=1.0, target_modulus_ratio=1.0, compression_mm=0.8, mesh_size_mm=2.0)
+    img = simulate_strain_image(ph, noise=0.0)
+    np.testing.assert_allclose(img.strain, -0.8 / 40.0, rtol=1e-8)
+
+
+def test_inverse_assembly_matches_scikit_fem():
+    cfg = InverseConfig(elements_axial=6, elements_lateral=5, element_mm=0.5)
+    image = StrainImage(np.full((30, 25), -0.01), (0.1, 0.1))
+    prob = strain_problem(image, cfg)
+    rng = np.random.default_rng(1)
+    E = np.exp(rng.normal(size=prob.mesh.nelements))
+    lam, mu = plane_stress_lame(E, cfg.poisson_ratio)
+    nqp = prob.op.basis.X.shape[1]
+    K = asm(plane_stress_stiffness, prob.op.basis, lam=np.repeat(lam[:, None], nqp, 1), mu=np.repeat(mu[:, None], nqp, 1))
+    K_ff, K_fd = prob.op.blocks(E)
+    np.testing.assert_allclose(K_ff.toarray(), K[prob.op.free][:, prob.op.free].toarray(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(K_fd.toarray(), K[prob.op.free][:, prob.op.fixed].toarray(), rtol=1e-12, atol=1e-12)
+
+
+def test_inverse_homogeneous_image_gives_unit_modulus_in_one_iteration():
+    m = reconstruct(StrainImage(np.full((150, 150), -0.03), (0.2, 0.2)))
+    np.testing.assert_allclose(m.modulus, 1.0, rtol=1e-9)
+    assert m.converged and m.iterations == 1 and m.modulus.shape == (120, 120)
+
+
+def test_inverse_errors_name_what_is_wrong():
+    with pytest.raises(ReconstructionError, match=r"inverse mesh .* 30 x 30 mm\) is larger than the strain image .* 10 x 10 mm"):
+        reconstruct(StrainImage(np.full((50, 50), -0.02), (0.2, 0.2)))
+    with pytest.raises(ReconstructionError, match="median strain is 0"):
+        reconstruct(StrainImage(np.zeros((150, 150)), (0.2, 0.2)))
+    with pytest.raises(ValueError, match=r"InverseConfig.relaxation: got 0.0"):
+        InverseConfig(relaxation=0.0)
+
+
+@pytest.fixture(scope="module")
+def phantoms():
+    """Strain images (5 % noise) of phantoms whose skin and target are 5, 17.6 and 50 times the gel."""
+    out = {}
+    for ratio, depth, diameter, x, skin in ((5.0, 18.0, 7.0, 1.5, 1.2), (17.6, 20.0, 8.0, 0.0, 1.5), (50.0, 21.0, 9.0, -2.0, 1.8)):
+        ph = Phantom2D(skin_modulus_ratio=ratio, target_modulus_ratio=ratio, target_depth_mm=depth,
+                       target_diameter_mm=diameter, target_x_mm=x, skin_thickness_mm=skin)
+        out[ratio] = (ph, simulate_strain_image(ph, noise=0.05, seed=int(ratio)))
+    return out
+
+
+def test_non_converging_reconstruction_reports_history(phantoms):
+    _, image = phantoms[50.0]
+    with pytest.raises(ReconstructionError, match=r"did not converge in 3 iterations: the RMS modulus change was still .*Try more"):
+        reconstruct(image, InverseConfig(max_iterations=3, tolerance=1e-6))
+    m = reconstruct(image, InverseConfig(max_iterations=3, tolerance=1e-6), strict=False)
+    assert not m.converged and m.iterations == 3
+
+
+@pytest.mark.parametrize("ratio", [5.0, 17.6, 50.0])
+def test_recovers_ratios_within_10_percent_and_geometry_within_half_mm(phantoms, ratio):
+    ph, image = phantoms[ratio]
+    result = run_elastography(image)
+    v, sd = result.segmentation.values, result.segmentation.sd
+    assert result.modulus_map.converged
+    for field in ("skin_modulus_ratio", "target_modulus_ratio"):
+        assert v[field] == pytest.approx(ratio, rel=0.10), field
+        assert sd[field] > 0
+    assert v["skin_thickness_mm"] == pytest.approx(ph.skin_thickness_mm, abs=0.5)
+    assert v["target_depth_mm"] == pytest.approx(ph.target_depth_mm, abs=0.5)
+    assert v["target_diameter_mm"] == pytest.approx(ph.target_diameter_mm, abs=0.5)
+    assert v["target_x_mm"] == pytest.approx(ph.target_x_mm, abs=0.5)
+    est = result.estimate
+    assert est.target_depth_mm == v["target_depth_mm"] and est.offset_mm == pytest.approx(ph.target_x_mm, abs=0.5)
+    assert est.skin_modulus_ratio_sd == sd["skin_modulus_ratio"] and est.gel_modulus_kpa == 10.0
+
+
+def test_figure_and_no_target_error(phantoms, tmp_path):
+    _, image = phantoms[17.6]
+    result = run_elastography(image, CompressionSetup(indentor_x_mm=2.0))
+    assert result.estimate.offset_mm == pytest.approx(result.segmentation.values["target_x_mm"] - 2.0)
+    png = save_figure(result, tmp_path / "fig6.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    plain = simulate_strain_image(Phantom2D(target_modulus_ratio=1.0, mesh_size_mm=1.2), noise=0.02)
+    with pytest.raises(ReconstructionError, match="no target found"):
+        run_elastography(plain)
+
+
+# --- RF -> displacement -> strain -------------------------------------------------------------------
+
+def test_rf_displacement_and_strain_against_the_known_field():
+    ph = Phantom2D(compression_mm=0.4, mesh_size_mm=1.0)
+    sol = solve_forward(ph)
+
+    def field(z, x):
+        s = sol.sample(z, x)
+        return s["u_axial_mm"], s["u_lateral_mm"]
+
+    frames = simulate_rf(field, seed=1)  # 7.5 MHz pulse, 39 MHz sampling
+    assert frames.sample_mm == pytest.approx(1540e3 / (2 * 39e6))
+    disp = estimate_displacement(frames, RFConfig())
+    Z, X = np.meshgrid(disp.depth_mm, disp.lateral_mm, indexing="ij")
+    truth = sol.sample(Z, X)
+    uniform = (Z > 4) & (Z < 12)  # gel between the skin and the target
+    rms_um = 1e3 * np.sqrt(np.mean((disp.displacement_mm - truth["u_axial_mm"])[uniform] ** 2))
+    assert rms_um <= 2.0
+    img = strain_image_from_rf(frames)
+    assert np.mean(img.strain[uniform]) == pytest.approx(np.mean(truth["strain"][uniform]), rel=0.10)
+    assert np.median(np.abs(img.strain[uniform] / truth["strain"][uniform] - 1)) < 0.10
+
+
+# --- B-mode tracking ---------------------------------------------------------------------------------
+
+def _indentation_sequence(seed: int):
+    fps, n = 32, 128  # the paper's 4 s at 32 frames/s
+    ramp = np.clip(np.arange(n) / fps / 3.0, 0.0, 1.0)  # 6 mm at 2 mm/s, then hold
+    shift_mm = np.column_stack([0.21 * ramp, 0.55 * ramp])  # (axial, lateral): 6-7 pixels, as in the paper
+    frames = simulate_bmode(shift_mm / PX_MM, seed=seed)
+    return FrameStack(frames, (PX_MM, PX_MM), 1.0 / fps), shift_mm
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_tracking_within_a_hundredth_of_a_millimetre(seed):
+    stack, shift_mm = _indentation_sequence(seed)
+    track = track_target(stack, TrackingConfig(), centre_mm=(80 * PX_MM, 80 * PX_MM), radius_mm=40 * PX_MM)
+    truth = shift_mm[:: TrackingConfig().frame_step]
+    assert track.mean_mm.shape == truth.shape
+    assert np.abs(track.mean_mm - truth).max() <= 0.01
+    comp = track.components()
+    assert np.abs(comp["U"] - np.hypot(*truth.T)).max() <= 0.01
+    np.testing.assert_allclose(comp["v"], track.mean_mm[:, 1])  # the indentor moves along the image's lateral axis
+
+
+def test_tracking_errors():
+    stack, _ = _indentation_sequence(3)
+    with pytest.raises(ImageError, match="needs the points"):
+        track_target(stack)
+    with pytest.raises(ImageError, match="within 16 px of the image edge"):
+        track_target(stack, points_mm=[(0.5, 7.0)])
+
+
+# --- CLI end to end -----------------------------------------------------------------------------------
+
+def test_cli_elastography_and_plan_from_the_image(phantoms, planning_model_dir, tmp_path, capsys):
+    ph, image = phantoms[17.6]
+    path = image.save(tmp_path / "strain.npz")
+    assert main(["elastography", str(path), "--figure", str(tmp_path / "f.png"), "--out", str(tmp_path / "e.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["estimate"]["target_modulus_ratio"] == pytest.approx(17.6, rel=0.1)
+    assert (tmp_path / "f.png").is_file() and json.loads((tmp_path / "e.json").read_text())["estimate"] == doc["estimate"]
+    assert main(["plan", "--elastography", str(path), "--model", str(planning_model_dir), "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out)
+    assert plan["status"] == "ok" and plan["input_samples"] > 1  # the estimate's uncertainty is sampled
+    fitted = doc["estimate"]
+    assert plan["params"]["target_depth_mm"] == pytest.approx(fitted["target_depth_mm"])
+    assert plan["params"]["skin_modulus_mpa"] == pytest.approx(fitted["skin_modulus_ratio"] * 0.01)
+    np.save(tmp_path / "bare.npy", image.strain)
+    assert main(["elastography", str(tmp_path / "bare.npy")]) == 2
+    assert "no pixel spacing" in capsys.readouterr().err
+
+
+def test_cli_track_writes_a_measurement_file(tmp_path, capsys):
+    stack, shift_mm = _indentation_sequence(4)
+    path = stack.save(tmp_path / "movie.npz")
+    out = tmp_path / "m.csv"
+    assert main(["track", str(path), "--out", str(out), "--centre", str(80 * PX_MM), str(80 * PX_MM), "--radius",
+                 str(40 * PX_MM), "--condition", "cube-full-6mm", "--indentation-mm", "6", "--json"]) == 0
+    table = read_measurements(out)
+    assert len(table) == 64 and table["time_s"].iloc[1] == pytest.approx(2 / 32)
+    assert table["target_motion_mm"].iloc[-1] == pytest.approx(np.hypot(*shift_mm[-2]), abs=0.01)
+    assert set(table["condition"]) == {"cube-full-6mm"}
+
+
+def test_cli_strain_from_rf(tmp_path, capsys):
+    frames = simulate_rf(lambda z, x: (-0.01 * z, 0.0 * x), depth_mm=(2.0, 14.0), n_lines=8, seed=2)
+    frames.save(tmp_path / "rf.npz")
+    assert main(["strain", str(tmp_path / "rf.npz"), "--out", str(tmp_path / "s.npz"), "--json"]) == 0
+    img = read_strain_image(tmp_path / "s.npz")
+    assert np.median(img.strain) == pytest.approx(-0.01, rel=0.05)
+
+
+# --- measurement files --------------------------------------------------------------------------------
+
+def test_measurement_schema_errors():
+    good = {"condition": ["a", "a"], "geometry": ["cube", "cube"], "support": ["full", "full"],
+            "indentation_mm": [2.0, 2.0], "repeat": [1, 2], "target_motion_mm": [0.05, 0.06]}
+    assert validate_measurements(pd.DataFrame(good))["repeat"].tolist() == [1, 2]
+    with pytest.raises(MeasurementError, match="missing required column.*target_motion_mm"):
+        validate_measurements(pd.DataFrame({k: v for k, v in good.items() if k != "target_motion_mm"}))
+    with pytest.raises(MeasurementError, match=r"row 3, column target_motion_mm: got -0.06"):
+        validate_measurements(pd.DataFrame({**good, "target_motion_mm": [0.05, -0.06]}))
+    with pytest.raises(MeasurementError, match=r"row 2, column geometry: got 'sphere'"):
+        validate_measurements(pd.DataFrame({**good, "geometry": ["sphere", "cube"]}))
+    with pytest.raises(MeasurementError, match=r"row 3, column repeat"):
+        validate_measurements(pd.DataFrame({**good, "repeat": [1, 1.5]}))

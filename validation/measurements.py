@@ -1,0 +1,118 @@
+"""Measurement files (``shared/reference/measurements.md``): one row per measured quantity of one repeat.
+
+``read_measurements`` refuses a file that lacks a required column, holds a value outside its range or a
+wrong type, naming the row (1-based, as a spreadsheet shows it, header = row 1) and the column; unknown
+columns are kept and reported. ``write_measurements`` writes CSV or Parquet atomically.
+
+>>> import pandas as pd
+>>> df = pd.DataFrame({"condition": ["c"], "geometry": ["cube"], "support": ["full"], "indentation_mm": [6.0],
+...                    "repeat": [1], "target_motion_mm": [0.08]})
+>>> validate_measurements(df).shape
+(1, 6)
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fem.io import atomic_write_bytes
+from fem.params import GEOMETRIES, SUPPORTS
+
+logger = logging.getLogger(__name__)
+
+REQUIRED = ("condition", "geometry", "support", "indentation_mm", "repeat", "target_motion_mm")
+CHOICES = {"geometry": GEOMETRIES, "support": SUPPORTS, "motion_kind": ("inplane", "3d")}
+NONNEGATIVE = ("indentation_mm", "target_motion_mm", "time_s", "indentation_speed_mm_s", "sigma_mm",
+               "skin_thickness_mm", "skin_modulus_mpa", "gel_modulus_kpa", "target_modulus_mpa", "target_diameter_mm",
+               "target_depth_mm", "indentor_diameter_mm", "support_removed_fraction")
+SIGNED = ("target_u_mm", "target_v_mm", "target_w_mm", "force_n", "offset_mm")
+OPTIONAL = ("motion_kind", *SIGNED, *NONNEGATIVE[2:])
+
+
+class MeasurementError(ValueError):
+    """A measurement file that cannot be used; the message names the row and the column."""
+
+
+def _shown(value: object) -> str:
+    return repr(value.item() if isinstance(value, np.generic) else value)
+
+
+def _bad_row(mask: pd.Series) -> int:
+    return int(np.flatnonzero(mask.to_numpy())[0]) + 2  # header is row 1
+
+
+def validate_measurements(df: pd.DataFrame, source: str = "measurements") -> pd.DataFrame:
+    """The table with its columns typed, or ``MeasurementError`` naming the first bad row and column."""
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise MeasurementError(f"{source}: missing required column(s) {', '.join(missing)}; required: {', '.join(REQUIRED)}")
+    if df.empty:
+        raise MeasurementError(f"{source}: no rows")
+    out = df.copy()
+    for col, allowed in CHOICES.items():
+        if col in out:
+            bad = ~out[col].isin(allowed)
+            if bad.any():
+                row = _bad_row(bad)
+                raise MeasurementError(f"{source}: row {row}, column {col}: got {_shown(df[col].iloc[row - 2])}; "
+                                       f"allowed: {', '.join(allowed)}")
+    if out["condition"].isna().any() or (out["condition"].astype(str).str.strip() == "").any():
+        raise MeasurementError(f"{source}: row {_bad_row(out['condition'].isna() | (out['condition'].astype(str).str.strip() == ''))}, "
+                               "column condition: empty; every row needs a condition label")
+    for col in (*NONNEGATIVE, *SIGNED, "repeat"):
+        if col not in out:
+            continue
+        values = pd.to_numeric(out[col], errors="coerce")
+        bad = values.isna() | ~np.isfinite(values)
+        if col == "repeat":
+            bad |= (values < 1) | (values % 1 != 0)
+            allowed = "an integer >= 1"
+        elif col in NONNEGATIVE:
+            bad |= values < 0
+            allowed = "a finite number >= 0"
+        else:
+            allowed = "a finite number"
+        if bad.any():
+            row = _bad_row(bad)
+            raise MeasurementError(f"{source}: row {row}, column {col}: got {_shown(df[col].iloc[row - 2])}; expected {allowed}")
+        out[col] = values.astype(int) if col == "repeat" else values.astype(float)
+    unknown = sorted(set(out.columns) - set(REQUIRED) - set(OPTIONAL))
+    if unknown:
+        logger.info("%s: kept %d column(s) the schema does not know: %s", source, len(unknown), ", ".join(unknown))
+    return out
+
+
+def read_measurements(path: str | os.PathLike[str]) -> pd.DataFrame:
+    p = Path(path)
+    if not p.is_file():
+        raise MeasurementError(f"{p}: no such file")
+    if p.suffix.lower() == ".parquet":
+        df = pd.read_parquet(p)
+    elif p.suffix.lower() == ".csv":
+        try:
+            df = pd.read_csv(p)
+        except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+            raise MeasurementError(f"{p}: not a readable CSV ({exc})") from None
+    else:
+        raise MeasurementError(f"{p}: unknown format {p.suffix!r}; expected .csv or .parquet")
+    return validate_measurements(df, str(p))
+
+
+def write_measurements(df: pd.DataFrame, path: str | os.PathLike[str]) -> Path:
+    """Validate and write ``df`` (CSV or Parquet by the suffix), atomically."""
+    p = Path(path)
+    table = validate_measurements(df, str(p))
+    buf = io.BytesIO()
+    if p.suffix.lower() == ".parquet":
+        table.to_parquet(buf, index=False)
+    elif p.suffix.lower() == ".csv":
+        buf.write(table.to_csv(index=False).encode())
+    else:
+        raise MeasurementError(f"{p}: unknown format {p.suffix!r}; expected .csv or .parquet")
+    return atomic_write_bytes(p, buf.getvalue())
