@@ -221,13 +221,17 @@ def solve_forward(ph: Phantom2D) -> ForwardSolution:
 
 def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] = (0.2, 0.2),
                           field_of_view_mm: tuple[float, float] = (30.0, 30.0), noise: float = 0.05,
-                          seed: int = 0, solution: ForwardSolution | None = None) -> StrainImage:
-    """The axial strain image a perfect strain estimator would give, with relative Gaussian noise.
+                          seed: int = 0, solution: ForwardSolution | None = None,
+                          noise_kind: str = "relative") -> StrainImage:
+    """The axial strain image a perfect strain estimator would give, with Gaussian noise.
 
-    The image starts at the skin surface (depth 0), centred laterally; ``noise`` is the standard deviation
-    of independent per-pixel noise relative to the local strain (``eps * (1 + noise * N(0, 1))``).
+    The image starts at the skin surface (depth 0), centred laterally. ``noise`` is the standard deviation
+    of independent per-pixel noise: relative to the local strain (``eps (1 + noise N(0, 1))``), or with
+    ``noise_kind="additive"`` relative to the image's median strain (``eps + noise |median| N(0, 1)``,
+    which in the stiff regions is many times their own strain).
     """
     check_number("simulate_strain_image", "noise", noise, 0.0, 1.0)
+    check_choice("simulate_strain_image", "noise_kind", noise_kind, ("relative", "additive"))
     dz, dx = pixel_spacing_mm
     depth, width = field_of_view_mm
     if depth > ph.height_mm or width > ph.width_mm:
@@ -239,6 +243,9 @@ def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] =
     Z, X = np.meshgrid(z, x, indexing="ij")
     strain = sol.sample(Z, X)["strain"]
     rng = np.random.default_rng(seed)
-    strain = strain * (1.0 + noise * rng.standard_normal(strain.shape))
+    if noise_kind == "relative":
+        strain = strain * (1.0 + noise * rng.standard_normal(strain.shape))
+    else:
+        strain = strain + noise * abs(float(np.median(strain))) * rng.standard_normal(strain.shape)
     return StrainImage(strain, (dz, dx), (z[0], x[0]), source=f"simulated: {ph.to_json()}")
 

@@ -12,7 +12,7 @@ come from it. Their standard deviations add, in quadrature, the fit's statistica
 covariance ``s^2 (J^T J)^-1``) and a systematic one that the statistics cannot see (the inverse model's
 free sides and interpolated data): the element size's quantisation ``h / sqrt(12)`` for the lengths and
 ``SYSTEMATIC_RATIO_REL`` of the ratios, the size of the errors measured on synthetic phantoms
-(``scripts/verify_elastography.py``: up to 6.9 % at contrast 50).
+(``scripts/verify_elastography.py``: up to 6.1 % at contrast 50).
 """
 
 from __future__ import annotations
@@ -36,6 +36,10 @@ FRAME_ELEMENTS = 2
 """Elements next to the mesh's sides and bottom left out of the fit: the inverse model's boundary
 conditions there (free sides, data-driven bottom) are the least like the tissue's."""
 SYSTEMATIC_RATIO_REL = 0.05
+NOISE_FLOOR_REL = 0.05
+"""The residual is ``log(eps_model + f) - log(eps_data + f)`` with ``f`` this fraction of the median strain:
+relative (log) where the strain is large, so relative noise weighs alike everywhere; and where a stiff
+region's small strain sits in additive noise, ``f`` keeps noisy near-zero data from dominating."""
 ROBUST_SCALE = 0.1
 """Residuals (in log strain) beyond this weigh less (soft L1): the elements that straddle an interface,
 where the data are interpolated across the jump, must not pull the geometry."""
@@ -53,7 +57,7 @@ class Segmentation:
     target_mask: np.ndarray
     """Masks on the modulus map's grid, from the fitted geometry."""
     residual_rms: float
-    """RMS of ``log(eps_model / eps_data)`` after the fit (about the relative strain noise)."""
+    """RMS of the relative strain residual after the fit (about the relative strain noise)."""
     evaluations: int
     history: list[float] = field(default_factory=list)
 
@@ -146,11 +150,12 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     start = initial or initial_geometry(mmap)
     keep = np.zeros(mmap.modulus.shape, bool)
     keep[: -FRAME_ELEMENTS, FRAME_ELEMENTS:-FRAME_ELEMENTS] = True
-    log_data = np.log(problem.strain_data_grid)[keep]
+    floor = NOISE_FLOOR_REL * float(np.median(problem.strain_data_grid))
+    log_data = np.log(np.maximum(problem.strain_data_grid[keep], 0.0) + floor)
     history: list[float] = []
 
     def unpack(theta: np.ndarray) -> dict[str, float]:
-        t, depth, xc, diam, ls, lt = theta
+        t, depth, xc, diam, ls, lt = (float(v) for v in theta)
         return {"skin_thickness_mm": t, "target_depth_mm": depth, "target_x_mm": xc, "target_diameter_mm": diam,
                 "skin_modulus_ratio": math.exp(ls), "target_modulus_ratio": math.exp(lt)}
 
@@ -159,7 +164,7 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
         skin, target = _masks(v, z, x, h)
         E = 1.0 + skin * (v["skin_modulus_ratio"] - 1.0) + target * (v["target_modulus_ratio"] - 1.0)
         eps = _as_sampled(problem.model_strain_grid(E))
-        r = np.log(np.maximum(eps, 1e-12))[keep] - log_data
+        r = np.log(np.maximum(eps[keep], 0.0) + floor) - log_data
         history.append(float(np.sqrt(np.mean(r ** 2))))
         return r
 

@@ -190,6 +190,18 @@ def test_recovers_ratios_within_10_percent_and_geometry_within_half_mm(phantoms,
     assert est.skin_modulus_ratio_sd == sd["skin_modulus_ratio"] and est.gel_modulus_kpa == 10.0
 
 
+@pytest.mark.parametrize("ratio", [5.0, 17.6])
+def test_additive_noise_of_five_percent_of_the_gel_strain(ratio):
+    """Noise of 5 % of the gel's strain is 5 % / ratio of the skin's and target's own: at 50 that is 2.5x
+    their signal per pixel and the skin ratio scatters by about 15 % between seeds (stated in the README)."""
+    ph = Phantom2D(skin_modulus_ratio=ratio, target_modulus_ratio=ratio)
+    v = run_elastography(simulate_strain_image(ph, noise=0.05, noise_kind="additive", seed=7)).segmentation.values
+    assert v["skin_modulus_ratio"] == pytest.approx(ratio, rel=0.10)
+    assert v["target_modulus_ratio"] == pytest.approx(ratio, rel=0.10)
+    assert v["target_diameter_mm"] == pytest.approx(8.0, abs=0.5)
+    assert v["skin_thickness_mm"] == pytest.approx(1.5, abs=0.5)
+
+
 def test_figure_and_no_target_error(phantoms, tmp_path):
     _, image = phantoms[17.6]
     result = run_elastography(image, CompressionSetup(indentor_x_mm=2.0))
