@@ -14,6 +14,8 @@ logger = logging.getLogger(__name__)
 
 _SETUP = "setup."
 _INVERSE = "inverse."
+_RF = "rf."
+_DIC = "dic."
 
 
 def add_image_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
@@ -68,15 +70,23 @@ def _strain(args: argparse.Namespace) -> int:
 
     frames = read_rf(args.rf, sampling_mhz=args.sampling_mhz, line_pitch_mm=args.line_pitch_mm,
                      sound_speed_m_s=args.sound_speed_m_s)
-    cfg = RFConfig(window_mm=args.window_mm, overlap=args.overlap, strain_kernel_mm=args.strain_kernel_mm)
-    image = strain_image_from_rf(frames, cfg)
+    image = strain_image_from_rf(frames, RFConfig.from_dict(_records(args, _RF)))
     image.save(args.out)
+    median = float(np.median(image.strain))
     summary = {"out": str(args.out), "shape": list(image.shape), "pixel_spacing_mm": list(image.pixel_spacing_mm),
-               "median_strain": float(np.median(image.strain))}
+               "median_strain": median}
     print(json.dumps(summary) if args.json else
           f"strain image {image.shape[0]} x {image.shape[1]} px of {image.pixel_spacing_mm[0]:.3f} x "
-          f"{image.pixel_spacing_mm[1]:.3f} mm, median strain {summary['median_strain']:.4f}: {args.out}")
+          f"{image.pixel_spacing_mm[1]:.3f} mm, median strain {median:.4f}: {args.out}")
     return 0
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        depth, lateral = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"got {text!r}; expected DEPTH_MM,LATERAL_MM (e.g. 7.2,3.6)") from None
+    return depth, lateral
 
 
 def _track(args: argparse.Namespace) -> int:
@@ -86,10 +96,8 @@ def _track(args: argparse.Namespace) -> int:
 
     frame_time = 1.0 / args.frame_rate if args.frame_rate else None
     stack = read_frames(args.frames, pixel_spacing_mm=args.pixel_spacing, frame_time_s=frame_time)
-    cfg = TrackingConfig(template_px=args.template_px, search_px=args.search_px, frame_step=args.frame_step,
-                         subpixel=args.subpixel)
-    points = [tuple(map(float, p.split(","))) for p in args.point] if args.point else None
-    track = track_target(stack, cfg, points_mm=points, centre_mm=args.centre, radius_mm=args.radius, n_points=args.n_points)
+    cfg = TrackingConfig.from_dict(_records(args, _DIC))
+    track = track_target(stack, cfg, points_mm=args.point, centre_mm=args.centre, radius_mm=args.radius, n_points=args.n_points)
     table = tracking_measurements(track, condition=args.condition, geometry=args.geometry, support=args.support,
                                   indentation_mm=args.indentation_mm, repeat=args.repeat,
                                   indentation_speed_mm_s=args.speed)
@@ -102,6 +110,9 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
+    from elastography.rf import RFConfig
+    from elastography.tracking import TrackingConfig
+    from fem.cli import record_flags
     from fem.params import GEOMETRIES, SUPPORTS
 
     el = subparsers.add_parser("elastography", help="strain image -> modulus map -> skin/target parameters (PhantomEstimate)")
@@ -121,9 +132,7 @@ def register(subparsers: Any) -> None:
     st.add_argument("--sampling-mhz", type=float)
     st.add_argument("--line-pitch-mm", type=float)
     st.add_argument("--sound-speed-m-s", type=float)
-    st.add_argument("--window-mm", type=float, default=1.0, help="fine correlation window (default 1.0 mm)")
-    st.add_argument("--overlap", type=float, default=0.75, help="window overlap fraction (default 0.75)")
-    st.add_argument("--strain-kernel-mm", type=float, default=2.0, help="least-squares strain kernel (default 2 mm)")
+    record_flags(st.add_argument_group("displacement and strain estimation (RFConfig)"), RFConfig, _RF)
     st.add_argument("--json", action="store_true")
     st.set_defaults(func=_strain)
 
@@ -131,22 +140,18 @@ def register(subparsers: Any) -> None:
     tr.add_argument("frames", help="multi-frame DICOM or .npz ('frames', 'pixel_spacing_mm', 'frame_time_s')")
     tr.add_argument("--out", required=True, metavar="M.csv")
     where = tr.add_argument_group("points to track (boundary points, or a circle to place them on)")
-    where.add_argument("--point", action="append", metavar="DEPTH_MM,LATERAL_MM")
+    where.add_argument("--point", action="append", type=_point, metavar="DEPTH_MM,LATERAL_MM")
     where.add_argument("--centre", nargs=2, type=float, metavar=("DEPTH_MM", "LATERAL_MM"))
     where.add_argument("--radius", type=float, metavar="MM")
     where.add_argument("--n-points", type=int, default=8)
-    dic = tr.add_argument_group("DIC (section II-D)")
-    dic.add_argument("--template-px", type=int, default=15)
-    dic.add_argument("--search-px", type=int, default=30)
-    dic.add_argument("--frame-step", type=int, default=2)
-    dic.add_argument("--subpixel", choices=("parabolic", "gaussian"), default="parabolic")
+    record_flags(tr.add_argument_group("DIC (section II-D; TrackingConfig)"), TrackingConfig, _DIC)
     meta = tr.add_argument_group("the condition (measurement-file columns)")
     meta.add_argument("--condition", required=True)
     meta.add_argument("--geometry", choices=GEOMETRIES, default="cube")
     meta.add_argument("--support", choices=SUPPORTS, default="full")
     meta.add_argument("--indentation-mm", type=float, required=True)
     meta.add_argument("--repeat", type=int, default=1)
-    meta.add_argument("--speed", type=float, default=2.0, help="indentation speed, mm/s (default 2.0)")
+    meta.add_argument("--speed", type=float, help="indentation speed, mm/s, if known (written to the file)")
     tr.add_argument("--pixel-spacing", nargs=2, type=float, metavar=("AXIAL_MM", "LATERAL_MM"))
     tr.add_argument("--frame-rate", type=float, help="frames per second, where the file does not carry it")
     tr.add_argument("--json", action="store_true")

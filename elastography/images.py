@@ -6,6 +6,10 @@ every length the toolkit reports. Readers accept NumPy ``.npy``/``.npz``, CSV an
 
 - ``.npz``: the array under ``strain`` (or ``frames``), spacing under ``pixel_spacing_mm``, optional
   ``origin_mm`` (depth and lateral position of the first pixel's centre) and ``frame_time_s``.
+
+A strain image without an origin is taken to start at the skin surface (the compressor's face: the top
+edge of its first row at depth 0) and to be centred laterally (lateral 0 in the middle). A B-mode stack
+without one has pixel (0, 0)'s centre at (0, 0).
 - ``.npy`` and ``.csv``: the array only; the spacing comes from the caller (``--pixel-spacing``), or for CSV
   from a first line ``# pixel_spacing_mm: 0.2, 0.2``.
 - DICOM: ``PixelSpacing`` (0028,0030), else the ultrasound region calibration (``PhysicalDeltaY/X``, cm);
@@ -58,6 +62,16 @@ def check_spacing(spacing: object, what: str = "pixel_spacing_mm") -> tuple[floa
     return values
 
 
+def check_origin(origin: object, what: str) -> tuple[float, float]:
+    try:
+        values = tuple(float(v) for v in np.asarray(origin, dtype=float).ravel())
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != 2 or not all(map(math.isfinite, values)):
+        raise ImageError(f"{what}: got {origin!r}; expected two finite numbers (depth_mm, lateral_mm)")
+    return values  # type: ignore[return-value]
+
+
 def _check_finite(what: str, array: np.ndarray) -> None:
     bad = ~np.isfinite(array)
     if bad.any():
@@ -72,8 +86,9 @@ class StrainImage:
 
     strain: np.ndarray
     pixel_spacing_mm: tuple[float, float]
-    origin_mm: tuple[float, float] = (0.0, 0.0)
-    """Depth below the skin surface and lateral position of pixel (0, 0)'s centre."""
+    origin_mm: tuple[float, float] | None = None
+    """Depth below the skin surface and lateral position of pixel (0, 0)'s centre; ``None``: the top edge
+    at depth 0 and lateral 0 in the image's middle."""
     source: str = ""
 
     def __post_init__(self) -> None:
@@ -84,11 +99,11 @@ class StrainImage:
             raise ImageError(f"StrainImage.strain: shape {a.shape} is too small; at least 4 x 4 pixels")
         _check_finite("StrainImage.strain", a)
         object.__setattr__(self, "strain", a)
-        object.__setattr__(self, "pixel_spacing_mm", check_spacing(self.pixel_spacing_mm, "StrainImage.pixel_spacing_mm"))
-        origin = tuple(float(v) for v in np.asarray(self.origin_mm, dtype=float).ravel())
-        if len(origin) != 2 or not all(map(math.isfinite, origin)):
-            raise ImageError(f"StrainImage.origin_mm: got {self.origin_mm!r}; expected two finite numbers (depth_mm, lateral_mm)")
-        object.__setattr__(self, "origin_mm", origin)
+        spacing = check_spacing(self.pixel_spacing_mm, "StrainImage.pixel_spacing_mm")
+        object.__setattr__(self, "pixel_spacing_mm", spacing)
+        if self.origin_mm is None:
+            object.__setattr__(self, "origin_mm", (0.5 * spacing[0], -0.5 * (a.shape[1] - 1) * spacing[1]))
+        object.__setattr__(self, "origin_mm", check_origin(self.origin_mm, "StrainImage.origin_mm"))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -130,10 +145,7 @@ class FrameStack:
         object.__setattr__(self, "pixel_spacing_mm", check_spacing(self.pixel_spacing_mm, "FrameStack.pixel_spacing_mm"))
         if not (isinstance(self.frame_time_s, (int, float)) and math.isfinite(self.frame_time_s) and self.frame_time_s > 0):
             raise ImageError(f"FrameStack.frame_time_s: got {self.frame_time_s!r}; expected a positive number of seconds")
-
-    @property
-    def times_s(self) -> np.ndarray:
-        return self.frame_time_s * np.arange(self.frames.shape[0])
+        object.__setattr__(self, "origin_mm", check_origin(self.origin_mm, "FrameStack.origin_mm"))
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         return save_npz(path, frames=self.frames, pixel_spacing_mm=self.pixel_spacing_mm,
@@ -242,8 +254,8 @@ def read_strain_image(path: str | os.PathLike[str], pixel_spacing_mm: object = N
         raise ImageError(f"{p}: strain image of shape {array.shape}; expected a 2D array (rows axial, columns lateral)")
     if not np.issubdtype(array.dtype, np.number):
         raise ImageError(f"{p}: strain image of dtype {array.dtype}; expected numbers")
-    if origin_mm is None:
-        origin_mm = tuple(data["origin_mm"]) if "origin_mm" in data else (0.0, 0.0)
+    if origin_mm is None and "origin_mm" in data:
+        origin_mm = tuple(data["origin_mm"])
     try:
         return StrainImage(array, _spacing_of(data, pixel_spacing_mm, p), origin_mm, source=str(p))
     except ImageError as exc:
@@ -264,6 +276,7 @@ def read_frames(path: str | os.PathLike[str], pixel_spacing_mm: object = None,
             raise ImageError(f"{p}: no frame time in the file; give it, e.g. --frame-rate 32")
         frame_time_s = float(data["frame_time_s"])
     try:
-        return FrameStack(array, _spacing_of(data, pixel_spacing_mm, p), frame_time_s, source=str(p))
+        origin = tuple(data["origin_mm"]) if "origin_mm" in data else (0.0, 0.0)
+        return FrameStack(array, _spacing_of(data, pixel_spacing_mm, p), frame_time_s, source=str(p), origin_mm=origin)
     except ImageError as exc:
         raise ImageError(f"{p}: {exc}") from None

@@ -9,8 +9,8 @@ updates every element's modulus from its stresses and the measured strain,
     E^(i+1) = (sigma_y^i - nu sigma_x^i) / eps_y^data,
 
 the plane-stress Hooke's law solved for ``E``. The map is normalised to the gel (the median of the
-elements whose modulus is near the map's mode), and the iteration stops when no element's normalised
-modulus changes by more than ``tolerance`` (relative, RMS over the elements). A reconstruction that does not meet it within
+elements whose modulus is near the map's mode), and the iteration stops when the RMS over the elements of
+the relative change of the normalised modulus falls below ``tolerance``. A reconstruction that does not meet it within
 ``max_iterations`` raises :class:`ReconstructionError` with the history.
 
 The stiffness is linear in the element moduli, ``K = sum_e E_e K_e``, and every element is the same

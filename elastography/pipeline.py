@@ -33,8 +33,8 @@ class CompressionSetup(Record):
     gel_modulus_kpa: float = 10.0
     """Absolute modulus of the gel; elastography measures only ratios to it."""
     indentor_x_mm: float = 0.0
-    """Lateral position of the planned insertion axis in the image (0: the image's centre); the planner's
-    ``offset_mm`` is the target's lateral position relative to it."""
+    """Lateral position of the planned insertion axis in the image's lateral coordinate (with the default
+    origin, 0 is the image's middle); the planner's ``offset_mm`` is the target's position relative to it."""
     geometry: str = "cube"
     support: str = "full"
 
@@ -99,7 +99,8 @@ def run_elastography(image: StrainImage, setup: CompressionSetup | None = None,
     setup = setup or CompressionSetup()
     cfg = config or InverseConfig(poisson_ratio=setup.poisson_ratio)
     if cfg.poisson_ratio != setup.poisson_ratio:
-        cfg = cfg.replaced(poisson_ratio=setup.poisson_ratio)
+        raise ValueError(f"InverseConfig.poisson_ratio ({cfg.poisson_ratio}) differs from CompressionSetup.poisson_ratio "
+                         f"({setup.poisson_ratio}); the inverse model uses the set-up's")
     mmap = reconstruct(image, cfg)
     seg = fit_geometry(image, mmap, cfg)
     return ElastographyResult(image, mmap, seg, estimate_from_segmentation(seg, setup, image.source), setup, cfg)
@@ -109,11 +110,8 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
     """Strain image, modulus map and segmentation overlay side by side (the paper's Fig. 6), atomically."""
     import io
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
 
     from fem.io import atomic_write_bytes
 
@@ -124,7 +122,8 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
     zm, xm = m.axes_mm()
     h = m.element_mm
     map_ext = [xm[0] - h / 2, xm[-1] + h / 2, zm[-1] + h / 2, zm[0] - h / 2]
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), constrained_layout=True)
+    fig = Figure(figsize=(14, 4.6), constrained_layout=True)
+    axes = fig.subplots(1, 3)
     im0 = axes[0].imshow(img.strain, extent=img_ext, cmap="gray", aspect="equal")
     axes[0].set_title("A. axial strain")
     fig.colorbar(im0, ax=axes[0], shrink=0.8, label="strain")
@@ -148,5 +147,4 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
         ax.set_ylabel("depth (mm)")
     buf = io.BytesIO()
     fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=120)
-    plt.close(fig)
     return atomic_write_bytes(path, buf.getvalue())

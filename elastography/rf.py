@@ -13,6 +13,7 @@ sampling, a Gaussian lateral beam, and a second frame whose scatterers are moved
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from fem.params import Record
 from fem.validation import check_choice, check_number
 
 SOUND_SPEED_M_S = 1540.0
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,9 @@ def read_rf(path: str | os.PathLike[str], sampling_mhz: float | None = None, lin
         if given is not None:
             return float(given)
         if name in data:
-            return float(data[name])
+            if np.size(data[name]) != 1:
+                raise ImageError(f"{p}: '{name}' holds {np.size(data[name])} values; expected one number")
+            return float(np.asarray(data[name]).ravel()[0])
         if default is None:
             raise ImageError(f"{p}: no '{name}' in the file; give it (--{name.replace('_', '-')})")
         return default
@@ -115,9 +119,12 @@ class RFConfig(Record):
         check_number(n, "strain_kernel_mm", self.strain_kernel_mm, 0.1, 50.0)
 
 
-def subsample_peak(c: np.ndarray, kind: str = "cosine") -> tuple[np.ndarray, np.ndarray]:
-    """Integer peak index and its fractional offset in ``[-0.5, 0.5]`` per row of correlations ``c``."""
-    k = np.clip(np.argmax(c, axis=1), 1, c.shape[1] - 2)
+def subsample_peak(c: np.ndarray, kind: str = "cosine") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integer peak index, its fractional offset in ``[-0.5, 0.5]``, and whether the peak lay on the edge of
+    the lags (then the fit is around the nearest interior lag and the estimate is not to be trusted)."""
+    peak = np.argmax(c, axis=1)
+    edge = (peak == 0) | (peak == c.shape[1] - 1)
+    k = np.clip(peak, 1, c.shape[1] - 2)
     rows = np.arange(c.shape[0])
     cm, c0, cp = c[rows, k - 1], c[rows, k], c[rows, k + 1]
     if kind == "cosine":
@@ -128,7 +135,7 @@ def subsample_peak(c: np.ndarray, kind: str = "cosine") -> tuple[np.ndarray, np.
     else:
         den = cm - 2 * c0 + cp
         frac = np.where(den < 0, 0.5 * (cm - cp) / np.where(den == 0, 1, den), 0.0)
-    return k, np.clip(frac, -0.5, 0.5)
+    return k, np.clip(frac, -0.5, 0.5), edge
 
 
 @dataclass(frozen=True)
@@ -136,6 +143,7 @@ class AxialDisplacement:
     displacement_mm: np.ndarray
     """(windows, lines): axial displacement (positive: away from the transducer, deeper)."""
     correlation: np.ndarray
+    """Peak correlation per window; NaN where the fine peak lay on its search's edge (coarse estimate used)."""
     depth_mm: np.ndarray
     """Depth of each window's centre in the pre-compression frame."""
     lateral_mm: np.ndarray
@@ -164,15 +172,19 @@ def estimate_displacement(frames: RFFrames, cfg: RFConfig | None = None) -> Axia
     corr = np.empty_like(disp)
     for j in range(n_lines):
         c = _ncc(pre[:, j], post[:, j], cstarts, cwin, np.broadcast_to(coarse_lags, (cstarts.size, coarse_lags.size)))
-        k, frac = subsample_peak(c, cfg.subsample)
+        k, frac, _ = subsample_peak(c, cfg.subsample)
         coarse = coarse_lags[k] + frac
         guess = np.rint(np.interp(centres, ccentres, coarse)).astype(int)
         lags = guess[:, None] + fine[None, :]
         c = _ncc(pre[:, j], post[:, j], starts, win, lags)
-        k, frac = subsample_peak(c, cfg.subsample)
+        k, frac, edge = subsample_peak(c, cfg.subsample)
         rows = np.arange(starts.size)
         disp[:, j] = (lags[rows, k] + frac) * dz
         corr[:, j] = c[rows, k]
+        # A fine peak on the edge of its few lags: the coarse estimate was off by more than the fine search;
+        # fall back to the (sub-sample) coarse estimate there and flag it by a NaN correlation.
+        disp[edge, j] = np.interp(centres[edge], ccentres, coarse) * dz
+        corr[edge, j] = np.nan
     depth = frames.start_depth_mm + centres * dz
     lateral = frames.line_pitch_mm * (np.arange(n_lines) - 0.5 * (n_lines - 1))
     return AxialDisplacement(disp, corr, depth, lateral)
@@ -207,6 +219,10 @@ def strain_image_from_rf(frames: RFFrames, cfg: RFConfig | None = None) -> Strai
     """RF frames -> the axial strain image (compression negative)."""
     cfg = cfg or RFConfig()
     d = estimate_displacement(frames, cfg)
+    flagged = float(np.mean(np.isnan(d.correlation)))
+    if flagged > 0.01:
+        logger.warning("RF: %.1f %% of the windows fell back to the coarse estimate (fine peak on its search's "
+                       "edge); widen fine_search_samples", 100 * flagged)
     strain = least_squares_strain(d, cfg.strain_kernel_mm)
     spacing = (float(np.median(np.diff(d.depth_mm))), frames.line_pitch_mm)
     return StrainImage(strain, spacing, (float(d.depth_mm[0]), float(d.lateral_mm[0])), source="rf")

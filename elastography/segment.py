@@ -12,7 +12,7 @@ come from it. Their standard deviations add, in quadrature, the fit's statistica
 covariance ``s^2 (J^T J)^-1``) and a systematic one that the statistics cannot see (the inverse model's
 free sides and interpolated data): the element size's quantisation ``h / sqrt(12)`` for the lengths and
 ``SYSTEMATIC_RATIO_REL`` of the ratios, the size of the errors measured on synthetic phantoms
-(``scripts/verify_elastography.py``: up to 6.1 % at contrast 50).
+(``scripts/verify_elastography.py``: up to 6.1 % at contrast 50, so 7 %).
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ PARAMETERS = ("skin_thickness_mm", "target_depth_mm", "target_x_mm", "target_dia
 FRAME_ELEMENTS = 2
 """Elements next to the mesh's sides and bottom left out of the fit: the inverse model's boundary
 conditions there (free sides, data-driven bottom) are the least like the tissue's."""
-SYSTEMATIC_RATIO_REL = 0.05
+SYSTEMATIC_RATIO_REL = 0.07
+MAX_EVALUATIONS = 200
 NOISE_FLOOR_REL = 0.05
 """The residual is ``log(eps_model + f) - log(eps_data + f)`` with ``f`` this fraction of the median strain:
 relative (log) where the strain is large, so relative noise weighs alike everywhere; and where a stiff
@@ -119,10 +120,11 @@ def initial_geometry(mmap: ModulusMap) -> dict[str, float]:
     }
 
 
-def _masks(values: dict[str, float], z: np.ndarray, x: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Area fractions of skin and target per element (a linear ramp one element wide across each edge)."""
+def _masks(values: dict[str, float], z: np.ndarray, x: np.ndarray, h: float, top: float) -> tuple[np.ndarray, np.ndarray]:
+    """Area fractions of skin and target per element (a linear ramp one element wide across each edge);
+    the skin's thickness counts from ``top``, the mesh's top edge (the compressor's face)."""
     Z, X = np.meshgrid(z, x, indexing="ij")
-    skin = np.clip((values["skin_thickness_mm"] - (Z - 0.5 * h)) / h, 0.0, 1.0)
+    skin = np.clip((top + values["skin_thickness_mm"] - (Z - 0.5 * h)) / h, 0.0, 1.0)
     r = 0.5 * values["target_diameter_mm"]
     d = np.hypot(Z - values["target_depth_mm"], X - values["target_x_mm"])
     target = np.clip(0.5 + (r - d) / h, 0.0, 1.0)
@@ -147,6 +149,7 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     problem = strain_problem(image, cfg)
     z, x = mmap.axes_mm()
     h = cfg.element_mm
+    top = problem.top_mm
     start = initial or initial_geometry(mmap)
     keep = np.zeros(mmap.modulus.shape, bool)
     keep[: -FRAME_ELEMENTS, FRAME_ELEMENTS:-FRAME_ELEMENTS] = True
@@ -161,7 +164,7 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
 
     def residual(theta: np.ndarray) -> np.ndarray:
         v = unpack(theta)
-        skin, target = _masks(v, z, x, h)
+        skin, target = _masks(v, z, x, h, top)
         E = 1.0 + skin * (v["skin_modulus_ratio"] - 1.0) + target * (v["target_modulus_ratio"] - 1.0)
         eps = _as_sampled(problem.model_strain_grid(E))
         r = np.log(np.maximum(eps[keep], 0.0) + floor) - log_data
@@ -171,15 +174,27 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     theta0 = np.array([start["skin_thickness_mm"], start["target_depth_mm"], start["target_x_mm"],
                        start["target_diameter_mm"], math.log(start["skin_modulus_ratio"]),
                        math.log(start["target_modulus_ratio"])])
-    depth_max, half_width = problem.extent_mm[0], 0.5 * problem.extent_mm[1]
-    lower = np.array([0.5 * h, 0.0, -half_width, 2 * h, math.log(1.01), math.log(1.01)])
-    upper = np.array([0.3 * depth_max, depth_max, half_width, depth_max, math.log(1e3), math.log(1e3)])
+    depth, width = problem.extent_mm
+    left = problem.left_mm
+    lower = np.array([0.5 * h, top, left, 2 * h, math.log(1.01), math.log(1.01)])
+    upper = np.array([0.3 * depth, top + depth, left + width, depth, math.log(1e3), math.log(1e3)])
     theta0 = np.clip(theta0, lower + 1e-6, upper - 1e-6)
     fit = least_squares(residual, theta0, bounds=(lower, upper), x_scale=np.array([h, h, h, h, 0.1, 0.1]),
-                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=200, loss="soft_l1", f_scale=ROBUST_SCALE)
+                        diff_step=1e-3, xtol=1e-6, ftol=1e-8, max_nfev=MAX_EVALUATIONS, loss="soft_l1", f_scale=ROBUST_SCALE)
     values = unpack(fit.x)
+    if fit.status == 0:
+        raise ReconstructionError(f"the elastography fit did not converge in {MAX_EVALUATIONS} evaluations "
+                                  f"(residual RMS {history[0]:.3g} -> {history[-1]:.3g}); the map's segmentation "
+                                  f"was {start}")
+    stuck = [PARAMETERS[i] for i in np.flatnonzero(fit.active_mask)]
+    if stuck:
+        raise ReconstructionError(f"the elastography fit ended on the bound of {', '.join(stuck)} "
+                                  f"({', '.join(f'{p} = {values[p]:.3g}' for p in stuck)}): the skin or the target "
+                                  "does not fit inside the reconstructed region; check the image's origin and extent")
     n, k = fit.fun.size, fit.x.size
-    s2 = float(fit.fun @ fit.fun) / max(n - k, 1)
+    # With a robust loss, least_squares returns the Jacobian scaled by the loss; 2 cost is the matching
+    # sum of squares, so s^2 (J^T J)^-1 is the robust fit's covariance.
+    s2 = 2.0 * float(fit.cost) / max(n - k, 1)
     try:
         cov = s2 * np.linalg.inv(fit.jac.T @ fit.jac)
     except np.linalg.LinAlgError:
@@ -189,7 +204,7 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     sd = {p: math.hypot(s, quant) for p, s in zip(PARAMETERS[:4], sd_theta[:4])}
     for p, s_log in (("skin_modulus_ratio", sd_theta[4]), ("target_modulus_ratio", sd_theta[5])):
         sd[p] = values[p] * math.hypot(s_log, SYSTEMATIC_RATIO_REL)
-    skin, target = _masks(values, z, x, h)
+    skin, target = _masks(values, z, x, h, top)
     logger.info("elastography fit: %d evaluations, residual RMS %.3g -> %.3g", fit.nfev, history[0], history[-1])
     return Segmentation(values=values, sd=sd, initial=start, skin_mask=skin >= 0.5, target_mask=target >= 0.5,
                         residual_rms=float(np.sqrt(np.mean(fit.fun ** 2))), evaluations=int(fit.nfev), history=history)

@@ -95,19 +95,23 @@ def _peak_offset(cm: float, c0: float, cp: float, kind: str) -> float:
     return 0.0 if den >= 0 else float(np.clip(0.5 * (cm - cp) / den, -0.5, 0.5))
 
 
-def match(template: np.ndarray, region: np.ndarray, kind: str = "parabolic") -> tuple[float, float, float]:
-    """Offset (rows, cols) of ``template`` inside ``region`` at the NCC peak, sub-pixel, and the peak value."""
+def match(template: np.ndarray, region: np.ndarray, kind: str = "parabolic") -> tuple[float, float, float, bool]:
+    """Offset (rows, cols) of ``template`` inside ``region`` at the NCC peak, sub-pixel; the peak value; and
+    whether the peak lies on the edge of the offsets searched (then the motion may exceed the search)."""
     t = template - template.mean()
     tn = math.sqrt(float((t * t).sum()))
+    if tn == 0:
+        raise ImageError("a tracking template is uniform (no speckle to correlate); move the point or enlarge the template")
     win = sliding_window_view(region, template.shape)
     w = win - win.mean(axis=(2, 3), keepdims=True)
     num = np.einsum("ijkl,kl->ij", w, t)
     den = np.sqrt((w * w).sum(axis=(2, 3))) * tn
     c = np.where(den > 0, num / np.where(den > 0, den, 1.0), -1.0)
     i, j = np.unravel_index(int(np.argmax(c)), c.shape)
+    edge = i in (0, c.shape[0] - 1) or j in (0, c.shape[1] - 1)
     di = _peak_offset(c[i - 1, j], c[i, j], c[i + 1, j], kind) if 0 < i < c.shape[0] - 1 else 0.0
     dj = _peak_offset(c[i, j - 1], c[i, j], c[i, j + 1], kind) if 0 < j < c.shape[1] - 1 else 0.0
-    return i + di, j + dj, float(c[i, j])
+    return i + di, j + dj, float(c[i, j]), edge
 
 
 def circle_points(centre_mm: Sequence[float], radius_mm: float, n: int) -> np.ndarray:
@@ -150,11 +154,15 @@ def track_target(stack: FrameStack, cfg: TrackingConfig | None = None, points_mm
                 ref_frame[i], ref_pos[i] = k - cfg.frame_step, current[i]
             r, c = (int(round(v)) for v in ref_pos[i])
             pr, pc = (int(round(v)) for v in current[i])
-            if not (half_s <= pr < rows - half_s and half_s <= pc < cols - half_s):
+            if not (half_s <= pr < rows - half_s - 1 and half_s <= pc < cols - half_s - 1):
                 raise ImageError(f"point {i} left the image at frame {k} (pixel {pr}, {pc})")
             tpl = frames[ref_frame[i]][r - half_t:r + half_t + 1, c - half_t:c + half_t + 1]
-            reg = frames[k][pr - half_s:pr + half_s, pc - half_s:pc + half_s]
-            di, dj, peak = match(tpl, reg, cfg.subpixel)
+            reg = frames[k][pr - half_s:pr + half_s + 1, pc - half_s:pc + half_s + 1]  # centred: +/- (half_s - half_t)
+            di, dj, peak, edge = match(tpl, reg, cfg.subpixel)
+            if edge:
+                raise ImageError(f"point {i}: the best match between frames {ref_frame[i]} and {k} lies on the edge of the "
+                                 f"{cfg.search_px} px search (motion beyond +/-{half_s - half_t} px, or lost speckle; "
+                                 f"peak correlation {peak:.2f}); use a smaller frame_step or a larger search_px")
             # The template's content moved from its corner (r - half_t, c - half_t) to the region's corner + (di, dj).
             moved = np.array([pr - half_s + di - (r - half_t), pc - half_s + dj - (c - half_t)])
             current[i] = ref_pos[i] + moved

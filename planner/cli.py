@@ -21,12 +21,14 @@ from fem.errors import FEError
 from planner import commands as planner_cli
 from sampling import cli as sampling_cli
 from surrogate import cli as surrogate_cli
+from validation import cli as validation_cli
 
 PROG = "targetmotion"
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 REGISTRARS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
-    fem_cli.register, sampling_cli.register, surrogate_cli.register, planner_cli.register, elastography_cli.register)
+    fem_cli.register, sampling_cli.register, surrogate_cli.register, planner_cli.register, elastography_cli.register,
+    validation_cli.register)
 """Every stage's ``register``, in the order their subcommands are listed in ``--help``."""
 
 PACKAGES = ("fem", "sampling", "surrogate", "planner", "elastography", "validation")

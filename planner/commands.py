@@ -91,6 +91,8 @@ def register(subparsers: Any) -> None:
                              "JSON (targetmotion elastography --out)")
     inputs.add_argument("--pixel-spacing", nargs=2, type=float, metavar=("AXIAL_MM", "LATERAL_MM"),
                         help="the strain image's pixel spacing, where its file does not carry it")
+    inputs.add_argument("--indentor-x-mm", dest="setup.indentor_x_mm", type=float, metavar="MM",
+                        help="with a strain image: the insertion axis's lateral position in it (default 0, its middle)")
     record_flags(pl.add_argument_group("phantom (PhantomParams fields)"), PhantomParams, _PARAM)
     opts = pl.add_argument_group("planning")
     opts.add_argument("--indentation-mm", type=float, default=DEFAULT_INDENTATION_MM,

@@ -180,7 +180,7 @@ def test_recovers_ratios_within_10_percent_and_geometry_within_half_mm(phantoms,
     assert result.modulus_map.converged
     for field in ("skin_modulus_ratio", "target_modulus_ratio"):
         assert v[field] == pytest.approx(ratio, rel=0.10), field
-        assert sd[field] > 0
+        assert abs(v[field] - ratio) <= 2.0 * sd[field], field  # the stated uncertainty covers the error
     assert v["skin_thickness_mm"] == pytest.approx(ph.skin_thickness_mm, abs=0.5)
     assert v["target_depth_mm"] == pytest.approx(ph.target_depth_mm, abs=0.5)
     assert v["target_diameter_mm"] == pytest.approx(ph.target_diameter_mm, abs=0.5)
@@ -200,6 +200,23 @@ def test_additive_noise_of_five_percent_of_the_gel_strain(ratio):
     assert v["target_modulus_ratio"] == pytest.approx(ratio, rel=0.10)
     assert v["target_diameter_mm"] == pytest.approx(8.0, abs=0.5)
     assert v["skin_thickness_mm"] == pytest.approx(1.5, abs=0.5)
+
+
+def test_a_shifted_image_origin_shifts_the_answer_not_the_fit(phantoms):
+    """Depth and lateral position follow the image's origin; the ratios and sizes do not change."""
+    _, image = phantoms[5.0]
+    first = run_elastography(image)
+    centred = first.segmentation.values
+    z0, x0 = image.origin_mm
+    shifted = StrainImage(image.strain, image.pixel_spacing_mm, (z0, x0 + 15.0))  # lateral 0 at the left edge
+    second = run_elastography(shifted, CompressionSetup(indentor_x_mm=15.0))  # the needle's axis moves with it
+    moved = second.segmentation.values
+    assert second.estimate.offset_mm == pytest.approx(first.estimate.offset_mm, abs=0.01)  # the fit's own tolerance
+    assert moved["target_x_mm"] == pytest.approx(centred["target_x_mm"] + 15.0, abs=0.01)
+    for f in ("target_modulus_ratio", "skin_modulus_ratio", "target_diameter_mm", "target_depth_mm", "skin_thickness_mm"):
+        assert moved[f] == pytest.approx(centred[f], rel=2e-3), f
+    bare = StrainImage(image.strain, image.pixel_spacing_mm)  # no origin: top edge at depth 0, centred
+    assert bare.origin_mm == pytest.approx(image.origin_mm)
 
 
 def test_figure_and_no_target_error(phantoms, tmp_path):
@@ -258,12 +275,31 @@ def test_tracking_within_a_hundredth_of_a_millimetre(seed):
     np.testing.assert_allclose(comp["v"], track.mean_mm[:, 1])  # the indentor moves along the image's lateral axis
 
 
-def test_tracking_errors():
+def test_the_papers_every_step_templates_accumulate_the_subpixel_bias():
+    stack, shift_mm = _indentation_sequence(3)
+    truth = shift_mm[::2]
+    err = {}
+    for ref in ("previous", "first"):
+        track = track_target(stack, TrackingConfig(reference=ref), centre_mm=(80 * PX_MM, 80 * PX_MM), radius_mm=40 * PX_MM)
+        err[ref] = float(np.abs(track.mean_mm - truth).max())
+    assert err["first"] <= 0.01 < err["previous"] < 0.15  # README: 0.06 mm with the paper's scheme
+    # Renewing a template whenever the correlation is imperfect (1.0: at every step with motion) brings the
+    # per-step bias back.
+    renewing = track_target(stack, TrackingConfig(min_correlation=1.0), centre_mm=(80 * PX_MM, 80 * PX_MM), radius_mm=40 * PX_MM)
+    assert float(np.abs(renewing.mean_mm - truth).max()) > 2 * err["first"]
+
+
+def test_tracking_errors(tmp_path):
     stack, _ = _indentation_sequence(3)
     with pytest.raises(ImageError, match="needs the points"):
         track_target(stack)
     with pytest.raises(ImageError, match="within 16 px of the image edge"):
         track_target(stack, points_mm=[(0.5, 7.0)])
+    jump = FrameStack(simulate_bmode(np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 9.0]]), seed=1), (PX_MM, PX_MM), 0.03)
+    with pytest.raises(ImageError, match="edge of the 30 px search"):
+        track_target(jump, points_mm=[(7.2, 7.2)])
+    moved = FrameStack(stack.frames[:4], stack.pixel_spacing_mm, stack.frame_time_s, origin_mm=(1.0, -2.0))
+    assert read_frames(moved.save(tmp_path / "m.npz")).origin_mm == (1.0, -2.0)
 
 
 # --- CLI end to end -----------------------------------------------------------------------------------
@@ -284,6 +320,10 @@ def test_cli_elastography_and_plan_from_the_image(phantoms, planning_model_dir, 
     np.save(tmp_path / "bare.npy", image.strain)
     assert main(["elastography", str(tmp_path / "bare.npy")]) == 2
     assert "no pixel spacing" in capsys.readouterr().err
+    assert main(["plan", "--elastography", str(tmp_path / "bare.npy"), "--pixel-spacing", "0.2", "0.2",
+                 "--indentor-x-mm", "1.0", "--model", str(planning_model_dir), "--json"]) == 0
+    bare = json.loads(capsys.readouterr().out)  # no origin in a .npy: the image starts at the skin, centred
+    assert bare["params"]["offset_mm"] == pytest.approx(fitted["offset_mm"] - 1.0, abs=1e-6)
 
 
 def test_cli_track_writes_a_measurement_file(tmp_path, capsys):

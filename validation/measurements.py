@@ -62,9 +62,9 @@ def validate_measurements(df: pd.DataFrame, source: str = "measurements") -> pd.
                 row = _bad_row(bad)
                 raise MeasurementError(f"{source}: row {row}, column {col}: got {_shown(df[col].iloc[row - 2])}; "
                                        f"allowed: {', '.join(allowed)}")
-    if out["condition"].isna().any() or (out["condition"].astype(str).str.strip() == "").any():
-        raise MeasurementError(f"{source}: row {_bad_row(out['condition'].isna() | (out['condition'].astype(str).str.strip() == ''))}, "
-                               "column condition: empty; every row needs a condition label")
+    empty = out["condition"].isna() | (out["condition"].astype(str).str.strip() == "")
+    if empty.any():
+        raise MeasurementError(f"{source}: row {_bad_row(empty)}, column condition: empty; every row needs a condition label")
     for col in (*NONNEGATIVE, *SIGNED, "repeat"):
         if col not in out:
             continue
@@ -92,15 +92,13 @@ def read_measurements(path: str | os.PathLike[str]) -> pd.DataFrame:
     p = Path(path)
     if not p.is_file():
         raise MeasurementError(f"{p}: no such file")
-    if p.suffix.lower() == ".parquet":
-        df = pd.read_parquet(p)
-    elif p.suffix.lower() == ".csv":
-        try:
-            df = pd.read_csv(p)
-        except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-            raise MeasurementError(f"{p}: not a readable CSV ({exc})") from None
-    else:
+    suffix = p.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
         raise MeasurementError(f"{p}: unknown format {p.suffix!r}; expected .csv or .parquet")
+    try:
+        df = pd.read_parquet(p) if suffix == ".parquet" else pd.read_csv(p)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError, ValueError) as exc:
+        raise MeasurementError(f"{p}: not a readable {suffix[1:]} file ({exc})") from None
     return validate_measurements(df, str(p))
 
 

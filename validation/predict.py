@@ -1,0 +1,175 @@
+"""The model's predictions for measured conditions: FE runs (cached in a result store), or the surrogate.
+
+Each distinct phantom is run once to the deepest indentation any of its conditions reached (at least the
+configuration's ``indentation_mm``) and read at every measured depth by interpolation along the load
+steps; the runs are kept in a :class:`sampling.store.ResultStore` keyed by the hash of their inputs, so a
+second comparison, or a diagnosis, reuses them. The surrogate answers where it covers a condition: no
+physical effect in the configuration, the baseline friction and mesh, the case trained and the
+parameters inside its training ranges; ``auto`` uses it there and the FE elsewhere, and every
+prediction says which answered.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fem.errors import FEError
+from fem.params import ModelConfig, PhantomParams
+
+logger = logging.getLogger(__name__)
+
+MODEL_KINDS = ("auto", "fe", "surrogate")
+DEFAULT_CACHE = Path("runs") / "cache" / "fe"
+MOTION_COLUMNS = ("target_motion_mm", "target_motion_3d_mm", "target_u_mm", "target_v_mm", "target_w_mm")
+
+
+@dataclass
+class Curve:
+    """The model's motion against indentation for one phantom: step 0 (nothing) and every load step."""
+
+    indentation_mm: np.ndarray
+    columns: dict[str, np.ndarray]
+    source: str
+    """``fe`` or ``surrogate``."""
+
+    def at(self, depth_mm: np.ndarray, column: str = "target_motion_mm") -> np.ndarray:
+        if np.any(np.asarray(depth_mm) > self.indentation_mm[-1] + 1e-9):
+            raise ValueError(f"indentation {np.max(depth_mm):g} mm is past the model's last step ({self.indentation_mm[-1]:g} mm)")
+        return np.interp(depth_mm, self.indentation_mm, self.columns[column])
+
+
+@dataclass
+class Predictor:
+    """Predicts target motion for phantoms at depths with the FE model or the surrogate."""
+
+    config: ModelConfig = field(default_factory=ModelConfig)
+    kind: str = "auto"
+    cache: Path | None = DEFAULT_CACHE
+    surrogate_ref: str = "champion"
+    _surrogate: object | None = None
+    _fe_curves: dict[str, Curve] = field(default_factory=dict)
+    fe_runs: int = 0
+    fe_seconds: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in MODEL_KINDS:
+            raise ValueError(f"model: got {self.kind!r}; allowed: {', '.join(MODEL_KINDS)}")
+
+    # --- surrogate ------------------------------------------------------------------------------------
+    def surrogate(self):  # noqa: ANN201 - a Surrogate
+        if self._surrogate is None:
+            from surrogate.registry import load
+
+            self._surrogate = load(self.surrogate_ref)
+        return self._surrogate
+
+    def surrogate_covers(self, params: PhantomParams, depths: np.ndarray) -> tuple[bool, str]:
+        """Whether the surrogate may answer for ``params`` at ``depths``, and if not, why."""
+        baseline = ModelConfig()
+        if self.config.effects:
+            return False, "the configuration has physical effects the surrogate was not trained with"
+        for f in ("friction", "mesh_refinement", "element_order", "load_steps"):
+            if getattr(self.config, f) != getattr(baseline, f):
+                return False, f"the configuration's {f} differs from the surrogate's training data"
+        if float(np.max(depths)) > 6.0 + 1e-9:
+            return False, "indentation beyond the 6 mm the surrogate was trained to"
+        p = self.surrogate().predict([params] * len(depths), np.asarray(depths, dtype=float))
+        if np.any(p.extrapolating):
+            reasons = sorted({r for rs in p.reasons for r in rs})
+            return False, "outside the surrogate's training data: " + "; ".join(reasons)
+        return True, ""
+
+    def _surrogate_curve(self, params: PhantomParams, depth_max: float) -> Curve:
+        depths = np.linspace(0.0, depth_max, 41)
+        p = self.surrogate().predict([params] * depths.size, np.maximum(depths, 1e-6))
+        cols = {"target_motion_mm": np.asarray(p.motion_mm), "target_u_mm": np.asarray(p.u_mm),
+                "target_v_mm": np.asarray(p.v_mm), "target_w_mm": np.asarray(p.w_mm)}
+        cols["target_motion_3d_mm"] = np.sqrt(cols["target_u_mm"] ** 2 + cols["target_v_mm"] ** 2 + cols["target_w_mm"] ** 2)
+        for c in cols.values():
+            c[0] = 0.0
+        return Curve(depths, cols, "surrogate")
+
+    # --- FE ---------------------------------------------------------------------------------------------
+    def _fe_config(self, depth_max: float) -> ModelConfig:
+        cfg = self.config
+        if depth_max > cfg.indentation_mm + 1e-9:  # deeper than configured: keep the step size
+            steps = int(np.ceil(cfg.load_steps * depth_max / cfg.indentation_mm))
+            cfg = cfg.replaced(indentation_mm=float(depth_max), load_steps=steps)
+        return cfg
+
+    def _fe_curve(self, params: PhantomParams, depth_max: float) -> Curve:
+        from fem.model import simulate
+        from sampling.store import ResultStore, result_rows, run_key
+
+        cfg = self._fe_config(depth_max)
+        key = run_key(params, cfg)
+        if key in self._fe_curves:
+            return self._fe_curves[key]
+        store = ResultStore(self.cache) if self.cache is not None else None
+        rows = None
+        if store is not None and key in store.done_keys():
+            table = store.table()
+            rows = table[table["key"] == key].sort_values("step")
+        if rows is None or rows.empty:
+            t0 = time.perf_counter()
+            result = simulate(params, cfg)
+            self.fe_runs += 1
+            self.fe_seconds += time.perf_counter() - t0
+            if result.status != "ok":
+                raise FEError(result.failure_reason or "the FE run failed")
+            rows = result_rows(key, 0, result)
+            if store is not None:
+                store.record(rows)
+        depth = np.concatenate([[0.0], rows["indentation_mm"].to_numpy(float)])
+        cols = {c: np.concatenate([[0.0], rows[c].to_numpy(float)]) for c in MOTION_COLUMNS}
+        curve = Curve(depth, cols, "fe")
+        self._fe_curves[key] = curve
+        return curve
+
+    # --- both ---------------------------------------------------------------------------------------------
+    def curve(self, params: PhantomParams, depths: Sequence[float]) -> tuple[Curve, str]:
+        """The motion curve covering ``depths`` and, if the FE answered under ``auto``, why not the surrogate."""
+        depths = np.asarray(depths, dtype=float)
+        depth_max = float(np.max(depths))
+        if self.kind == "fe":
+            return self._fe_curve(params, depth_max), ""
+        covers, why = self.surrogate_covers(params, depths)
+        if covers:
+            return self._surrogate_curve(params, depth_max), ""
+        if self.kind == "surrogate":
+            raise ValueError(f"model 'surrogate' cannot answer: {why}; use --model fe or auto")
+        logger.info("FE for %s %s: %s", params.geometry, params.support, why)
+        return self._fe_curve(params, max(depth_max, self.config.indentation_mm)), why
+
+
+def predict_points(points: pd.DataFrame, phantoms: dict[str, PhantomParams],
+                   predictor: Predictor) -> tuple[pd.DataFrame, dict[str, Curve]]:
+    """The measurement points with ``predicted_mm``, ``model`` and ``model_note`` added, and each phantom's curve."""
+    out = points.copy()
+    curves: dict[str, Curve] = {}
+    out["predicted_mm"] = np.nan
+    out["model"] = ""
+    out["model_note"] = ""
+    for pid, rows in out.groupby("phantom_id", sort=False):
+        params = phantoms[pid]
+        depths = rows["model_depth_mm"].to_numpy(float)
+        try:
+            curve, note = predictor.curve(params, depths)
+        except FEError as exc:
+            out.loc[rows.index, "model"] = "failed"
+            out.loc[rows.index, "model_note"] = f"the FE run failed: {exc}"
+            continue
+        column = np.where(rows["motion_kind"].to_numpy() == "3d", "target_motion_3d_mm", "target_motion_mm")
+        pred = np.array([curve.at(np.array([d]), c)[0] for d, c in zip(depths, column)])
+        out.loc[rows.index, "predicted_mm"] = pred
+        out.loc[rows.index, "model"] = curve.source
+        out.loc[rows.index, "model_note"] = note
+        curves[pid] = curve
+    return out, curves

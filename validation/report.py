@@ -1,0 +1,137 @@
+"""The comparison's figures (the paper's Fig. 8, residuals by group, a residual map), HTML report and MLflow run."""
+
+from __future__ import annotations
+
+import html
+import io
+import logging
+import re
+from pathlib import Path
+
+import numpy as np
+
+from fem.io import atomic_write_bytes, atomic_write_text, dumps_json
+from validation.compare import Comparison
+
+logger = logging.getLogger(__name__)
+
+
+def _save(fig, path: Path) -> Path:  # noqa: ANN001 - a matplotlib figure
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def figures(c: Comparison, out: Path) -> dict[str, Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = c.points[c.points["model"] != "failed"].copy()
+    pts["case"] = pts["geometry"] + "/" + pts["support"]
+    made: dict[str, Path] = {}
+    # Fig. 8: measured (mean +/- sd) against indentation per case, the model's curves dashed.
+    cases = list(dict.fromkeys(pts["case"]))
+    fig, axes = plt.subplots(1, len(cases), figsize=(4.2 * len(cases), 3.6), squeeze=False, constrained_layout=True)
+    final = pts if "time_s" not in pts else pts.loc[pts.groupby("condition")["time_s"].idxmax()]
+    for ax, case in zip(axes[0], cases):
+        rows = final[final["case"] == case]
+        for pid, g in rows.groupby("phantom_id"):
+            curve = c.curves.get(pid)
+            if curve is not None:
+                column = "target_motion_3d_mm" if (g["motion_kind"] == "3d").all() else "target_motion_mm"
+                ax.plot(curve.indentation_mm, curve.columns[column], "--", color="0.3", lw=1.2)
+        sd = rows["sd_mm"].fillna(rows["u_mm"])
+        colours = np.where(rows["verdict"] == "deviates", "tab:red", "tab:blue")
+        ax.errorbar(rows["indentation_mm"], rows["measured_mm"], yerr=sd, fmt="none", ecolor="0.4", capsize=3)
+        ax.scatter(rows["indentation_mm"], rows["measured_mm"], c=colours, zorder=3, s=28)
+        ax.set_title(case)
+        ax.set_xlabel("indentation (mm)")
+        ax.set_ylabel("target motion (mm)")
+    axes[0][0].plot([], [], "--", color="0.3", label=f"model ({c.overall['model']})")
+    axes[0][0].scatter([], [], c="tab:blue", label="measured (mean +/- sd)")
+    axes[0][0].scatter([], [], c="tab:red", label="deviates")
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    made["fig8"] = _save(fig, out / "fig8_measured_vs_predicted.png")
+    # Residuals (z) by group.
+    fams = list(dict.fromkeys(c.groups["family"])) if not c.groups.empty else []
+    if fams:
+        fig, axes = plt.subplots(1, len(fams), figsize=(3.6 * len(fams), 3.6), squeeze=False, constrained_layout=True)
+        from validation.compare import _groups
+
+        groups = _groups(pts)
+        for ax, fam in zip(axes[0], fams):
+            members = [(lab, m) for f, lab, m in groups if f == fam]
+            for i, (lab, m) in enumerate(members):
+                z = pts.loc[m, "z"].to_numpy()
+                ax.scatter(np.full(z.size, i) + np.linspace(-0.15, 0.15, z.size), z, s=14)
+            ax.axhline(c.overall["critical_z"], color="tab:red", lw=0.8, ls=":")
+            ax.axhline(-c.overall["critical_z"], color="tab:red", lw=0.8, ls=":")
+            ax.axhline(0, color="0.5", lw=0.6)
+            ax.set_xticks(range(len(members)), [lab for lab, _ in members], rotation=30, ha="right", fontsize=7)
+            ax.set_title(fam)
+            ax.set_ylabel("error / uncertainty (z)")
+        made["residuals"] = _save(fig, out / "residuals_by_group.png")
+    # Residual map over the condition space: indentation against case, coloured by z.
+    fig, ax = plt.subplots(figsize=(6, 3.2), constrained_layout=True)
+    y = pts["case"].map({k: i for i, k in enumerate(cases)})
+    lim = max(float(np.nanmax(np.abs(pts["z"]))), c.overall["critical_z"])
+    sc = ax.scatter(pts["model_depth_mm"], y + 0.08 * (pts["n"] - pts["n"].mean()), c=pts["z"], cmap="coolwarm",
+                    vmin=-lim, vmax=lim, s=40, edgecolors="k", linewidths=0.3)
+    ax.set_yticks(range(len(cases)), cases)
+    ax.set_xlabel("indentation at the measurement (mm)")
+    fig.colorbar(sc, ax=ax, label="z = error / uncertainty")
+    made["map"] = _save(fig, out / "residual_map.png")
+    return made
+
+
+def write_report(c: Comparison, out: str | Path, title: str = "Model against measurements") -> dict[str, Path]:
+    """Figures, tables (CSV, JSON) and ``index.html`` under ``out``, each written atomically."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    made = figures(c, out)
+    made["points"] = atomic_write_text(out / "points.csv", c.points.to_csv(index=False))
+    made["groups"] = atomic_write_text(out / "groups.csv", c.groups.to_csv(index=False))
+    made["json"] = atomic_write_text(out / "comparison.json", dumps_json(c.to_dict(), indent=1) + "\n")
+    fails = c.where_it_fails()
+    body = [f"<h1>{html.escape(title)}</h1>", f"<pre>{html.escape(c.summary())}</pre>",
+            "<h2>Where it fails</h2>",
+            "<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in fails) + "</ul>" if fails else "<p>No group deviates significantly.</p>",
+            *[f'<h2>{html.escape(k)}</h2><img src="{p.name}" style="max-width:100%">' for k, p in made.items() if p.suffix == ".png"],
+            "<h2>Groups</h2>", c.groups.to_html(index=False, float_format=lambda v: f"{v:.4g}"),
+            "<h2>Points</h2>", c.points.drop(columns=["phantom_id"]).to_html(index=False, float_format=lambda v: f"{v:.4g}")]
+    page = "<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><body style='font-family:sans-serif'>" + "\n".join(body) + "</body>"
+    made["html"] = atomic_write_text(out / "index.html", page)
+    return made
+
+
+def _metric_name(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_./ -]", "_", text).replace(" ", "_")
+
+
+def log_comparison(c: Comparison, made: dict[str, Path], experiment_name: str = "validation", run_name: str = "compare",
+                   step: int = 0) -> str:
+    """One MLflow run: the model configuration and data hash, RMSE overall and per group, the report's files."""
+    import mlflow
+
+    from sampling.tracking import experiment
+
+    exp = experiment(experiment_name)
+    with mlflow.start_run(experiment_id=exp, run_name=run_name) as run:
+        mlflow.log_params({"model_config": dumps_json(c.config)[:500], "data_hash": c.data_hash,
+                           "model": c.overall["model"], "points": c.overall["points"]})
+        metrics = {"rmse_mm": c.overall["rmse_mm"], "mean_rel_error": c.overall["mean_rel_error"],
+                   "deviating_points": c.overall["deviating"]}
+        lof = c.overall["lack_of_fit"]
+        if lof.get("tested"):
+            metrics.update(lof_F=lof["F"], lof_p_value=lof["p_value"], systematic_mm=lof["systematic_mm"])
+        for _, g in c.groups.iterrows():
+            metrics[_metric_name(f"rmse_mm.{g['family']}.{g['group']}")] = g["rmse_mm"]
+        mlflow.log_metrics(metrics, step=step)
+        for path in made.values():
+            mlflow.log_artifact(str(path))
+        return run.info.run_id
