@@ -11,8 +11,9 @@ The lack-of-fit test is the classical F test of regression with replicates: the 
 point means about the predictions (``sum n_i (ybar_i - p_i)^2 / m``, no parameter fitted) against the
 pure-error mean square (``sum (y_ij - ybar_i)^2 / (N - m)``). A significant F says the model's errors are
 larger than the noise can explain: a systematic error, whose size ``sqrt(max(0, MS_lof - MS_pe) / nbar)``
-is reported. Groups (geometry, support, case, indentation range, time phase, parameter ranges) are
-tested by ``chi^2 = sum z^2`` over their points, with Holm's correction over all groups, and ranked.
+is reported. Groups (geometry, support, case, indentation range, case x indentation, time phase,
+parameter ranges) are tested by ``sum z^2`` over their points (against F(k, df_pe) when the z's use the
+pooled variance, chi^2(k) with stated uncertainties), with Holm's correction over all groups, and ranked.
 """
 
 from __future__ import annotations
@@ -157,6 +158,14 @@ def _groups(pts: pd.DataFrame) -> list[tuple[str, str, pd.Series]]:
     return [(f, lab, m) for f, lab, m in out if m.any()]
 
 
+def _group_p(chi2: float, k: int, df_pe: int, replicated: bool) -> float:
+    """P-value of ``sum z^2`` over ``k`` points: F(k, df_pe) when the z's use the pooled replicate variance
+    (its own uncertainty counts), chi^2(k) when they use stated uncertainties."""
+    if replicated and df_pe > 0:
+        return float(stats.f.sf(chi2 / k, k, df_pe))
+    return float(stats.chi2.sf(chi2, k))
+
+
 def holm(p: np.ndarray) -> np.ndarray:
     """Holm-Bonferroni adjusted p-values."""
     order = np.argsort(p)
@@ -264,7 +273,7 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
                      "bias_rel": float(g["error_mm"].sum() / g["measured_mm"].sum()) if g["measured_mm"].sum() > 0 else float("nan"),
                      "mean_measured_mm": float(g["measured_mm"].mean()), "mean_predicted_mm": float(g["predicted_mm"].mean()),
                      "mean_z": float(g["z"].mean()), "chi2_per_point": chi2 / len(g),
-                     "p_value": float(stats.chi2.sf(chi2, len(g)))})
+                     "p_value": _group_p(chi2, len(g), df_pe, bool((g["n"] >= 2).all()))})
     table = pd.DataFrame(rows)
     if not table.empty:
         table["p_holm"] = holm(table["p_value"].to_numpy())
