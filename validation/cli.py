@@ -30,10 +30,43 @@ def _compare(args: argparse.Namespace) -> int:
     result = compare(df, predictor, base, sigma_mm=args.sigma_mm)
     made = write_report(result, args.out, title=f"Model against {Path(args.measurements).name}")
     if not args.no_mlflow:
-        run_id = log_comparison(result, made, args.experiment, run_name=f"compare {Path(args.measurements).name}")
+        run_id = log_comparison(result, made, args.experiment, run_name=f"compare {Path(args.measurements).name}",
+                                step=args.step)
         logger.info("MLflow run %s in experiment %r", run_id, args.experiment)
     logger.info("report: %s", made["html"])
     print(dumps_json(result.to_dict()) if args.json else result.summary())
+    return 0
+
+
+def _diagnose(args: argparse.Namespace) -> int:
+    from fem.cli import load_record_file
+    from fem.io import atomic_write_text
+    from fem.params import ModelConfig, PhantomParams
+    from validation.diagnose import diagnose
+    from validation.measurements import read_measurements
+
+    df = read_measurements(args.measurements)
+    config = ModelConfig.from_dict(load_record_file(args.config, "config", "--config"))
+    base = PhantomParams.from_dict(load_record_file(args.params, "params", "--params"))
+    effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
+    result = diagnose(df, config, base, effects=effects, cache=None if args.no_cache else Path(args.cache),
+                      sigma_mm=args.sigma_mm)
+    doc = result.to_dict()
+    if args.apply:
+        atomic_write_text(args.apply, dumps_json(result.best_config().to_dict(), indent=1) + "\n")
+        doc["applied"] = str(args.apply)
+        logger.info("wrote %s: targetmotion compare --measurements %s --config %s", args.apply, args.measurements, args.apply)
+    if not args.no_mlflow:
+        import mlflow
+
+        from sampling.tracking import experiment
+
+        with mlflow.start_run(experiment_id=experiment(args.experiment), run_name=f"diagnose {Path(args.measurements).name}"):
+            mlflow.log_params({"outcome": result.outcome, "best": result.ranking[0].name if result.ranking else "",
+                               "model_config": dumps_json(config.to_dict())[:500]})
+            mlflow.log_metrics({f"heldout_rmse_mm.{s.name}": s.heldout_rmse_mm for s in result.ranking}
+                               | {"heldout_rmse_mm.baseline": result.baseline_heldout_rmse_mm})
+    print(dumps_json(doc) if args.json else result.summary())
     return 0
 
 
@@ -53,5 +86,22 @@ def register(subparsers: Any) -> None:
     cp.add_argument("--no-cache", action="store_true")
     cp.add_argument("--experiment", default="validation", help="MLflow experiment (default 'validation')")
     cp.add_argument("--no-mlflow", action="store_true")
+    cp.add_argument("--step", type=int, default=0, help="the model version's step in the MLflow experiment (0: baseline)")
     cp.add_argument("--json", action="store_true")
     cp.set_defaults(func=_compare)
+
+    from validation.diagnose import CANDIDATES
+
+    dg = subparsers.add_parser("diagnose", help="rank the physical effects that could explain the model's errors")
+    dg.add_argument("--measurements", required=True, metavar="M.csv")
+    dg.add_argument("--config", metavar="C.json", help="the model configuration to start from (default the paper's)")
+    dg.add_argument("--params", metavar="P.json")
+    dg.add_argument("--effects", help=f"comma-separated candidates (default all: {', '.join(sorted(CANDIDATES))})")
+    dg.add_argument("--sigma-mm", type=float)
+    dg.add_argument("--apply", metavar="OUT.json", help="write the configuration with the winning effect on at its fitted value")
+    dg.add_argument("--cache", default=str(DEFAULT_CACHE))
+    dg.add_argument("--no-cache", action="store_true")
+    dg.add_argument("--experiment", default="validation")
+    dg.add_argument("--no-mlflow", action="store_true")
+    dg.add_argument("--json", action="store_true")
+    dg.set_defaults(func=_diagnose)
