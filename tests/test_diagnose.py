@@ -11,7 +11,7 @@ import pytest
 from fem.effects import resolve_physics  # noqa: F401 - the registry must import
 from fem.params import DEFAULT_TARGET_DEPTH_MM, EffectSpec, ModelConfig, PhantomParams
 from planner.cli import main
-from validation.diagnose import diagnose
+from validation.diagnose import _loco, detectable_rms_mm, diagnose
 from validation.predict import Predictor
 
 MODEL = ModelConfig(mesh_refinement=0.35)
@@ -36,6 +36,26 @@ def truth_file(path, hidden: EffectSpec | None, seed: int, cache) -> None:
     pd.DataFrame(rows).to_csv(path, index=False)
 
 
+def test_leave_one_condition_out_keeps_a_conditions_times_together():
+    # Two candidate values, three conditions of two points each. Value 0 fits conditions a and b, value 1 fits c.
+    cond = np.array(["a", "a", "b", "b", "c", "c"])
+    err = np.array([[0.0, 0.0, 0.0, 0.0, 3.0, 3.0], [2.0, 2.0, 2.0, 2.0, 0.0, 0.0]])
+    # Leaving a out: b (value 0) and c disagree, the others' totals are 18 (value 0) and 16 (value 1): value 1
+    # predicts a with error 2; likewise b; leaving c out picks value 0: error 3.
+    assert _loco(err, err, cond) == pytest.approx(np.sqrt((4 * 4 + 2 * 9) / 6))
+
+
+def test_detectable_size_is_the_80_percent_power_point():
+    from scipy import stats
+
+    u = np.full(6, 0.002)
+    d = detectable_rms_mm(u, dof=6, df_pe=12)
+    lam = 6 * (d / 0.002) ** 2
+    power = 1 - stats.ncf.cdf(stats.f.ppf(0.95, 6, 12), 6, 12, lam)
+    assert power == pytest.approx(0.8, abs=1e-6)
+    assert detectable_rms_mm(u, dof=6, df_pe=12, power=0.5) < d
+
+
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("diagnose-fe")
@@ -58,6 +78,14 @@ def test_the_hidden_effect_ranks_first_and_applying_it_removes_the_error(hidden,
     assert [s.name for s in again.ranking] == [s.name for s in d.ranking]
     fixed = d.best_config()
     assert [e.name for e in fixed.effects] == [hidden.name]
+
+
+@pytest.mark.slow
+def test_an_effect_outside_the_library_is_not_given_a_wrong_name(cache, tmp_path):
+    path = tmp_path / "m.csv"
+    truth_file(path, EffectSpec("rupture", {"threshold_n": 0.45, "residual_fraction": 0.5}), seed=11, cache=cache)
+    d = diagnose(pd.read_csv(path), MODEL, effects=["contact_friction", "support_condition"], cache=cache)
+    assert d.outcome == "not_in_library", d.message
 
 
 @pytest.mark.slow

@@ -146,8 +146,9 @@ def _groups(pts: pd.DataFrame) -> list[tuple[str, str, pd.Series]]:
             out += [("case x indentation", f"{k} at {v:g} mm", (case == k) & (depth == v)) for k in case.unique() for v in levels]
     else:
         edges = np.quantile(depth, [0, 1 / 3, 2 / 3, 1])
-        for lo, hi in zip(edges[:-1], edges[1:]):
-            out.append(("indentation", f"{lo:g}-{hi:g} mm", (depth >= lo) & (depth <= hi)))
+        for i, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+            upper = (depth <= hi) if i == len(edges) - 2 else (depth < hi)
+            out.append(("indentation", f"{lo:g}-{hi:g} mm", (depth >= lo) & upper))
     if "time_s" in pts:
         loading = pts["model_depth_mm"] < pts["indentation_mm"] - 1e-9
         out += [("time", "loading", loading), ("time", "hold", ~loading)]
@@ -233,7 +234,12 @@ class Comparison:
 def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomParams | None = None,
             sigma_mm: float | None = None) -> Comparison:
     """Compare the measurements in ``df`` (validated) with the model's predictions."""
+    from validation.measurements import validate_measurements
+
     predictor = predictor or Predictor()
+    if sigma_mm is not None and not (math.isfinite(sigma_mm) and sigma_mm > 0):
+        raise MeasurementError(f"sigma_mm: got {sigma_mm!r}; expected a positive number of mm")
+    df = validate_measurements(df)
     pts, phantoms, notes = measurement_points(df, base, sigma_mm)
     pts, curves = predict_points(pts, phantoms, predictor)
     failed = pts["model"] == "failed"
@@ -245,7 +251,9 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
     pts["z"] = pts["error_mm"] / pts["u_mm"]
     df_pe = pts.attrs["df_pe"]
     t_crit = float(stats.t.ppf(1 - ALPHA / 2, df_pe)) if df_pe > 0 else float(stats.norm.ppf(1 - ALPHA / 2))
-    pts["verdict"] = np.where(failed, "not run", np.where(pts["z"].abs() > t_crit, "deviates", "agrees"))
+    # Replicated points use the estimated pooled sd (Student's t), single ones a stated sigma (normal).
+    crit = np.where(pts["n"] >= 2, t_crit, float(stats.norm.ppf(1 - ALPHA / 2)))
+    pts["verdict"] = np.where(failed, "not run", np.where(pts["z"].abs() > crit, "deviates", "agrees"))
     ok = pts[~failed]
     if ok.empty:
         raise MeasurementError("the model could not run any condition: " + "; ".join(notes))

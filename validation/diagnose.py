@@ -10,13 +10,13 @@ the measurement points:
 - ``heldout_rmse_mm``: leave-one-condition-out: the parameter is chosen on the other conditions and the
   left-out condition predicted; the RMS of those errors;
 - ``delta_chi2``: the improvement over the baseline; the fitted value is *distinguishable* from the
-  baseline when it exceeds chi^2_1 at 95 % (3.84), and its interval is the grid values within 3.84 of
-  the best.
+  baseline when it exceeds F(1, df_pe) at 95 % (chi^2_1's 3.84 with stated uncertainties: the pooled
+  variance is itself estimated), and its interval is the evaluated values within that of the best.
 
 Candidates are ranked by held-out error, then AICc; the order in which they are listed plays no part.
 Three outcomes: the baseline agrees within the noise (no lack of fit): *no missing effect detectable*,
 with the smallest systematic error this data could have detected; the best candidate removes the lack of
-fit: *effect X is missing*; it does not: *a missing effect is present but none of the library explains it*.
+fit and lowers the held-out error: *effect X is missing*; it does not: *a missing effect is present but none of the library explains it*.
 Two candidates whose fitted predictions differ by less than the noise at every measured point are
 reported as indistinguishable, with the kinds of measurement that would separate them (the effects'
 ``revealed_by``).
@@ -104,14 +104,33 @@ def _aicc(chi2: float, k: int, m: int) -> float:
     return chi2 + 2 * k + (2 * k * (k + 1) / (m - k - 1) if m - k - 1 > 0 else float("inf"))
 
 
-def _loco(z_by_value: np.ndarray, err_by_value: np.ndarray) -> float:
-    """Leave-one-point-out RMS error: each point predicted at the grid value best for the others."""
+def _loco(z_by_value: np.ndarray, err_by_value: np.ndarray, condition: np.ndarray) -> float:
+    """Leave-one-condition-out RMS error: each condition's points (all its times) predicted at the value
+    that fits the other conditions best."""
     total = (z_by_value ** 2).sum(axis=1)
     errs = []
-    for j in range(z_by_value.shape[1]):
-        others = total - z_by_value[:, j] ** 2
-        errs.append(err_by_value[int(np.argmin(others)), j])
+    for c in dict.fromkeys(condition):
+        cols = condition == c
+        others = total - (z_by_value[:, cols] ** 2).sum(axis=1)
+        errs.extend(err_by_value[int(np.argmin(others)), cols])
     return float(np.sqrt(np.mean(np.square(errs))))
+
+
+def detectable_rms_mm(u: np.ndarray, dof: int, df_pe: int, power: float = 0.8) -> float:
+    """The RMS systematic error (over the points, in units of their uncertainties ``u``) that the lack-of-fit
+    test detects with probability ``power`` at the 5 % level: the noncentral F's noncentrality solved for."""
+    from scipy.optimize import brentq
+
+    if dof <= 0:
+        return float("nan")
+    if df_pe > 0:
+        crit = stats.f.ppf(1 - ALPHA, dof, df_pe)
+        miss = lambda lam: stats.ncf.cdf(crit, dof, df_pe, lam) - (1 - power)  # noqa: E731
+    else:
+        crit = stats.chi2.ppf(1 - ALPHA, dof)
+        miss = lambda lam: stats.ncx2.cdf(crit, dof, lam) - (1 - power)  # noqa: E731
+    lam = brentq(miss, 1e-9, 1e4)
+    return math.sqrt(lam / dof) * float(np.sqrt(np.mean(np.square(u))))
 
 
 @dataclass
@@ -126,6 +145,8 @@ class Diagnosis:
     indistinguishable: list[dict[str, Any]]
     detectable_mm: float
     config: ModelConfig
+    not_run: dict[str, str] = field(default_factory=dict)
+    """Candidates none of whose runs succeeded, with the reasons."""
 
     def best_config(self) -> ModelConfig:
         """The model configuration with the winning effect on at its fitted value."""
@@ -140,7 +161,7 @@ class Diagnosis:
         return {"outcome": self.outcome, "message": self.message, "ranking": [s.to_dict() for s in self.ranking],
                 "baseline": {"chi2": self.baseline_chi2, "heldout_rmse_mm": self.baseline_heldout_rmse_mm},
                 "lack_of_fit": self.lack_of_fit, "indistinguishable": self.indistinguishable,
-                "detectable_mm": self.detectable_mm, "config": self.config.to_dict()}
+                "detectable_mm": self.detectable_mm, "not_run": self.not_run, "config": self.config.to_dict()}
 
     def summary(self) -> str:
         lines = [self.message, f"baseline: chi2 {self.baseline_chi2:.1f}, held-out RMSE {self.baseline_heldout_rmse_mm:.4f} mm",
@@ -149,6 +170,8 @@ class Diagnosis:
             fit = "-" if s.parameter is None else f"{s.parameter}={s.best:g}"
             lines.append(f"{i:>4}  {s.name:<22} {fit:<22} {s.heldout_rmse_mm:10.4f} mm  {s.aicc:8.1f} {s.delta_chi2:10.1f}  "
                          f"{'yes' if s.distinguishable else 'no'}")
+        for name, why in self.not_run.items():
+            lines.append(f"not run: {name} ({why})")
         for pair in self.indistinguishable:
             lines.append(f"cannot tell {pair['effects'][0]} from {pair['effects'][1]} with this data; "
                          f"a measurement of {', '.join(pair['separated_by'])} would")
@@ -161,7 +184,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     from fem.effects import REGISTRY
 
     config = config or ModelConfig()
-    names = sorted(effects) if effects is not None else sorted(CANDIDATES)  # sorted: listing order is irrelevant
+    names = sorted(set(effects)) if effects is not None else sorted(CANDIDATES)  # sorted: listing order is irrelevant
     unknown = [n for n in names if n not in CANDIDATES]
     if unknown:
         raise ValueError(f"effects: unknown {', '.join(unknown)}; candidates: {', '.join(sorted(CANDIDATES))}")
@@ -170,7 +193,16 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     measured = points["measured_mm"].to_numpy(float)
     m = len(points)
     baseline_cmp = compare(df, Predictor(config=config, kind="fe", cache=cache), base, sigma_mm)
+    failed = baseline_cmp.points["model"] == "failed"
+    if failed.any():
+        raise ValueError("diagnose: the baseline model could not run condition(s) "
+                         + ", ".join(map(repr, baseline_cmp.points.loc[failed, "condition"].unique()))
+                         + "; a diagnosis needs the baseline everywhere (see targetmotion compare)")
     base_pred = baseline_cmp.points["predicted_mm"].to_numpy(float)
+    conditions = points["condition"].to_numpy()
+    df_pe = int(points.attrs["df_pe"])
+    lr_crit = float(stats.f.ppf(0.95, 1, df_pe)) if df_pe > 0 else LR_95  # the pooled variance is estimated
+    not_run: dict[str, str] = {}
     base_z = (base_pred - measured) / u
     baseline_chi2 = float((base_z ** 2).sum())
     lof = baseline_cmp.overall["lack_of_fit"]
@@ -194,6 +226,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 failures.append(f"{cand.parameter}={value}: {exc}")
         if not evaluated:
             logger.warning("diagnose: every run of %s failed: %s", name, "; ".join(failures))
+            not_run[name] = "; ".join(failures)
             continue
         if cand.parameter is not None and len(evaluated) >= 2:
             _refine(name, cand, evaluated, measured, u, evaluate, failures)
@@ -203,28 +236,24 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         chi2 = (Z ** 2).sum(axis=1)
         i = int(np.argmin(chi2))
         k = 0 if cand.parameter is None else 1
-        within = [v for v, c in zip(values, chi2) if c - chi2[i] <= LR_95]
+        within = [v for v, c in zip(values, chi2) if c - chi2[i] <= lr_crit]
         interval = (min(within), max(within)) if k else None
         ranking.append(Scored(name, cand.parameter, values[i], interval, float(chi2[i]), _aicc(float(chi2[i]), k, m),
-                              _loco(Z, P - measured) if k else float(np.sqrt(np.mean((P[0] - measured) ** 2))),
-                              baseline_chi2 - float(chi2[i]), baseline_chi2 - float(chi2[i]) > LR_95, P[i], failures))
+                              _loco(Z, P - measured, conditions) if k else float(np.sqrt(np.mean((P[0] - measured) ** 2))),
+                              baseline_chi2 - float(chi2[i]), k > 0 and baseline_chi2 - float(chi2[i]) > lr_crit, P[i], failures))
         logger.info("diagnose: %s best %s = %s, chi2 %.1f (baseline %.1f)", name, cand.parameter, values[i], chi2[i], baseline_chi2)
     ranking.sort(key=lambda s: (round(s.heldout_rmse_mm, 12), s.aicc, s.name))
     base_loco = float(np.sqrt(np.mean((base_pred - measured) ** 2)))
-    # The smallest systematic error the data would have flagged: the lack-of-fit F test's critical value.
-    df_pe = baseline_cmp.overall["lack_of_fit"].get("df_pe", 0)
-    if lof.get("tested"):
-        f_crit = float(stats.f.ppf(1 - ALPHA, m, df_pe))
-        detectable = math.sqrt(max(f_crit - 1.0, 0.0)) * float(np.sqrt(np.mean(u ** 2)))
-    else:
-        detectable = 2.0 * float(np.sqrt(np.mean(u ** 2)))
+    # The systematic error the lack-of-fit test would have caught with 80 % power.
+    detectable = detectable_rms_mm(u, m, df_pe)
     significant = bool(lof.get("significant", baseline_chi2 > stats.chi2.ppf(1 - ALPHA, m)))
     top = ranking[0] if ranking else None
     if not significant:
         outcome, message = "none_detectable", (
             f"no missing effect detectable: the model agrees with the measurements within the noise; a systematic "
-            f"error of about {detectable:.4f} mm (RMS over the points) would have been detected")
-    elif top is not None and top.distinguishable and not _still_lacks_fit(top.chi2, m - (0 if top.parameter is None else 1), df_pe):
+            f"error of {detectable:.4f} mm (RMS over the points) would have been detected with 80 % probability")
+    elif (top is not None and top.distinguishable and top.heldout_rmse_mm < base_loco
+          and not _still_lacks_fit(top.chi2, m - (0 if top.parameter is None else 1), df_pe)):
         fit = "" if top.parameter is None else f" with {top.parameter} = {top.best:g}" + (
             f" (interval {top.interval[0]:g}-{top.interval[1]:g})" if top.interval else "")
         outcome, message = "missing", f"effect {top.name} is missing{fit}: held-out error {base_loco:.4f} -> {top.heldout_rmse_mm:.4f} mm"
@@ -240,7 +269,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 revealed = sorted(set(REGISTRY[top.name].revealed_by) ^ set(REGISTRY[other.name].revealed_by)) or \
                     sorted(set(REGISTRY[top.name].revealed_by) | set(REGISTRY[other.name].revealed_by))
                 pairs.append({"effects": [top.name, other.name], "separated_by": revealed})
-    return Diagnosis(outcome, message, ranking, baseline_chi2, base_loco, lof, pairs, detectable, config)
+    return Diagnosis(outcome, message, ranking, baseline_chi2, base_loco, lof, pairs, detectable, config, not_run)
 
 
 REFINE_EVALUATIONS = 8

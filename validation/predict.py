@@ -78,9 +78,15 @@ class Predictor:
         for f in ("friction", "mesh_refinement", "element_order", "load_steps"):
             if getattr(self.config, f) != getattr(baseline, f):
                 return False, f"the configuration's {f} differs from the surrogate's training data"
-        if float(np.max(depths)) > 6.0 + 1e-9:
-            return False, "indentation beyond the 6 mm the surrogate was trained to"
-        p = self.surrogate().predict([params] * len(depths), np.asarray(depths, dtype=float))
+        model = self.surrogate()
+        case = f"{params.geometry}_{params.support}"
+        trained = model.meta.get("cases_trained") or {}
+        if trained and not trained.get(case, False):
+            return False, f"the surrogate was not trained on the {params.geometry} with {params.support} support"
+        try:
+            p = model.predict([params] * len(depths), np.maximum(np.asarray(depths, dtype=float), 1e-6))
+        except ValueError as exc:
+            return False, f"the surrogate cannot answer: {exc}"
         if np.any(p.extrapolating):
             reasons = sorted({r for rs in p.reasons for r in rs})
             return False, "outside the surrogate's training data: " + "; ".join(reasons)
@@ -116,7 +122,7 @@ class Predictor:
         rows = None
         if store is not None and key in store.done_keys():
             table = store.table()
-            rows = table[table["key"] == key].sort_values("step")
+            rows = table[(table["key"] == key) & (table["status"] == "ok") & (table["step"] >= 1)].sort_values("step")
         if rows is None or rows.empty:
             t0 = time.perf_counter()
             result = simulate(params, cfg)
@@ -134,13 +140,14 @@ class Predictor:
         return curve
 
     # --- both ---------------------------------------------------------------------------------------------
-    def curve(self, params: PhantomParams, depths: Sequence[float]) -> tuple[Curve, str]:
+    def curve(self, params: PhantomParams, depths: Sequence[float], motion_3d: bool = False) -> tuple[Curve, str]:
         """The motion curve covering ``depths`` and, if the FE answered under ``auto``, why not the surrogate."""
         depths = np.asarray(depths, dtype=float)
         depth_max = float(np.max(depths))
         if self.kind == "fe":
             return self._fe_curve(params, depth_max), ""
-        covers, why = self.surrogate_covers(params, depths)
+        covers, why = (False, "3D motion: the surrogate predicts the in-plane motion") if motion_3d else \
+            self.surrogate_covers(params, depths)
         if covers:
             return self._surrogate_curve(params, depth_max), ""
         if self.kind == "surrogate":
@@ -161,13 +168,17 @@ def predict_points(points: pd.DataFrame, phantoms: dict[str, PhantomParams],
         params = phantoms[pid]
         depths = rows["model_depth_mm"].to_numpy(float)
         try:
-            curve, note = predictor.curve(params, depths)
+            curve, note = predictor.curve(params, depths, motion_3d=bool((rows["motion_kind"] == "3d").any()))
         except FEError as exc:
             out.loc[rows.index, "model"] = "failed"
             out.loc[rows.index, "model_note"] = f"the FE run failed: {exc}"
             continue
         column = np.where(rows["motion_kind"].to_numpy() == "3d", "target_motion_3d_mm", "target_motion_mm")
         pred = np.array([curve.at(np.array([d]), c)[0] for d, c in zip(depths, column)])
+        if not np.isfinite(pred).all():
+            out.loc[rows.index, "model"] = "failed"
+            out.loc[rows.index, "model_note"] = "the model's curve has non-finite values"
+            continue
         out.loc[rows.index, "predicted_mm"] = pred
         out.loc[rows.index, "model"] = curve.source
         out.loc[rows.index, "model_note"] = note
