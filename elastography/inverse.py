@@ -68,8 +68,9 @@ class InverseConfig(Record):
     max_iterations: int = 50
     relaxation: float = 0.5
     """Exponent of the update in log space, ``E <- E (E_paper / E)^relaxation``. 1 is the paper's update
-    as printed; on noisy data it oscillates with period two (a stiff skin's lateral stress feeds back on
-    its own update) and diverges at contrasts of 17.6 and 50. 0.5 damps that."""
+    as printed; on noisy images it does not settle to a 1 % tolerance in 50 iterations and single elements
+    fall to the clip at 1e-3, where 0.5 (with ``smoothing_mm``) converges in 10-12
+    (``scripts/verify_elastography.py``, contrasts 17.6 and 50)."""
     smoothing_mm: float = 0.5
     """Standard deviation of a Gaussian filter applied to each log update (0: none). It suppresses the
     element-scale (checkerboard) instability that noise excites; the ratios and the geometry the
@@ -268,15 +269,16 @@ def strain_problem(image: StrainImage, config: InverseConfig | None = None) -> S
     return StrainProblem(image, config or InverseConfig())
 
 
-def reconstruct(image: StrainImage, config: InverseConfig | None = None, *, strict: bool = True) -> ModulusMap:
+def reconstruct(image: StrainImage, config: InverseConfig | None = None, *, strict: bool = True,
+                problem: StrainProblem | None = None) -> ModulusMap:
     """The relative modulus map of ``image`` (see the module docstring).
 
     A reconstruction that misses the tolerance raises ``ReconstructionError``, or with ``strict=False`` comes
-    back with ``converged=False`` (to look at it).
+    back with ``converged=False`` (to look at it). ``problem`` (the same image and config) saves rebuilding it.
     """
     cfg = config or InverseConfig()
     t0 = time.perf_counter()
-    prob = StrainProblem(image, cfg)
+    prob = problem or StrainProblem(image, cfg)
     eps_data = prob.strain_data
     E = np.ones(prob.mesh.nelements)
     history: list[dict[str, float]] = []

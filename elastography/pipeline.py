@@ -15,7 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from elastography.images import StrainImage
-from elastography.inverse import InverseConfig, ModulusMap, reconstruct
+from elastography.inverse import InverseConfig, ModulusMap, StrainProblem, reconstruct
 from elastography.segment import Segmentation, fit_geometry
 from fem.params import GEOMETRIES, SUPPORTS, Record
 from fem.validation import check_choice, check_number
@@ -101,8 +101,9 @@ def run_elastography(image: StrainImage, setup: CompressionSetup | None = None,
     if cfg.poisson_ratio != setup.poisson_ratio:
         raise ValueError(f"InverseConfig.poisson_ratio ({cfg.poisson_ratio}) differs from CompressionSetup.poisson_ratio "
                          f"({setup.poisson_ratio}); the inverse model uses the set-up's")
-    mmap = reconstruct(image, cfg)
-    seg = fit_geometry(image, mmap, cfg)
+    problem = StrainProblem(image, cfg)  # one mesh, operator and data interpolation for both stages
+    mmap = reconstruct(image, cfg, problem=problem)
+    seg = fit_geometry(image, mmap, cfg, problem=problem)
     return ElastographyResult(image, mmap, seg, estimate_from_segmentation(seg, setup, image.source), setup, cfg)
 
 

@@ -26,7 +26,7 @@ from scipy import ndimage
 from scipy.optimize import least_squares
 
 from elastography.images import StrainImage
-from elastography.inverse import InverseConfig, ModulusMap, ReconstructionError, reconstruct, strain_problem
+from elastography.inverse import InverseConfig, ModulusMap, ReconstructionError, StrainProblem, strain_problem
 
 logger = logging.getLogger(__name__)
 
@@ -143,10 +143,10 @@ def _as_sampled(grid: np.ndarray) -> np.ndarray:
 
 
 def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | None = None,
-                 initial: dict[str, float] | None = None) -> Segmentation:
+                 initial: dict[str, float] | None = None, problem: StrainProblem | None = None) -> Segmentation:
     """Refine the map's geometry and ratios by fitting the parametric phantom to the strain data."""
     cfg = config or InverseConfig()
-    problem = strain_problem(image, cfg)
+    problem = problem or strain_problem(image, cfg)
     z, x = mmap.axes_mm()
     h = cfg.element_mm
     top = problem.top_mm

@@ -43,8 +43,8 @@ class TrackingConfig(Record):
     """``first``: templates from the first frame, renewed only when the peak correlation falls below
     ``min_correlation``; ``previous``: each template from frame k - dk, as the paper describes it. Each
     estimate's sub-pixel error is biased towards whole pixels, and with ``previous`` the biases of the
-    ~64 steps of a 4 s recording add up: on synthetic speckle moved 0.59 mm, ``previous`` ends 0.06 mm off
-    and ``first`` within 0.008 mm (``tests/test_elastography.py``)."""
+    ~64 steps of a 4 s recording add up: on synthetic speckle moved 0.59 mm, ``previous`` is up to 0.056-0.080 mm
+    off and ``first`` within 0.0095 mm (``scripts/verify_elastography.py``)."""
     min_correlation: float = 0.8
     indentation_axis: str = "lateral"
     """Which image axis the indentor moves along: ``lateral`` in the paper's set-up (horizontal indentor,

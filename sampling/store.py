@@ -179,6 +179,15 @@ class ResultStore:
         # A key stored twice (killed between compaction and cleanup) has identical rows: keep one copy.
         return df.drop_duplicates(subset=["key", "step"], keep="first").reset_index(drop=True)
 
+    def run_rows(self, key: str) -> pd.DataFrame:
+        """The stored rows of one run (its part file, else its rows in the compacted table); empty if none."""
+        part = self.root / PARTS / f"{key}.parquet"
+        if part.exists():
+            return pd.read_parquet(part)
+        if (self.root / RESULTS).exists():
+            return pd.read_parquet(self.root / RESULTS, filters=[("key", "==", key)])
+        return pd.DataFrame(columns=["key", "step", "status"])
+
     def done_keys(self) -> set[str]:
         keys: set[str] = set()
         if (self.root / RESULTS).exists():

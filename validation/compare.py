@@ -159,12 +159,12 @@ def _groups(pts: pd.DataFrame) -> list[tuple[str, str, pd.Series]]:
     return [(f, lab, m) for f, lab, m in out if m.any()]
 
 
-def _group_p(chi2: float, k: int, df_pe: int, replicated: bool) -> float:
-    """P-value of ``sum z^2`` over ``k`` points: F(k, df_pe) when the z's use the pooled replicate variance
-    (its own uncertainty counts), chi^2(k) when they use stated uncertainties."""
-    if replicated and df_pe > 0:
-        return float(stats.f.sf(chi2 / k, k, df_pe))
-    return float(stats.chi2.sf(chi2, k))
+def fit_p_value(chi2: float, dof: int, df_pe: int, pooled: bool = True) -> float:
+    """P-value of ``chi2 = sum z^2`` over ``dof`` degrees of freedom: F(dof, df_pe) when the z's use the
+    pooled replicate variance (its own uncertainty counts), chi^2(dof) when they use stated uncertainties."""
+    if pooled and df_pe > 0:
+        return float(stats.f.sf(chi2 / dof, dof, df_pe))
+    return float(stats.chi2.sf(chi2, dof))
 
 
 def holm(p: np.ndarray) -> np.ndarray:
@@ -281,7 +281,7 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
                      "bias_rel": float(g["error_mm"].sum() / g["measured_mm"].sum()) if g["measured_mm"].sum() > 0 else float("nan"),
                      "mean_measured_mm": float(g["measured_mm"].mean()), "mean_predicted_mm": float(g["predicted_mm"].mean()),
                      "mean_z": float(g["z"].mean()), "chi2_per_point": chi2 / len(g),
-                     "p_value": _group_p(chi2, len(g), df_pe, bool((g["n"] >= 2).all()))})
+                     "p_value": fit_p_value(chi2, len(g), df_pe, bool((g["n"] >= 2).all()))})
     table = pd.DataFrame(rows)
     if not table.empty:
         table["p_holm"] = holm(table["p_value"].to_numpy())

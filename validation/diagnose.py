@@ -36,7 +36,7 @@ from scipy import stats
 
 from fem.errors import FEError
 from fem.params import EffectSpec, ModelConfig, PhantomParams
-from validation.compare import ALPHA, compare, measurement_points
+from validation.compare import ALPHA, compare, fit_p_value, measurement_points
 from validation.predict import Predictor, predict_points
 
 logger = logging.getLogger(__name__)
@@ -303,10 +303,5 @@ def _refine(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], measur
 
 
 def _still_lacks_fit(chi2: float, dof: int, df_pe: int) -> bool:
-    """The lack-of-fit test on the candidate's residuals: ``chi2 / dof`` against F(dof, df_pe) (the pooled
-    variance's own uncertainty counts), or chi^2(dof) with stated uncertainties."""
-    if dof <= 0:
-        return False
-    if df_pe > 0:
-        return bool(stats.f.sf(chi2 / dof, dof, df_pe) < ALPHA)
-    return bool(stats.chi2.sf(chi2, dof) < ALPHA)
+    """The lack-of-fit test on the candidate's residuals (``compare``'s test, ``dof`` = points - fitted)."""
+    return dof > 0 and fit_p_value(chi2, dof, df_pe) < ALPHA

@@ -120,9 +120,9 @@ class Predictor:
             return self._fe_curves[key]
         store = ResultStore(self.cache) if self.cache is not None else None
         rows = None
-        if store is not None and key in store.done_keys():
-            table = store.table()
-            rows = table[(table["key"] == key) & (table["status"] == "ok") & (table["step"] >= 1)].sort_values("step")
+        if store is not None:
+            stored = store.run_rows(key)
+            rows = stored[(stored["status"] == "ok") & (stored["step"] >= 1)].sort_values("step")
         if rows is None or rows.empty:
             t0 = time.perf_counter()
             result = simulate(params, cfg)
