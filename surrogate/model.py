@@ -29,6 +29,8 @@ METRICS = "test_metrics.json"
 BOUND_SLACK = 0.02
 """A query within this fraction of a feature's span beyond the training data's range still counts as inside
 (a space-filling design of the Table I box comes that close to its faces)."""
+OFFSET_SIDES = ("negative", "positive")
+"""The target's side of the indentor axis (offset < 0, >= 0): conformal cells of their own where calibrated."""
 
 
 class ModelFileError(ValueError):
@@ -194,6 +196,13 @@ class Surrogate:
             for case, per_band in bands.items():
                 rows = self._case_rows(allf, case)
                 q[rows] = np.asarray(per_band)[band[rows]]
+            # per case, band and side of the indentor axis (models calibrated before the sides: none)
+            negative = np.asarray(allf["offset_mm"]) < 0
+            for case, per_side in self.meta.get("conformal_q_sides", {}).items():
+                rows = self._case_rows(allf, case)
+                for name, on_side in zip(OFFSET_SIDES, (negative, ~negative)):
+                    sel = rows & on_side
+                    q[sel] = np.asarray(per_side[name])[band[sel]]
         return q
 
     # --- files -------------------------------------------------------------------------------------------

@@ -19,13 +19,15 @@ import numpy as np
 import torch
 
 from surrogate.dataset import TARGETS, Dataset, split_runs
-from surrogate.model import Surrogate
+from surrogate.model import OFFSET_SIDES, Surrogate
 from surrogate.network import EnsembleMLP
 
 logger = logging.getLogger(__name__)
 
 DEPTH_BANDS_MM = (1.0, 2.5)
 """Edges of the depth bands calibrated separately (shallow, middle, deep)."""
+MIN_CELL_RUNS = 10
+"""Calibration runs a cell needs for its own quantile; a thinner cell takes the next coarser one's."""
 CASES = {"cube_full": (0.0, 0.0), "cube_partial": (0.0, 1.0), "hemisphere_full": (1.0, 0.0), "hemisphere_partial": (1.0, 1.0)}
 
 
@@ -157,27 +159,37 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
 
 
 def calibrate(model: Surrogate, data: Dataset, ca: np.ndarray, level: float) -> None:
-    """Split-conformal quantiles from the calibration rows ``ca`` into ``model.meta``: pooled, per case, and
-    per case and depth band (``DEPTH_BANDS_MM``): the ensemble's spread is not equally honest at every depth
-    (contact onset on the hemisphere), and a pooled quantile would over-cover deep and under-cover shallow."""
+    """Split-conformal quantiles from the calibration rows ``ca`` into ``model.meta`` (Mondrian cells, each
+    falling back to the next coarser one when it holds fewer than ``MIN_CELL_RUNS`` runs): pooled; per case;
+    per case and depth band (``DEPTH_BANDS_MM``), since the ensemble's spread is not equally honest at every
+    depth (contact onset on the hemisphere); and per case, band and side of the indentor axis
+    (``OFFSET_SIDES``), since a removed support on one side breaks the mirror symmetry: a quantile pooled over
+    both sides covered the positive offsets of the partial-support cube at 87 % and the negative ones at 95 %
+    of its calibration rows, so a test drawn from one side only was under-covered."""
     meta = model.meta
     cases = _case_of(data.X, data.features)
     mu, sd = model.mean_and_spread(data.X[ca])
     scores = np.abs(data.Y[ca] - mu) / sd
     depth = data.X[ca][:, data.features.index("indentation_mm")]
     band = np.searchsorted(DEPTH_BANDS_MM, depth, side="right")
+    side = (data.X[ca][:, data.features.index("offset_mm")] >= 0).astype(int) if "offset_mm" in data.features else None
+    runs = data.run[ca]
+
+    def quantile(rows: np.ndarray, fallback: list[float]) -> list[float]:
+        return conformal_quantile(scores[rows], level).tolist() if np.unique(runs[rows]).size >= MIN_CELL_RUNS else fallback
+
     meta["conformal_q"] = {"all": conformal_quantile(scores, level).tolist()}
     meta["conformal_bands_mm"] = list(DEPTH_BANDS_MM)
     meta["conformal_q_bands"] = {}
+    meta["conformal_q_sides"] = {}
     for c in CASES:
         rows = cases[ca] == c
-        if np.unique(data.run[ca][rows]).size < 10:
+        if np.unique(runs[rows]).size < MIN_CELL_RUNS:
             continue
-        meta["conformal_q"][c] = conformal_quantile(scores[rows], level).tolist()
-        per_band = []
-        for b in range(len(DEPTH_BANDS_MM) + 1):
-            sel = rows & (band == b)
-            per_band.append(conformal_quantile(scores[sel], level).tolist() if np.unique(data.run[ca][sel]).size >= 10
-                            else meta["conformal_q"][c])
+        meta["conformal_q"][c] = quantile(rows, meta["conformal_q"]["all"])
+        per_band = [quantile(rows & (band == b), meta["conformal_q"][c]) for b in range(len(DEPTH_BANDS_MM) + 1)]
         meta["conformal_q_bands"][c] = per_band
+        if side is not None:
+            meta["conformal_q_sides"][c] = {name: [quantile(rows & (band == b) & (side == k), per_band[b]) for b in range(len(per_band))]
+                                            for k, name in enumerate(OFFSET_SIDES)}
     meta["calibration_rows"] = int(ca.sum())

@@ -161,3 +161,36 @@ def test_sobol_through_a_space_the_surrogate_cannot_see_is_refused():
     space = table_i().with_dimension(Dimension("config.friction", 0.0, 0.5))
     with pytest.raises(ValueError, match="config.friction"):
         space.phantom_columns(space.from_unit(np.full((2, space.d), 0.5)))
+
+
+def _one_side_noisier(table, seed):
+    """Motion with 3 % multiplicative noise on the negative side of the axis and none added on the positive."""
+    rng = np.random.default_rng(seed)
+    t = table.copy()
+    neg = t["offset_mm"] < 0
+    t.loc[neg, "target_motion_mm"] *= np.exp(0.03 * rng.standard_normal(int(neg.sum())))
+    return t
+
+
+def test_conformal_cells_per_side_of_the_axis_cover_each_side():
+    from surrogate.train import calibrate
+
+    both = (-5.0, 5.0)
+    model, _ = train(from_tables([synthetic_table(120, 21, offset=both)], ["train"]),
+                     TrainConfig(members=3, width=32, depth=2, max_epochs=150, patience=40, threads=1))
+    cal = from_tables([_one_side_noisier(synthetic_table(200, 22, offset=both), 1)], ["cal"], features=model.features)
+    calibrate(model, cal, np.ones(cal.X.shape[0], dtype=bool), 0.9)
+    sides = model.meta["conformal_q_sides"]["cube_full"]
+    j = model.meta["targets"].index("log_motion_per_mm")
+    assert all(n[j] > 2 * p[j] for n, p in zip(sides["negative"], sides["positive"]))
+    test = {"test": _one_side_noisier(synthetic_table(200, 23, offset=both), 2)}
+
+    def coverage(m):
+        p = evaluate(m, test)[1]
+        return p[p["offset_mm"] < 0]["covered"].mean(), p[p["offset_mm"] >= 0]["covered"].mean()
+
+    neg, pos = coverage(model)
+    assert 0.82 <= neg <= 0.97 and 0.82 <= pos <= 0.97
+    model.meta.pop("conformal_q_sides")  # one quantile for both sides: each side is wrong in its own way
+    pooled_neg, pooled_pos = coverage(model)
+    assert pooled_neg < min(0.85, neg - 0.04) and pooled_pos > pos + 0.02
