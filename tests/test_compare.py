@@ -64,6 +64,37 @@ def test_the_same_model_agrees_within_the_noise(curves, fe_store):
     assert c.overall["pooled_sd_mm"] == pytest.approx(NOISE_MM, rel=0.5)
 
 
+def test_force_is_compared_with_its_own_uncertainty(curves, fe_store, tmp_path):
+    """A force 10 % above the model's on the hemisphere only: the force's own lack-of-fit test sees it, its
+    deviating points are the hemisphere's, and the motion (unchanged) still agrees."""
+    pred = Predictor(config=COARSE, kind="fe", cache=fe_store)
+    rng = np.random.default_rng(5)
+
+    def with_force(df, factor):
+        out = df.copy()
+        model = [float(curves[(g, s)].at(np.array([d]), "force_n")[0]) for g, s, d in
+                 zip(out["geometry"], out["support"], out["indentation_mm"])]
+        out["force_n"] = np.array(model) * [factor(g) for g in out["geometry"]] + rng.normal(0.0, 0.005, len(out))
+        return out
+
+    same = compare(with_force(measurements(curves, seed=7), lambda g: 1.0), pred)
+    assert not same.overall["force"]["lack_of_fit"]["significant"]
+    assert same.overall["force"]["pooled_sd_n"] == pytest.approx(0.005, rel=0.5)
+    stiffer = compare(with_force(measurements(curves, seed=7), lambda g: 1.1 if g == "hemisphere" else 1.0), pred)
+    f = stiffer.overall["force"]
+    assert f["lack_of_fit"]["significant"]
+    assert stiffer.overall["lack_of_fit"]["F"] == same.overall["lack_of_fit"]["F"]  # the motion's test is untouched
+    deviating = stiffer.points[stiffer.points["force_verdict"] == "deviates"]
+    assert len(deviating) >= 2 and (deviating["geometry"] == "hemisphere").all()
+    row = stiffer.to_dict()["points"][0]
+    assert {"measured_force_n", "predicted_force_n", "force_z", "force_verdict"} <= set(row)
+    assert "indentor force: RMSE" in stiffer.summary()
+    from validation.report import write_report
+
+    made = write_report(stiffer, tmp_path)
+    assert made["force"].name == "force_measured_vs_predicted.png" and made["force"].stat().st_size > 1000
+
+
 def test_a_drop_at_the_deepest_hemisphere_indentation_is_found_and_ranked_first(curves, fe_store):
     rupture = lambda geo, sup, d: 0.6 if (geo == "hemisphere" and d == 6.0) else 1.0  # noqa: E731
     c = compare(measurements(curves, seed=2, scale=rupture), Predictor(config=COARSE, kind="fe", cache=fe_store))

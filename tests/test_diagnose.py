@@ -93,12 +93,9 @@ def test_battery_of_hidden_effects(stores):
                                                 f"{r['worst_group']}" for r in results)
     assert s["hidden_cases"] == 15 and s["first_fraction"] >= 0.9, summary
     assert s["top_two"] == s["hidden_cases"], summary
-    # Held-out error at least halved: every rupture, support, incompressibility and viscoelastic case; Coulomb
-    # friction's signature (the partial support's motion) is mostly absorbed by refitting the freed fraction,
-    # so its held-out error falls by only a third (an implausible refit: the lack of fit sees it).
-    halved = {(r["hidden"], r["seed"]) for r in results if r["heldout_ratio"] is not None and r["heldout_ratio"] <= 0.5}
-    assert all((r["hidden"], r["seed"]) in halved for r in results
-               if r["library"] == "all" and r["hidden"] not in (None, "contact_friction")), summary
+    # Held-out error (motion and force, in units of their uncertainties) at least halved in every hidden case.
+    assert all(r["quantities"] == ["motion", "force"] for r in results), summary
+    assert all(r["heldout_ratio"] <= 0.5 for r in results if r["library"] == "all" and r["hidden"] is not None), summary
     assert s["null_none_detectable"] >= 0.9 * s["null_cases"] and s["null_cases"] >= 5, summary
     assert s["out_of_library_flagged"] == s["out_of_library_cases"], summary
     for r in results:  # where the effect acts
@@ -175,3 +172,17 @@ def test_a_failed_fe_run_is_recorded_and_not_run_again(tmp_path, monkeypatch):
         with pytest.raises(FEError, match="Newton did not converge"):
             Predictor(config=ModelConfig(mesh_refinement=0.5), kind="fe", cache=tmp_path).curve(PhantomParams(), [6.0])
     assert len(calls) == 1
+
+
+def test_a_punctured_point_takes_the_sensitivities_of_the_nearest_punctured_state():
+    from validation.diagnose import _punctured_sensitivities
+
+    J = np.zeros((3, 1))
+    held = {0.05: np.full((3, 1), 1.0), 0.25: np.full((3, 1), 2.0), 0.4: np.full((3, 1), 3.0)}
+    force = np.array([0.1, 0.3, 0.5])  # each point's force without the threshold
+    # 0.45 punctures only the third point: the state run at 0.4 (below its 0.5 N) is the nearest
+    assert _punctured_sensitivities(0.45, force, J, held)[:, 0].tolist() == [0.0, 0.0, 3.0]
+    # 0.2 punctures the second and third: both take 0.25, the nearest to 0.2 of the states below their forces
+    assert _punctured_sensitivities(0.2, force, J, held)[:, 0].tolist() == [0.0, 2.0, 2.0]
+    # 0.06 punctures all; the first only has 0.05 below its 0.1 N
+    assert _punctured_sensitivities(0.06, force, J, held)[:, 0].tolist() == [1.0, 1.0, 1.0]

@@ -62,8 +62,10 @@ def run_case(case: Case, cache: Any, truth_cache: Any, config: ModelConfig | Non
         "hidden": case.hidden, "seed": case.seed, "library": "all" if case.library is None else "without " + (case.hidden or ""),
         "outcome": d.outcome, "ranking": names[:4], "rank_of_hidden": names.index(case.hidden) + 1 if case.hidden in names else None,
         "fitted": None if top is None else top.best, "heldout_rmse_mm": None if top is None else top.heldout_rmse_mm,
-        "baseline_heldout_rmse_mm": d.baseline_heldout_rmse_mm,
-        "heldout_ratio": None if top is None else top.heldout_rmse_mm / d.baseline_heldout_rmse_mm,
+        "baseline_heldout_rmse_mm": d.baseline_heldout_rmse_mm, "quantities": d.quantities,
+        # the ranking's held-out error (every quantity in units of its uncertainty), and the motion's alone in mm
+        "heldout_ratio": None if top is None else top.heldout_rms_z / d.baseline_heldout_rms_z,
+        "heldout_ratio_motion_mm": None if top is None else top.heldout_rmse_mm / d.baseline_heldout_rmse_mm,
         "worst_group": None if d.worst_group is None else f"{d.worst_group['family']}: {d.worst_group['group']}",
         "indistinguishable": d.indistinguishable, "message": d.message,
         "truth_s": t1 - t0, "diagnosis_s": time.perf_counter() - t1,

@@ -73,7 +73,9 @@ def _diagnose(args: argparse.Namespace) -> int:
             mlflow.log_params({"outcome": result.outcome, "best": result.ranking[0].name if result.ranking else "",
                                "model_config": dumps_json(config.to_dict())[:500]})
             mlflow.log_metrics({f"heldout_rmse_mm.{s.name}": s.heldout_rmse_mm for s in result.ranking}
-                               | {"heldout_rmse_mm.baseline": result.baseline_heldout_rmse_mm})
+                               | {f"heldout_rms_z.{s.name}": s.heldout_rms_z for s in result.ranking}
+                               | {"heldout_rmse_mm.baseline": result.baseline_heldout_rmse_mm,
+                                  "heldout_rms_z.baseline": result.baseline_heldout_rms_z})
             mlflow.log_dict(doc, "diagnosis.json")
     print(dumps_json(doc) if args.json else result.summary())
     return 0

@@ -128,7 +128,28 @@ def measurement_points(df: pd.DataFrame, base: PhantomParams | None = None, sigm
                      "and they take no part in the lack-of-fit test")
     pts["u_mm"] = u
     pts.attrs.update(ss_pe=ss_pe, df_pe=df_pe, pooled_sd_mm=pooled)
+    if "force_n" in df:
+        _force_statistics(df, pts, keys, notes)
     return pts, phantoms, notes
+
+
+def _force_statistics(df: pd.DataFrame, pts: pd.DataFrame, keys: list[str], notes: list[str]) -> None:
+    """The indentor force's replicate mean, sd and uncertainty of the mean (its own pooled replicate sd) on
+    ``pts`` (``measured_force_n``, ``sd_force_n``, ``u_force_n``); without repeats it has no uncertainty to be
+    weighed by, and is left out with a note."""
+    grouped = df.groupby(keys, sort=False)["force_n"]
+    pts["measured_force_n"] = grouped.mean().to_numpy()
+    pts["sd_force_n"] = grouped.std().to_numpy()
+    ss = float(((df["force_n"] - grouped.transform("mean")) ** 2).sum())
+    dof = int(pts.attrs["df_pe"])
+    pooled = math.sqrt(ss / dof) if dof > 0 else float("nan")
+    if not (dof > 0 and pooled > 0):
+        notes.append("force_n without repeats (or with identical repeats): its uncertainty is unknown; the force is "
+                     "reported but not weighed in any test")
+        pts["u_force_n"] = np.nan
+    else:
+        pts["u_force_n"] = pooled / np.sqrt(pts["n"].to_numpy(float))
+    pts.attrs.update(force_ss_pe=ss, force_pooled_sd_n=pooled)
 
 
 def _groups(pts: pd.DataFrame) -> list[tuple[str, str, pd.Series]]:
@@ -200,6 +221,33 @@ def group_table(ok: pd.DataFrame, df_pe: int) -> pd.DataFrame:
     return table
 
 
+def _force_comparison(pts: pd.DataFrame, ran: pd.Series, crit: float) -> dict[str, Any]:
+    """The indentor force's errors (columns ``force_error_n``, ``force_rel_error``, ``force_z``,
+    ``force_verdict`` on ``pts``) and its overall figures, with its own lack-of-fit test."""
+    pts["force_error_n"] = pts["predicted_force_n"] - pts["measured_force_n"]
+    pts["force_rel_error"] = pts["force_error_n"] / pts["measured_force_n"].where(pts["measured_force_n"].abs() > 0)
+    pts["force_z"] = pts["force_error_n"] / pts["u_force_n"]
+    weighed = ran & pts["u_force_n"].notna()
+    pts["force_verdict"] = np.where(~ran, "not run", np.where(~weighed, "not weighed",
+                                    np.where(pts["force_z"].abs() > crit, "deviates", "agrees")))
+    ok = pts[ran]
+    out: dict[str, Any] = {"rmse_n": float(np.sqrt(np.mean(ok["force_error_n"] ** 2))),
+                           "mean_rel_error": float(ok["force_rel_error"].abs().mean()),
+                           "pooled_sd_n": pts.attrs["force_pooled_sd_n"],
+                           "deviating": int((pts["force_verdict"] == "deviates").sum())}
+    rep = ok[weighed[ran] & (ok["n"] >= 2)]
+    df_pe = int(pts.attrs["df_pe"])
+    if len(rep) and df_pe > 0 and pts.attrs["force_ss_pe"] > 0:
+        ms_pe = pts.attrs["force_ss_pe"] / df_pe
+        F = float((rep["n"] * rep["force_error_n"] ** 2).sum() / len(rep) / ms_pe)
+        p = float(stats.f.sf(F, len(rep), df_pe))
+        out["lack_of_fit"] = {"tested": True, "F": F, "df_lof": len(rep), "df_pe": df_pe, "p_value": p,
+                              "significant": p < ALPHA, "pure_error_sd_n": math.sqrt(ms_pe)}
+    else:
+        out["lack_of_fit"] = {"tested": False, "reason": "no replicated force"}
+    return out
+
+
 @dataclass
 class Comparison:
     points: pd.DataFrame
@@ -227,6 +275,9 @@ class Comparison:
     def to_dict(self) -> dict[str, Any]:
         cols = ["condition", *(["time_s"] if "time_s" in self.points else []), "geometry", "support", "indentation_mm",
                 "n", "measured_mm", "sd_mm", "predicted_mm", "error_mm", "rel_error", "u_mm", "z", "verdict", "model", "model_note"]
+        if "measured_force_n" in self.points:
+            cols += ["measured_force_n", "sd_force_n", "predicted_force_n", "force_error_n", "force_rel_error", "u_force_n",
+                     "force_z", "force_verdict"]
         return {
             "overall": self.overall, "notes": self.notes, "where_it_fails": self.where_it_fails(),
             "groups": self.groups.to_dict(orient="records"),
@@ -246,6 +297,12 @@ class Comparison:
                             f"{lof['pure_error_sd_mm']:.4f} mm" if lof["significant"] else "the errors are within the noise"))
         else:
             lines.append(f"lack of fit: not tested ({lof['reason']})")
+        if "force" in o:
+            f = o["force"]
+            lof_f = f["lack_of_fit"]
+            lines.append(f"indentor force: RMSE {f['rmse_n']:.4f} N, mean relative error {f['mean_rel_error']:.1%}, "
+                         f"{f['deviating']} point(s) deviate" + (
+                             f"; lack of fit F = {lof_f['F']:.2f}, p = {lof_f['p_value']:.2g}" if lof_f["tested"] else ""))
         fails = self.where_it_fails()
         lines.append("where it fails:" if fails else "where it fails: no group deviates significantly")
         lines += [f"  {s}" for s in fails]
@@ -294,6 +351,7 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
         lof = {"tested": False, "reason": "no condition has two or more repeats: noise and model error cannot be "
                                           "separated; the verdicts use the stated sigma_mm"}
     table = group_table(ok, df_pe)
+    force = _force_comparison(pts, ~failed, t_crit) if "measured_force_n" in pts else None
     sources = sorted(set(ok["model"]))
     overall = {
         "rows": len(df), "conditions": int(df["condition"].nunique()), "points": len(pts),
@@ -304,4 +362,6 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
         "critical_z": t_crit, "pooled_sd_mm": pts.attrs["pooled_sd_mm"], "lack_of_fit": lof,
         "fe_runs": predictor.fe_runs, "fe_seconds": predictor.fe_seconds,
     }
+    if force is not None:
+        overall["force"] = force
     return Comparison(pts, overall, table, notes, curves, phantoms, data_hash(df), predictor.config.to_dict())

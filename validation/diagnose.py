@@ -16,14 +16,19 @@ diagnosis, or one seed after another, costs no FE run), and scored on the measur
   ``objective`` = chi2 + the uncertain parameters' prior penalty;
 - ``aicc``: ``objective + 2k + 2k(k+1)/(m-k-1)`` with the noise level from the replicates (``k``: the
   effect's parameter plus the uncertain parameters' effective number; ``m`` points);
-- ``heldout_rmse_mm``: leave-one-condition-out: the parameter and the uncertain parameters are chosen on
-  the other conditions and the left-out condition predicted; the RMS of those errors;
+- the fitted quantities: the target motion at every point and, where the file gives ``force_n`` with repeats,
+  the indentor force (its own pooled replicate uncertainty), stacked into one vector of points in units of
+  their uncertainties (:class:`Quantities`): the force is what separates friction and the support from a
+  stiffer skin, whose motion signatures are alike;
+- ``heldout_rms_z``: leave-one-condition-out (both quantities of the condition left out together): the
+  parameter and the uncertain parameters are chosen on the other conditions and the left-out condition
+  predicted; the RMS of those errors in units of the uncertainty (``heldout_rmse_mm``: the motion's in mm);
 - ``delta_chi2``: the objective's improvement over the baseline; the fitted value is *distinguishable*
   from the baseline when it exceeds F(1, df_pe) at 95 % (chi^2_1's 3.84 with stated uncertainties: the
   pooled variance is itself estimated), and its interval is the values within that of the best;
 - ``explains``: the groups (as in ``compare``) whose misfit the candidate removes most.
 
-Candidates are ranked by held-out error, then AICc; the order in which they are listed plays no part.
+Candidates are ranked by held-out error (``heldout_rms_z``), then AICc; the order in which they are listed plays no part.
 Three outcomes: the baseline (its uncertain parameters refitted, their priors counted as observations in the
 lack-of-fit test, so that a fit needing implausible values fails it) agrees within the noise:
 *no missing effect detectable*, with the smallest systematic error this data could have detected; the best
@@ -79,6 +84,9 @@ class Candidate:
     fixed: dict[str, Any] = field(default_factory=dict)
     threshold: bool = False
     """The parameter is a force threshold: a point's prediction jumps where it crosses the point's force."""
+    held_at: tuple[Any, ...] = ()
+    """For a threshold: the values at which the punctured phantom's sensitivities to the uncertain parameters
+    are run (a punctured point takes those of the value nearest the fitted one that punctures it too)."""
 
     def spec(self, value: Any) -> EffectSpec:
         params = dict(self.fixed)
@@ -89,7 +97,7 @@ class Candidate:
 
 CANDIDATES: dict[str, Candidate] = {
     "rupture": Candidate("rupture", "threshold_n", (0.05, 0.08, 0.12, 0.18, 0.25, 0.32, 0.4, 0.5, 0.62, 0.77, 1.0, 1.5),
-                         {"residual_fraction": 0.5}, threshold=True),
+                         {"residual_fraction": 0.5}, threshold=True, held_at=(0.05, 0.12, 0.25, 0.4)),
     "support_condition": Candidate("support_condition", "stiffness", (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2),
                                    {"mode": "foundation"}),
     "contact_friction": Candidate("contact_friction", "coefficient", (0.0, 0.2, 0.4, 0.6, 0.8, 1.0), {"law": "coulomb"}),
@@ -118,6 +126,7 @@ class Scored:
     objective: float
     aicc: float
     heldout_rmse_mm: float
+    """Leave-one-condition-out RMS error of the motion."""
     delta_chi2: float
     distinguishable: bool
     predictions: np.ndarray
@@ -133,28 +142,40 @@ class Scored:
     explains: list[str] = field(default_factory=list)
     sensitivities: np.ndarray | None = None
     """The uncertain parameters' relative sensitivities at the best value (points x parameters)."""
+    heldout_rms_z: float = float("nan")
+    """Leave-one-condition-out RMS error of every fitted quantity in units of its uncertainty (the ranking's)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"effect": self.name, "parameter": self.parameter, "fitted": self.best, "interval": self.interval,
                 "chi2": self.chi2, "objective": self.objective, "aicc": self.aicc, "heldout_rmse_mm": self.heldout_rmse_mm,
-                "delta_chi2": self.delta_chi2, "distinguishable_from_baseline": self.distinguishable,
+                "heldout_rms_z": self.heldout_rms_z, "delta_chi2": self.delta_chi2, "distinguishable_from_baseline": self.distinguishable,
                 "confirmed_by_fe_run": self.confirmed, "interpolation_error_u": self.interpolation_error_u,
                 "explains": self.explains, "failed_runs": self.failures}
 
 
 def _predictions(points: pd.DataFrame, phantoms: dict[str, PhantomParams], predictor: Predictor) -> tuple[np.ndarray, np.ndarray]:
     """Motion and indentor force at every point (NaN where a run failed)."""
-    pred, curves = predict_points(points, phantoms, predictor)
+    pred, _ = predict_points(points, phantoms, predictor)
     failed = pred["model"] == "failed"
     if failed.any():
         raise FEError(f"{pred.loc[failed, 'condition'].iloc[0]}: {pred.loc[failed, 'model_note'].iloc[0]}")
-    return pred["predicted_mm"].to_numpy(float), _force(points, curves)
+    return pred["predicted_mm"].to_numpy(float), pred["predicted_force_n"].to_numpy(float)
 
 
-def _force(points: pd.DataFrame, curves: dict) -> np.ndarray:
-    """The indentor force at every point, read off its phantom's curve."""
-    return np.array([curves[pid].at(np.array([d]), "force_n")[0]
-                     for pid, d in zip(points["phantom_id"], points["model_depth_mm"])])
+@dataclass(frozen=True)
+class Quantities:
+    """What a diagnosis fits, stacked into one vector: the motion at every point, then the indentor force at
+    the points where it was measured with repeats (``force``: their indices). Every fit, test and held-out
+    error runs on the stack, each entry in units of its own uncertainty."""
+
+    force: np.ndarray
+
+    def stack(self, motion: Any, force: Any) -> np.ndarray:
+        return np.concatenate([np.asarray(motion), np.asarray(force)[self.force]])
+
+    @property
+    def names(self) -> list[str]:
+        return ["motion", "force"] if self.force.size else ["motion"]
 
 
 def _aicc(chi2: float, k: int, m: int) -> float:
@@ -207,6 +228,9 @@ class Diagnosis:
     mesh_correction_rms: float = 0.0
     """RMS of (reference / diagnosis mesh - 1) over the points: the size of the mesh correction."""
     diagnosis_refinement: float = 1.0
+    baseline_heldout_rms_z: float = float("nan")
+    quantities: list[str] = field(default_factory=lambda: ["motion"])
+    """The measured quantities fitted: the motion, and the indentor force where the file gives it."""
 
     @property
     def worst_group(self) -> dict[str, Any] | None:
@@ -225,7 +249,8 @@ class Diagnosis:
 
     def to_dict(self) -> dict[str, Any]:
         return {"outcome": self.outcome, "message": self.message, "ranking": [s.to_dict() for s in self.ranking],
-                "baseline": {"chi2": self.baseline_chi2, "heldout_rmse_mm": self.baseline_heldout_rmse_mm},
+                "baseline": {"chi2": self.baseline_chi2, "heldout_rmse_mm": self.baseline_heldout_rmse_mm,
+                             "heldout_rms_z": self.baseline_heldout_rms_z}, "quantities": self.quantities,
                 "lack_of_fit": self.lack_of_fit, "indistinguishable": self.indistinguishable,
                 "detectable_mm": self.detectable_mm, "not_run": self.not_run, "config": self.config.to_dict(),
                 "worst_group": self.worst_group, "groups": self.groups.to_dict(orient="records"),
@@ -235,8 +260,9 @@ class Diagnosis:
                 "diagnosis_mesh": {"refinement": self.diagnosis_refinement, "correction_rms": self.mesh_correction_rms}}
 
     def summary(self) -> str:
-        lines = [self.message, (f"baseline (uncertain parameters refitted): chi2 {self.baseline_chi2:.1f}, "
-                                f"held-out RMSE {self.baseline_heldout_rmse_mm:.4f} mm")]
+        lines = [self.message, (f"fitted: {' and '.join(self.quantities)}; baseline (uncertain parameters refitted): "
+                                f"chi2 {self.baseline_chi2:.1f}, held-out RMSE {self.baseline_heldout_rmse_mm:.4f} mm, "
+                                f"{self.baseline_heldout_rms_z:.2f} in units of the uncertainty")]
         worst = self.worst_group
         if worst is not None:
             lines.append(f"where the baseline fails most: {worst['family']} {worst['group']} (bias {worst['bias_mm']:+.4f} mm, "
@@ -244,10 +270,10 @@ class Diagnosis:
         if self.baseline_nuisance:
             lines.append("uncertain parameters refitted: " + ", ".join(
                 f"{k} {v['change']:+.1%}" if v["relative"] else f"{k} {v['change']:+.3g}" for k, v in self.baseline_nuisance.items()))
-        lines += ["rank  effect                 fitted                 held-out RMSE   AICc     delta chi2  distinguishable"]
+        lines += ["rank  effect                 fitted                 held-out RMSE  (z)      AICc     delta chi2  distinguishable"]
         for i, s in enumerate(self.ranking, 1):
             fit = "-" if s.parameter is None else f"{s.parameter}={s.best:.4g}"
-            lines.append(f"{i:>4}  {s.name:<22} {fit:<22} {s.heldout_rmse_mm:10.4f} mm  {s.aicc:8.1f} {s.delta_chi2:10.1f}  "
+            lines.append(f"{i:>4}  {s.name:<22} {fit:<22} {s.heldout_rmse_mm:10.4f} mm {s.heldout_rms_z:6.2f}  {s.aicc:8.1f} {s.delta_chi2:10.1f}  "
                          f"{'yes' if s.distinguishable else 'no'}" + (f"  explains {s.explains[0]}" if s.explains else ""))
         for name, why in self.not_run.items():
             lines.append(f"not run: {name} ({why})")
@@ -280,10 +306,13 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         raise ValueError(f"effects: unknown {', '.join(unknown)}; candidates: {', '.join(sorted(CANDIDATES))}")
     coarse = config if mesh_refinement is None else config.replaced(mesh_refinement=float(mesh_refinement))
     points, phantoms, _ = measurement_points(df, base, sigma_mm)
-    u = points["u_mm"].to_numpy(float)
-    y = points["measured_mm"].to_numpy(float)
     m = len(points)
-    conditions = points["condition"].to_numpy()
+    weighed = points["u_force_n"].notna().to_numpy() if "u_force_n" in points else np.zeros(m, bool)
+    qty = Quantities(np.flatnonzero(weighed))
+    u = qty.stack(points["u_mm"], points.get("u_force_n", np.zeros(m)))
+    y = qty.stack(points["measured_mm"], points.get("measured_force_n", np.zeros(m)))
+    M = len(y)
+    conditions = qty.stack(points["condition"], points["condition"])
     used = [nu for nu in nuisance if any(nu.applies(p) for p in phantoms.values())]
     prefetch(_planned_runs(points, phantoms, config, coarse, names, used), cache, workers)
     baseline_cmp = compare(df, Predictor(config=config, kind="fe", cache=cache), base, sigma_mm)
@@ -292,21 +321,25 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         raise ValueError("diagnose: the baseline model could not run condition(s) "
                          + ", ".join(map(repr, baseline_cmp.points.loc[failed, "condition"].unique()))
                          + "; a diagnosis needs the baseline everywhere (see targetmotion compare)")
-    reference = baseline_cmp.points["predicted_mm"].to_numpy(float)
+    reference_force = baseline_cmp.points["predicted_force_n"].to_numpy(float)
+    reference = qty.stack(baseline_cmp.points["predicted_mm"].to_numpy(float), reference_force)
 
-    def run(cfg: ModelConfig, phs: dict[str, PhantomParams] = phantoms, force: bool = False) -> Any:
+    def run_both(cfg: ModelConfig, phs: dict[str, PhantomParams] = phantoms) -> tuple[np.ndarray, np.ndarray]:
         p, f = _predictions(points, phs, Predictor(config=cfg, kind="fe", cache=cache))
-        if not np.isfinite(p).all():
+        if not (np.isfinite(p).all() and np.isfinite(f).all()):
             raise FEError("an FE run failed")
-        return (p, f) if force else p
+        return p, f
+
+    def run(cfg: ModelConfig, phs: dict[str, PhantomParams] = phantoms) -> np.ndarray:
+        return qty.stack(*run_both(cfg, phs))
 
     # The diagnosis mesh's error, from the baseline on both meshes: every candidate is scaled by it, and a
     # parameter that is a force is read through the meshes' force ratio (where a threshold is reached).
-    ratio, force_ratio = np.ones(m), np.ones(m)
-    reference_force = _force(points, baseline_cmp.curves)
+    ratio, force_ratio = np.ones(M), np.ones(m)
     if coarse != config:
-        coarse_motion, coarse_force = run(coarse, force=True)
-        ratio = np.where(np.abs(coarse_motion) > 0, reference / coarse_motion, 1.0)
+        coarse_motion, coarse_force = run_both(coarse)
+        coarse_pred = qty.stack(coarse_motion, coarse_force)
+        ratio = np.where(np.abs(coarse_pred) > 0, reference / coarse_pred, 1.0)
         force_ratio = np.where(np.abs(coarse_force) > 0, reference_force / coarse_force, 1.0)
     base_coarse = reference / ratio
     # The uncertain parameters' relative sensitivities (one prior sd, at the baseline, diagnosis mesh).
@@ -315,7 +348,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         cols = []
         for nu in used:
             cols.append((run(cfg, _shifted(phantoms, nu)) / np.where(at > 0, at, 1.0) - 1.0) / nu.prior_sd)
-        return np.column_stack(cols) if cols else np.zeros((m, 0))
+        return np.column_stack(cols) if cols else np.zeros((M, 0))
 
     J = sensitivities(coarse, base_coarse)
     prior = np.array([nu.prior_sd for nu in used])
@@ -325,17 +358,17 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     base_fit = fit_nuisance(reference, y, u, J, prior)
     base_obj = base_fit.chi2 + base_fit.penalty
     _, base_held = leave_one_out(reference, y, u, J, prior, conditions)
-    base_loco = float(np.sqrt(np.mean((base_held - y) ** 2)))
+    base_loco, base_loco_z = _heldout(base_held, y, u, m)
     # The priors of the uncertain parameters count as observations (one each, one parameter each): the
     # lack of fit is the objective (data + prior penalty) on m degrees of freedom; a baseline that fits the
     # data only with implausible parameters lacks fit.
-    base_dof = m
+    base_dof = M
     base_p = fit_p_value(base_obj, base_dof, df_pe, pooled)
     lof = {"tested": True, "chi2": base_fit.chi2, "penalty": base_fit.penalty, "dof": base_dof, "p_value": base_p,
            "significant": bool(base_p < ALPHA), "compare": baseline_cmp.overall["lack_of_fit"]}
-    fitted_pts = _with_predictions(points, base_fit.predictions)
+    fitted_pts = _with_predictions(points, base_fit.predictions[:m])
     refitted_groups = group_table(fitted_pts, df_pe)
-    group_masks = {(f, lab): msk.to_numpy() for f, lab, msk in _groups(fitted_pts)}
+    group_masks = {(f, lab): qty.stack(msk.to_numpy(), msk.to_numpy()) for f, lab, msk in _groups(fitted_pts)}
 
     not_run: dict[str, str] = {}
     ranking: list[Scored] = []
@@ -356,17 +389,23 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         evaluations[name] = evaluated
         threshold, J_held = None, None
         if cand.threshold:
-            # Past the threshold the motion responds to the uncertain parameters as the punctured phantom does:
-            # taken where every point is punctured (the grid's lowest threshold).
-            threshold = reference_force
-            low = min(evaluated)
-            try:
-                J_held = sensitivities(_with_effect(coarse, cand, low), evaluated[low] / ratio)
-            except (FEError, ValueError) as exc:
-                failures.append(f"sensitivities at {cand.parameter}={low:g}: {exc}; the baseline's used")
-                J_held = J
+            # Past the threshold the motion responds to the uncertain parameters as the punctured phantom does,
+            # and differently early and late: sensitivities at several punctured states (``held_at``). The
+            # lowest alone (everything punctured in the first steps) made a 6 mm point, punctured late, 60 %
+            # too sensitive to the skin's thickness.
+            threshold = qty.stack(reference_force, reference_force)
+            J_held = {}
+            for at in (v for v in cand.held_at if v in evaluated):
+                try:
+                    J_held[at] = sensitivities(_with_effect(coarse, cand, at), evaluated[at] / ratio)
+                except (FEError, ValueError) as exc:
+                    failures.append(f"sensitivities at {cand.parameter}={at:g}: {exc}")
+            if not J_held:
+                failures.append("no punctured sensitivities; the baseline's used")
+                J_held = {min(evaluated): J}
         ranking.append(_score(name, cand, evaluated, y, u, J, prior, conditions, base_obj, lr_crit, m, failures,
-                              force_ratio if _unit(name, cand.parameter) == "N" else None, threshold, J_held))
+                              qty.stack(force_ratio, force_ratio) if _unit(name, cand.parameter) == "N" else None,
+                              threshold, J_held))
         logger.info("diagnose: %s best %s = %s, objective %.1f (baseline %.1f)", name, cand.parameter,
                     ranking[-1].best, ranking[-1].objective, base_obj)
     ranking.sort(key=_rank_key)
@@ -379,7 +418,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
             fit = fit_nuisance(p, y, u, top.sensitivities, prior)
             k = 1 + fit.k_eff
             top.chi2, top.objective, top.aicc, top.predictions, top.raw = fit.chi2, fit.chi2 + fit.penalty, \
-                _aicc(fit.chi2 + fit.penalty, k, m), fit.predictions, p
+                _aicc(fit.chi2 + fit.penalty, k, M), fit.predictions, p
             top.delta_chi2 = base_obj - top.objective
             top.distinguishable = top.delta_chi2 > lr_crit
             top.k_eff = k
@@ -389,18 +428,21 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         ranking.sort(key=_rank_key)
     for s in ranking:
         s.explains = _explains(s, base_fit.predictions, y, u, group_masks)
-    detectable = detectable_rms_mm(u, m, df_pe)
+    detectable = detectable_rms_mm(u[:m], m, df_pe)
     significant = lof["significant"]
     top = ranking[0] if ranking else None
     if not significant:
         outcome, message = "none_detectable", (
             f"no missing effect detectable: the model agrees with the measurements within the noise; a systematic "
             f"error of {detectable:.4f} mm (RMS over the points) would have been detected with 80 % probability")
-    elif (top is not None and top.distinguishable and top.heldout_rmse_mm < base_loco
-          and not _still_lacks_fit(top.objective, m - (0 if top.parameter is None else 1), df_pe, pooled)):
+    elif (top is not None and top.distinguishable and top.heldout_rms_z < base_loco_z
+          and not _still_lacks_fit(top.objective, M - (0 if top.parameter is None else 1), df_pe, pooled)):
         fit = "" if top.parameter is None else f" with {top.parameter} = {top.best:.4g}" + (
             f" (interval {top.interval[0]:.4g}-{top.interval[1]:.4g})" if top.interval else "")
-        outcome, message = "missing", f"effect {top.name} is missing{fit}: held-out error {base_loco:.4f} -> {top.heldout_rmse_mm:.4f} mm"
+        outcome, message = "missing", (f"effect {top.name} is missing{fit}: held-out error {base_loco:.4f} -> "
+                                       f"{top.heldout_rmse_mm:.4f} mm" + (
+                                           f" ({' and '.join(qty.names)} in units of their uncertainty: {base_loco_z:.2f} -> "
+                                           f"{top.heldout_rms_z:.2f})" if qty.force.size else ""))
     else:
         outcome, message = "not_in_library", (
             "a missing effect is present but none of the library explains it: the residuals stay significant after "
@@ -418,8 +460,8 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                                             zip(used, fit_nuisance(top.raw, y, u, top.sensitivities, prior).theta)}
     return Diagnosis(outcome, message, ranking, base_fit.chi2, base_loco, lof, pairs, detectable, config, not_run,
                      groups=baseline_cmp.groups, refitted_groups=refitted_groups, nuisance=[nu.label() for nu in used], baseline_nuisance=fitted_params,
-                     best_nuisance=best_nuisance, mesh_correction_rms=float(np.sqrt(np.mean((ratio - 1) ** 2))),
-                     diagnosis_refinement=coarse.mesh_refinement)
+                     best_nuisance=best_nuisance, mesh_correction_rms=float(np.sqrt(np.mean((ratio[:m] - 1) ** 2))),
+                     diagnosis_refinement=coarse.mesh_refinement, baseline_heldout_rms_z=base_loco_z, quantities=qty.names)
 
 
 def _shifted(phantoms: dict[str, PhantomParams], nu: Nuisance) -> dict[str, PhantomParams]:
@@ -437,9 +479,9 @@ def _planned_runs(points: pd.DataFrame, phantoms: dict[str, PhantomParams], conf
         cand = CANDIDATES[name]
         for value in cand.grid:
             jobs += fe_jobs(points, phantoms, _with_effect(coarse, cand, value))
-        if cand.threshold:
+        for at in cand.held_at:
             for nu in used:
-                jobs += fe_jobs(points, _shifted(phantoms, nu), _with_effect(coarse, cand, min(cand.grid)))
+                jobs += fe_jobs(points, _shifted(phantoms, nu), _with_effect(coarse, cand, at))
     return sorted(jobs, key=lambda j: (not j[1].effects or j[1].effects[-1].name not in SLOW, j[0].geometry != "hemisphere"))
 
 
@@ -472,25 +514,46 @@ def _nuisance_value(nu: Nuisance, theta: float) -> dict[str, float]:
 
 
 def _rank_key(s: Scored) -> tuple[float, float, str]:
-    return (round(s.heldout_rmse_mm, 12), s.aicc, s.name)
+    return (round(s.heldout_rms_z, 12), s.aicc, s.name)
+
+
+def _heldout(held: np.ndarray, y: np.ndarray, u: np.ndarray, m: int) -> tuple[float, float]:
+    """Held-out predictions' RMS error of the motion (the first ``m`` entries, mm) and of the whole stack in
+    units of the uncertainties."""
+    return float(np.sqrt(np.mean((held[:m] - y[:m]) ** 2))), float(np.sqrt(np.mean(((held - y) / u) ** 2)))
 
 
 def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.ndarray, u: np.ndarray,
            J: np.ndarray, prior: np.ndarray, conditions: np.ndarray, base_obj: float, lr_crit: float, m: int,
            failures: list[str], scale: np.ndarray | None = None, threshold: np.ndarray | None = None,
-           J_held: np.ndarray | None = None) -> Scored:
+           J_held: dict[Any, np.ndarray] | None = None) -> Scored:
     """One candidate's fit: its parameter over the interpolated grid, the uncertain parameters refitted at
     every value; held-out error with both chosen without the left-out condition."""
     values = sorted(evaluated)
     P = np.array([evaluated[v] for v in values])
+
+    def fitted(vals: np.ndarray, preds: np.ndarray) -> tuple[list[np.ndarray], list[Any]]:
+        Jvs = [J if threshold is None else _punctured_sensitivities(float(v), threshold, J, J_held) for v in vals]
+        return Jvs, [fit_nuisance(p, y, u, Jv, prior) for p, Jv in zip(preds, Jvs)]
+
     if cand.parameter is not None and len(values) >= 2:
         log = min(values) > 0 and max(values) / min(values) >= 10.0
-        dense_values, P = interpolated(values, P, log, scale=scale, threshold=threshold)
+        dense_values, dense = interpolated(values, P, log, scale=scale, threshold=threshold)
+        Js, fits = fitted(dense_values, dense)
+        # Finer between the best value's neighbours: the data can pin a parameter closer than the grid's
+        # step (a threshold whose held force is measured to a few mN).
+        j = int(np.argmin([f.chi2 + f.penalty for f in fits]))
+        fine_values, fine = interpolated(values, P, log, n=41, scale=scale, threshold=threshold,
+                                         span=(dense_values[max(j - 1, 0)], dense_values[min(j + 1, dense_values.size - 1)]))
+        new = ~np.isin(fine_values, dense_values)
+        fine_J, fine_fits = fitted(fine_values[new], fine[new])
+        order = np.argsort(np.concatenate([dense_values, fine_values[new]]), kind="stable")
+        dense_values = np.concatenate([dense_values, fine_values[new]])[order]
+        P = np.concatenate([dense, fine[new]])[order]
+        Js, fits = [(Js + fine_J)[o] for o in order], [(fits + fine_fits)[o] for o in order]
     else:
         dense_values = np.asarray(values, dtype=object)
-    # A threshold below a point's force has been reached there: that point's force is held.
-    Js = [J if threshold is None else np.where((float(v) < threshold)[:, None], J_held, J) for v in dense_values]
-    fits = [fit_nuisance(p, y, u, Jv, prior) for p, Jv in zip(P, Js)]
+        Js, fits = fitted(dense_values, P)
     objective = np.array([f.chi2 + f.penalty for f in fits])
     i = int(np.argmin(objective))
     labels = list(dict.fromkeys(conditions))
@@ -502,13 +565,27 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
         held[rows] = loo[int(np.argmin(obj_out[:, c]))][1][rows]
     k_par = 0 if cand.parameter is None else 1
     k = k_par + fits[i].k_eff
+    held_mm, held_z = _heldout(held, y, u, m)
     within = [v for v, o in zip(dense_values, objective) if o - objective[i] <= lr_crit]
     best = dense_values[i] if cand.parameter is None else float(dense_values[i])
     interval = (float(min(within)), float(max(within))) if k_par else None
     delta = base_obj - float(objective[i])
-    return Scored(name, cand.parameter, best, interval, fits[i].chi2, float(objective[i]), _aicc(float(objective[i]), k, m),
-                  float(np.sqrt(np.mean((held - y) ** 2))), delta, k_par > 0 and delta > lr_crit, fits[i].predictions,
-                  failures, raw=P[i], k_eff=k, sensitivities=Js[i])
+    return Scored(name, cand.parameter, best, interval, fits[i].chi2, float(objective[i]), _aicc(float(objective[i]), k, len(y)),
+                  held_mm, delta, k_par > 0 and delta > lr_crit, fits[i].predictions,
+                  failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z)
+
+
+def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray]) -> np.ndarray:
+    """The sensitivities at threshold ``value``: a point whose force it does not reach keeps the baseline's
+    ``J``; one it punctures takes those run at the ``held`` value nearest ``value`` (in its log) among the
+    ones that puncture that point too (below its force), else the lowest."""
+    out = J.copy()
+    at = np.array(sorted(held), dtype=float)
+    for i in np.flatnonzero(value < threshold):
+        ok = at[at < threshold[i]]
+        nearest = ok[np.argmin(np.abs(np.log(ok) - math.log(value)))] if ok.size else at[0]
+        out[i] = held[nearest][i]
+    return out
 
 
 def _explains(s: Scored, base_pred: np.ndarray, y: np.ndarray, u: np.ndarray,

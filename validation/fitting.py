@@ -104,9 +104,10 @@ def leave_one_out(p: np.ndarray, y: np.ndarray, u: np.ndarray, J: np.ndarray, pr
 
 
 def interpolated(values: list[float], P: np.ndarray, log: bool, n: int = 121, scale: np.ndarray | None = None,
-                 threshold: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 threshold: np.ndarray | None = None, span: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Predictions between the evaluated parameter ``values`` (rows of ``P``), shape-preserving (PCHIP) in
-    the parameter (its log when ``log``): ``n`` values spanning them, the evaluated ones included.
+    the parameter (its log when ``log``): ``n`` values spanning them (or ``span``, inside their range), the
+    evaluated ones there included.
 
     ``scale`` (one per point) reads point ``i`` at ``value / scale[i]``: a parameter that is a force,
     run on a mesh whose forces are ``1/scale`` of the reference's, acts on the reference at ``value``
@@ -119,7 +120,8 @@ def interpolated(values: list[float], P: np.ndarray, log: bool, n: int = 121, sc
         return values, P
     fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
     x = fwd(values)
-    grid = np.union1d(np.linspace(x[0], x[-1], n), x)
+    a, b = (x[0], x[-1]) if span is None else (max(fwd(span[0]), x[0]), min(fwd(span[1]), x[-1]))
+    grid = np.union1d(np.linspace(a, b, n), x[(x >= a) & (x <= b)])
     read = fwd(back(grid)[:, None] / (np.ones(P.shape[1]) if scale is None else scale)[None, :])  # (n, points)
     if threshold is None:
         interp = PchipInterpolator(x, P, axis=0)

@@ -119,7 +119,7 @@ class Predictor:
         depths = np.linspace(0.0, depth_max, 41)
         p = self.surrogate().predict([params] * depths.size, np.maximum(depths, 1e-6))
         cols = {"target_motion_mm": np.asarray(p.motion_mm), "target_u_mm": np.asarray(p.u_mm),
-                "target_v_mm": np.asarray(p.v_mm), "target_w_mm": np.asarray(p.w_mm)}
+                "target_v_mm": np.asarray(p.v_mm), "target_w_mm": np.asarray(p.w_mm), "force_n": np.asarray(p.force_n)}
         cols["target_motion_3d_mm"] = np.sqrt(cols["target_u_mm"] ** 2 + cols["target_v_mm"] ** 2 + cols["target_w_mm"] ** 2)
         for c in cols.values():
             c[0] = 0.0
@@ -194,10 +194,12 @@ class Predictor:
 
 def predict_points(points: pd.DataFrame, phantoms: dict[str, PhantomParams],
                    predictor: Predictor) -> tuple[pd.DataFrame, dict[str, Curve]]:
-    """The measurement points with ``predicted_mm``, ``model`` and ``model_note`` added, and each phantom's curve."""
+    """The measurement points with ``predicted_mm``, ``predicted_force_n``, ``model`` and ``model_note`` added,
+    and each phantom's curve."""
     out = points.copy()
     curves: dict[str, Curve] = {}
     out["predicted_mm"] = np.nan
+    out["predicted_force_n"] = np.nan
     out["model"] = ""
     out["model_note"] = ""
     for pid, rows in out.groupby("phantom_id", sort=False):
@@ -216,6 +218,7 @@ def predict_points(points: pd.DataFrame, phantoms: dict[str, PhantomParams],
             out.loc[rows.index, "model_note"] = "the model's curve has non-finite values"
             continue
         out.loc[rows.index, "predicted_mm"] = pred
+        out.loc[rows.index, "predicted_force_n"] = curve.at(depths, "force_n")
         out.loc[rows.index, "model"] = curve.source
         out.loc[rows.index, "model_note"] = note
         curves[pid] = curve

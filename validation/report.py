@@ -34,29 +34,15 @@ def figures(c: Comparison, out: Path) -> dict[str, Path]:
     pts = c.points[c.points["model"] != "failed"].copy()
     pts["case"] = pts["geometry"] + "/" + pts["support"]
     made: dict[str, Path] = {}
-    # Fig. 8: measured (mean +/- sd) against indentation per case, the model's curves dashed.
+    # Fig. 8: measured (mean +/- sd) against indentation per case, the model's curves dashed; the force beside.
     cases = list(dict.fromkeys(pts["case"]))
-    fig, axes = plt.subplots(1, len(cases), figsize=(4.2 * len(cases), 3.6), squeeze=False, constrained_layout=True)
     final = pts if "time_s" not in pts else pts.loc[pts.groupby("condition")["time_s"].idxmax()]
-    for ax, case in zip(axes[0], cases):
-        rows = final[final["case"] == case]
-        for pid, g in rows.groupby("phantom_id"):
-            curve = c.curves.get(pid)
-            if curve is not None:
-                column = "target_motion_3d_mm" if (g["motion_kind"] == "3d").all() else "target_motion_mm"
-                ax.plot(curve.indentation_mm, curve.columns[column], "--", color="0.3", lw=1.2)
-        sd = rows["sd_mm"].fillna(rows["u_mm"])
-        colours = np.where(rows["verdict"] == "deviates", "tab:red", "tab:blue")
-        ax.errorbar(rows["indentation_mm"], rows["measured_mm"], yerr=sd, fmt="none", ecolor="0.4", capsize=3)
-        ax.scatter(rows["indentation_mm"], rows["measured_mm"], c=colours, zorder=3, s=28)
-        ax.set_title(case)
-        ax.set_xlabel("indentation (mm)")
-        ax.set_ylabel("target motion (mm)")
-    axes[0][0].plot([], [], "--", color="0.3", label=f"model ({c.overall['model']})")
-    axes[0][0].scatter([], [], c="tab:blue", label="measured (mean +/- sd)")
-    axes[0][0].scatter([], [], c="tab:red", label="deviates")
-    axes[0][0].legend(fontsize=7, loc="upper left")
-    made["fig8"] = _save(fig, out / "fig8_measured_vs_predicted.png")
+    made["fig8"] = _save(_against_indentation(c, final, cases, "measured_mm", "sd_mm", "u_mm", "verdict", None,
+                                              "target motion (mm)"), out / "fig8_measured_vs_predicted.png")
+    if "measured_force_n" in pts:
+        made["force"] = _save(_against_indentation(c, final, cases, "measured_force_n", "sd_force_n", "u_force_n",
+                                                   "force_verdict", "force_n", "indentor force (N)"),
+                              out / "force_measured_vs_predicted.png")
     # Residuals (z) by group.
     fams = list(dict.fromkeys(c.groups["family"])) if not c.groups.empty else []
     if fams:
@@ -87,6 +73,33 @@ def figures(c: Comparison, out: Path) -> dict[str, Path]:
     fig.colorbar(sc, ax=ax, label="z = error / uncertainty")
     made["map"] = _save(fig, out / "residual_map.png")
     return made
+
+
+def _against_indentation(c: Comparison, rows_all, cases: list[str], measured: str, sd: str, u: str, verdict: str,
+                         curve_column: str | None, ylabel: str):
+    """Per case, the measured means (+/- sd, the uncertainty where one repeat) against indentation, red where
+    they deviate, over the model's curves (``curve_column``; ``None``: the motion of the points' kind)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cases), figsize=(4.2 * len(cases), 3.6), squeeze=False, constrained_layout=True)
+    for ax, case in zip(axes[0], cases):
+        rows = rows_all[rows_all["case"] == case]
+        for pid, g in rows.groupby("phantom_id"):
+            curve = c.curves.get(pid)
+            if curve is not None:
+                column = curve_column or ("target_motion_3d_mm" if (g["motion_kind"] == "3d").all() else "target_motion_mm")
+                ax.plot(curve.indentation_mm, curve.columns[column], "--", color="0.3", lw=1.2)
+        colours = np.where(rows[verdict] == "deviates", "tab:red", "tab:blue")
+        ax.errorbar(rows["indentation_mm"], rows[measured], yerr=rows[sd].fillna(rows[u]), fmt="none", ecolor="0.4", capsize=3)
+        ax.scatter(rows["indentation_mm"], rows[measured], c=colours, zorder=3, s=28)
+        ax.set_title(case)
+        ax.set_xlabel("indentation (mm)")
+        ax.set_ylabel(ylabel)
+    axes[0][0].plot([], [], "--", color="0.3", label=f"model ({c.overall['model']})")
+    axes[0][0].scatter([], [], c="tab:blue", label="measured (mean +/- sd)")
+    axes[0][0].scatter([], [], c="tab:red", label="deviates")
+    axes[0][0].legend(fontsize=7, loc="upper left")
+    return fig
 
 
 def write_report(c: Comparison, out: str | Path, title: str = "Model against measurements") -> dict[str, Path]:
@@ -129,6 +142,11 @@ def log_comparison(c: Comparison, made: dict[str, Path], experiment_name: str = 
         lof = c.overall["lack_of_fit"]
         if lof.get("tested"):
             metrics.update(lof_F=lof["F"], lof_p_value=lof["p_value"], systematic_mm=lof["systematic_mm"])
+        if "force" in c.overall:
+            f = c.overall["force"]
+            metrics.update(force_rmse_n=f["rmse_n"], force_mean_rel_error=f["mean_rel_error"], force_deviating_points=f["deviating"])
+            if f["lack_of_fit"]["tested"]:
+                metrics.update(force_lof_F=f["lack_of_fit"]["F"], force_lof_p_value=f["lack_of_fit"]["p_value"])
         for _, g in c.groups.iterrows():
             metrics[_metric_name(f"rmse_mm.{g['family']}.{g['group']}")] = g["rmse_mm"]
         mlflow.log_metrics(metrics, step=step)

@@ -5,8 +5,9 @@ The truth is the FE model on a finer mesh than the diagnosis's (``mesh_refinemen
 uncertain parameters perturbed (each drawn from its prior, :data:`validation.fitting.NUISANCE`, clipped at
 two sds), optionally one physical effect on, and the paper's set-up of noise: ``repeats`` repetitions per
 condition, each with its own indentor-position error (``jitter_mm``: the depth actually reached) and a
-tracking error (``noise_mm``) on the motion. The conditions: ``phantoms`` (geometry, support, offset)
-times ``depths_mm``.
+tracking error (``noise_mm``) on the motion; the indentor force is recorded too (a load cell's noise
+``force_noise_n``, the same repeat's jitter; ``None``: no force column). The conditions: ``phantoms``
+(geometry, support, offset) times ``depths_mm``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class Truth:
     repeats: int = 3
     noise_mm: float = 0.004
     jitter_mm: float = 0.03
+    force_noise_n: float | None = 0.005
+    """The load cell's noise (sd, N): 0.05 % of a 10 N cell's range."""
     perturbed: tuple[Nuisance, ...] = NUISANCE
     base: PhantomParams = field(default_factory=PhantomParams)
 
@@ -78,6 +81,7 @@ def measurements(truth: Truth, cache: Any = None) -> pd.DataFrame:
     """The measurement table of ``truth`` (its FE runs kept in ``cache``, a result store directory)."""
     pred = _truth_predictor(truth, cache)
     rng = np.random.default_rng(truth.seed)
+    load_cell = np.random.default_rng([truth.seed, 104729])  # its own stream: the motion's draws do not depend on it
     deepest = max(truth.depths_mm) + 4 * truth.jitter_mm
     rows = []
     for geo, sup, off in truth.phantoms:
@@ -86,8 +90,11 @@ def measurements(truth: Truth, cache: Any = None) -> pd.DataFrame:
             for k in range(1, truth.repeats + 1):
                 reached = max(d + rng.normal(0.0, truth.jitter_mm), 0.0)
                 motion = float(curve.at(np.array([reached]))[0]) + rng.normal(0.0, truth.noise_mm)
-                rows.append({"condition": f"{geo}-{sup}-off{off:g}-{d:g}mm", "geometry": geo, "support": sup,
-                             "indentation_mm": d, "repeat": k, "target_motion_mm": max(motion, 0.0), "offset_mm": off})
+                row = {"condition": f"{geo}-{sup}-off{off:g}-{d:g}mm", "geometry": geo, "support": sup,
+                       "indentation_mm": d, "repeat": k, "target_motion_mm": max(motion, 0.0), "offset_mm": off}
+                if truth.force_noise_n is not None:
+                    row["force_n"] = float(curve.at(np.array([reached]), "force_n")[0]) + load_cell.normal(0.0, truth.force_noise_n)
+                rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -111,11 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="noise, jitter and the perturbation of the phantom's parameters")
     ap.add_argument("--out", required=True, metavar="M.csv")
     ap.add_argument("--mesh-refinement", type=float, default=Truth.mesh_refinement)
+    ap.add_argument("--force-noise-n", type=float, default=Truth.force_noise_n,
+                    help=f"the load cell's noise (default {Truth.force_noise_n} N; a negative value: no force column)")
     ap.add_argument("--cache", default=str(DEFAULT_CACHE.parent / "truth"), help="result store for the truth's FE runs")
     args = ap.parse_args(argv)
     try:
         hidden = None if args.hidden == "none" else EffectSpec.from_dict(parse_effect(args.hidden))
-        truth = Truth(hidden, args.seed, mesh_refinement=args.mesh_refinement)
+        truth = Truth(hidden, args.seed, mesh_refinement=args.mesh_refinement,
+                      force_noise_n=None if args.force_noise_n < 0 else args.force_noise_n)
         path = write_measurements(args.out, truth, args.cache)
     except ValueError as exc:
         ap.error(str(exc))
