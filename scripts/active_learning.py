@@ -1,13 +1,14 @@
 """Active learning against random sampling on a fresh small campaign (issue 5), with everything tracked.
 
-    .venv/bin/python scripts/active_learning.py [--base 64] [--batch 32] [--rounds 2] [--seeds 0 1 2]
+    .venv/bin/python scripts/active_learning.py [--base 64] [--batch 32] [--rounds 2] [--seeds 0 1 2 3 4]
+                                                [--rule covering|peak] [--tag al4]
                                                 [--test test_cube_full] [--out runs/reports/active_learning]
 
 Both arms start from the same fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed 21,
 never used elsewhere) and add ``--batch`` FE runs per round:
 
-- active: ``targetmotion campaign refine --model M --n BATCH`` (the command itself, in this process): the
-  points where the current model's ensemble disagrees most; it runs them and retrains;
+- active: ``targetmotion campaign refine --model M --n BATCH --rule RULE`` (the command itself, in this
+  process): the points where the current model's ensemble disagrees most; it runs them and retrains;
 - random: a maximin Latin hypercube of the same size per round (``al_random_r<k>``, seeds 31, 32, ...), a
   stronger baseline than plain uniform sampling.
 
@@ -56,10 +57,12 @@ def main() -> int:
     ap.add_argument("--base", type=int, default=64)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--rule", choices=("covering", "peak"), default="covering", help="refine's batch rule")
     ap.add_argument("--test", default="test_cube_full")
     ap.add_argument("--out", default=str(Path("runs") / "reports" / "active_learning"))
-    ap.add_argument("--tag", default="al2", help="prefix of the refinement campaigns (a new selection rule gets a new tag)")
+    ap.add_argument("--tag", default="al4", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
+                    "committed: al2 = peak, al4 = covering)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     cfg = TrainConfig(members=5, width=64, depth=3, threads=2)
@@ -74,7 +77,7 @@ def main() -> int:
         refined = MODELS / f"{args.tag}_active_r{k}"
         bases = [x for c in arms["active"][-1] for x in ("--campaign", c)]
         rc = cli(["campaign", "refine", "--model", str(model / "model"), "--n", str(args.batch), "--name", name,
-                  *bases, "--test-campaign", args.test,
+                  *bases, "--test-campaign", args.test, "--rule", args.rule,
                   "--no-promote", "--out", str(refined), "--json"])
         if rc != 0:
             raise SystemExit(f"campaign refine failed with exit code {rc}")
@@ -112,9 +115,11 @@ def main() -> int:
     fig.tight_layout()
     fig.savefig(out / "active_learning.png", dpi=120)
 
-    summary = df.groupby(["arm", "runs"])[["median_rel_error", "p95_rel_error", "max_rel_error", "coverage_90"]].mean()
-    text = ["# Active learning against random sampling", "", f"Test campaign {args.test}; mean over training seeds "
-            f"{args.seeds}. Command: `.venv/bin/python scripts/active_learning.py`.", "",
+    summary = df.groupby(["arm", "runs"])[["median_rel_error", "p95_rel_error", "max_rel_error", "coverage_90"]].agg(["mean", "std"])
+    summary.columns = [f"{m} {a} (%)" for m, a in summary.columns]
+    text = ["# Active learning against random sampling", "", f"Rule {args.rule!r} (campaigns {args.tag}_refine_r*); test campaign "
+            f"{args.test}; mean over training seeds {args.seeds}. Command: `.venv/bin/python scripts/active_learning.py "
+            f"--rule {args.rule} --tag {args.tag} --seeds {' '.join(map(str, args.seeds))}`.", "",
             (100 * summary).round(3).to_markdown(), ""]
     atomic_write_text(out / "summary.md", "\n".join(text))
     print("\n".join(text))

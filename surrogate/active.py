@@ -3,19 +3,27 @@
 Query by committee (Seung, Opper & Sompolinsky 1992) with the deep ensemble as the committee: a pool of
 scrambled Sobol' candidates in each space the model's training campaigns sampled is scored by the members'
 spread of ``log(U / delta)`` (a relative spread of the target motion), the largest over the trained
-indentation depths. A batch is picked greedily, each pick damping the scores of candidates near it and the
-training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the unit-cube
-distance to the nearest pick or run), so that a batch neither piles onto one uncertain corner nor repeats
-what the model has already seen. The pool's seed defaults to one drawn from the model's data hash, so that
-successive rounds see different candidates.
+indentation depths. A batch is picked by one of two rules (``RULES``):
 
-The picks are stored in the refinement campaign's manifest: a rerun of an interrupted refinement resumes
-the same points even if the model has changed since.
+- ``covering`` (default, :func:`pick_covering`): the disagreement a run would remove from the whole pool,
+  the spread read as a prior sd with a Matérn correlation over the spacing of the design, picked greedily
+  with the covariance updated after each pick (integrated-variance reduction, Cohn 1996);
+- ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
+  the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
+  unit-cube distance to the nearest pick or run). Measured against random points
+  (``scripts/active_learning.py``), its batches piled onto the faces of the box (two thirds of the picks
+  within a tenth of a face in some dimensions, against a fifth for a space-filling design) and it did not
+  beat them.
+
+The pool's seed defaults to one drawn from the model's data hash, so that successive rounds see different
+candidates. The picks are stored in the refinement campaign's manifest: a rerun of an interrupted
+refinement resumes the same points even if the model has changed since.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +69,52 @@ def _damping(unit: np.ndarray, points: np.ndarray, r0: float) -> np.ndarray:
     return 1.0 - np.exp(-r2 / r0**2)
 
 
+def ball_radius(n: int, d: int) -> float:
+    """The radius of a ball holding ``1 / n`` of the unit cube in ``d`` dimensions: the region one of ``n``
+    evenly spread runs answers for."""
+    return (math.gamma(d / 2 + 1) / (math.pi ** (d / 2) * n)) ** (1.0 / d)
+
+
+def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, block: np.ndarray | None = None) -> np.ndarray:
+    """Indices of ``n`` rows chosen greedily by the disagreement they would remove from the whole pool.
+
+    The ensemble's spread ``s`` is read as a prior standard deviation with a Matérn-3/2 correlation of length
+    ``radius`` between pool points, ``C(x, x') = s(x) s(x') k(r)`` (rough enough that two runs side by side
+    tell little more than one: with a Gaussian correlation they would fix a slope and look informative); a run at ``c`` removes
+    ``sum_x C(x, c)^2 / C(c, c)`` of the pool's total variance (the integrated-variance reduction of kriging,
+    Cohn 1996), and the covariance is updated as if it had been observed (``C -= C[:, c] C[c, :] / C(c, c)``)
+    before the next pick, so a batch neither repeats itself nor crowds one region. Unlike the peak of the
+    spread, this weighs a candidate by how much of the parameter space shares its uncertainty, so the batch
+    does not pile onto the faces of the box, where a space-filling test set puts few points and a small
+    ensemble's spread is highest. ``block`` (one label per row) keeps the correlation within a space."""
+    if n > unit.shape[0]:
+        raise ValueError(f"--n: asked for {n} points from a pool of {unit.shape[0]}; enlarge --pool")
+    block = np.zeros(unit.shape[0], int) if block is None else np.asarray(block)
+    s = np.asarray(score, dtype=np.float64)
+    covs = []
+    for b in np.unique(block):
+        rows = np.flatnonzero(block == b)
+        u = unit[rows]
+        r2 = np.sum(u**2, axis=1)[:, None] + np.sum(u**2, axis=1)[None, :] - 2.0 * u @ u.T
+        r = np.sqrt(3.0 * np.maximum(r2, 0.0)) / radius
+        covs.append((rows, s[rows, None] * s[None, rows] * (1.0 + r) * np.exp(-r)))
+    nugget = 1e-6 * float(np.max(s)) ** 2
+    chosen: list[int] = []
+    for _ in range(n):
+        best = (-np.inf, 0, 0)
+        for k, (rows, C) in enumerate(covs):
+            gain = np.einsum("ij,ij->j", C, C) / (np.diag(C) + nugget)
+            j = int(np.argmax(gain))
+            if gain[j] > best[0]:
+                best = (float(gain[j]), k, j)
+        _, k, j = best
+        rows, C = covs[k]
+        col = C[:, j].copy()
+        C -= np.outer(col, col) / (col[j] + nugget)
+        chosen.append(int(rows[j]))
+    return np.asarray(chosen)
+
+
 def pick_batch(unit: np.ndarray, score: np.ndarray, n: int, radius: float | None = None,
                existing: np.ndarray | None = None) -> np.ndarray:
     """Indices of ``n`` rows chosen greedily by ``score``, damped near earlier picks and near ``existing``
@@ -90,6 +144,7 @@ class Selection:
     scores: tuple[np.ndarray, ...]
     pool_max: float
     pool_median: float
+    rule: str = "covering"
 
     @property
     def n(self) -> int:
@@ -99,12 +154,20 @@ class Selection:
         return [p for d in self.designs for p in d.points()]
 
 
+RULES = ("covering", "peak")
+"""How a batch is picked: ``covering`` (:func:`pick_covering`, the default) or ``peak`` (:func:`pick_batch`)."""
+
+
 def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0,
-           existing: Sequence[np.ndarray] | None = None) -> Selection:
-    """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most, away from each
-    other and from ``existing`` (per space, the unit-cube rows of the runs already in the training data)."""
+           existing: Sequence[np.ndarray] | None = None, rule: str = "covering") -> Selection:
+    """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most: by ``rule``
+    (``RULES``), the disagreement each pick removes from the pool (``covering``), or the peaks of the
+    disagreement, away from each other and from ``existing`` (per space, the unit-cube rows of the runs
+    already in the training data; ``peak``)."""
     if n < 1:
         raise ValueError(f"--n: got {n}; at least 1 point")
+    if rule not in RULES:
+        raise ValueError(f"--rule: got {rule!r}; allowed: {', '.join(RULES)}")
     depths = depths_of(model)
     units, scores, owner = [], [], []
     have = [np.empty((0, s.d)) for s in spaces] if existing is None else [np.asarray(e, dtype=float) for e in existing]
@@ -120,8 +183,11 @@ def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int
     offset = 10.0 * owner_all[:, None]
     have_all = np.vstack([np.hstack([h, np.full((h.shape[0], 1), 10.0 * k)]) for k, h in enumerate(have)])
     n_have = max(h.shape[0] for h in have)
-    picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * (n + n_have) ** (-1.0 / unit_all.shape[1]),
-                       existing=have_all)
+    if rule == "covering":
+        picks = pick_covering(unit_all, score_all, n, ball_radius(n + n_have, unit_all.shape[1]), block=owner_all)
+    else:
+        picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * (n + n_have) ** (-1.0 / unit_all.shape[1]),
+                           existing=have_all)
     designs, chosen_scores = [], []
     for k, space in enumerate(spaces):
         mine = picks[owner_all[picks] == k]
@@ -131,7 +197,7 @@ def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int
     logger.info("refine: picked %d of %d candidates; spread of the picks %.3g..%.3g (pool median %.3g, max %.3g)", n,
                 unit_all.shape[0], min(s.min() for s in chosen_scores), max(s.max() for s in chosen_scores),
                 float(np.median(score_all)), float(score_all.max()))
-    return Selection(tuple(designs), tuple(chosen_scores), float(score_all.max()), float(np.median(score_all)))
+    return Selection(tuple(designs), tuple(chosen_scores), float(score_all.max()), float(np.median(score_all)), rule)
 
 
 def spaces_of(campaigns: Sequence[str], root: Path) -> list[ParameterSpace]:
@@ -167,7 +233,7 @@ def existing_units(space: ParameterSpace, tables: Sequence[Any]) -> np.ndarray:
 
 def manifest_of(selection: Selection, model_ref: str, base: Sequence[str]) -> dict[str, Any]:
     return {"design": DESIGN_NAME, "seed": selection.designs[0].seed, "space": None, "config": None,
-            "model": model_ref, "base_campaigns": list(base),
+            "model": model_ref, "base_campaigns": list(base), "rule": selection.rule,
             "designs": [d.to_dict() for d in selection.designs],
             "scores": [s.tolist() for s in selection.scores]}
 
@@ -176,4 +242,4 @@ def stored_selection(manifest: dict[str, Any]) -> Selection:
     """The batch an earlier (perhaps interrupted) refinement picked, from its manifest."""
     designs = tuple(Design.from_dict(d) for d in manifest["designs"])
     scores = tuple(np.asarray(s) for s in manifest["scores"])
-    return Selection(designs, scores, float("nan"), float("nan"))
+    return Selection(designs, scores, float("nan"), float("nan"), manifest.get("rule", "peak"))

@@ -127,7 +127,8 @@ def refine(args: argparse.Namespace) -> int:
         spaces = spaces_of(sampled, root)
         tables = list(load_tables(base, root).values())
         seed = args.seed if args.seed is not None else int(model.meta["data_hash"][:8], 16) % 2**31
-        selection = select(model, spaces, args.n, pool=args.pool, seed=seed, existing=[existing_units(s, tables) for s in spaces])
+        selection = select(model, spaces, args.n, pool=args.pool, seed=seed, existing=[existing_units(s, tables) for s in spaces],
+                           rule=args.rule)
         manifest = manifest_of(selection, args.model, base)
     executor = make_executor(args.executor, args.workers, args.scheduler)
     params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": selection.designs[0].seed, "pool": args.pool, "model": args.model,
@@ -167,6 +168,8 @@ def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> Non
     rf.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
     rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>)")
     rf.add_argument("--pool", type=int, default=4096, help="candidates per space (scrambled Sobol')")
+    rf.add_argument("--rule", choices=("covering", "peak"), default="covering",  # surrogate.active.RULES (not imported: torch)
+                    help="covering: the disagreement each pick removes from the pool (default); peak: the largest disagreements, spread apart")
     rf.add_argument("--seed", type=int, default=None, help="seed of the candidate pool (default: from the model's data hash)")
     rf.add_argument("--train-seed", type=int, default=None, help="seed of the retraining (default: the model's)")
     rf.add_argument("--out", help="where the retrained model goes (default runs/models/<name>)")

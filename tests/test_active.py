@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from surrogate.active import pick_batch
+from surrogate.active import ball_radius, pick_batch, pick_covering
 
 
 def test_pick_batch_takes_the_most_uncertain_first_and_spreads_out():
@@ -20,6 +20,28 @@ def test_pick_batch_takes_the_most_uncertain_first_and_spreads_out():
     assert len(set(pick_batch(unit, score, 50).tolist())) == 50
     with pytest.raises(ValueError, match="--pool"):
         pick_batch(unit, score, 401)
+
+
+def test_pick_covering_weighs_the_uncertain_region_not_its_peak():
+    from scipy.stats import qmc
+
+    unit = qmc.Sobol(2, scramble=True, rng=0).random(1024)
+    bump = np.exp(-np.sum((unit - 0.5) ** 2, axis=1) / 0.02)
+    sliver = unit[:, 0] < 0.02  # a thin layer on a face, more uncertain than the bump's top but holding little of the space
+    score = 0.1 + bump + 1.5 * sliver
+    assert sliver[pick_batch(unit, score, 1)[0]]  # the peak rule goes to the face
+    radius = ball_radius(20, 2)
+    picks = pick_covering(unit, score, 10, radius)
+    assert np.linalg.norm(unit[picks[0]] - 0.5) < 0.1  # the covering rule to the region
+    assert sliver[picks].sum() < sliver[pick_batch(unit, score, 10)].sum()  # fewer onto the face than the peaks
+    gaps = np.linalg.norm(unit[picks][:, None] - unit[picks][None], axis=2)[np.triu_indices(10, 1)]
+    assert gaps.min() > 0.5 * radius  # a pick covers its neighbourhood: the batch spreads out
+    # Separate blocks (spaces) do not cover each other: the same pool twice gets the same first pick in each.
+    both = pick_covering(np.vstack([unit, unit]), np.concatenate([score, score]), 2, radius, block=np.repeat([0, 1], 1024))
+    assert sorted(both % 1024) == [picks[0], picks[0]] and len({b // 1024 for b in both}) == 2
+    assert ball_radius(1, 2) == pytest.approx(1 / np.sqrt(np.pi))
+    with pytest.raises(ValueError, match="--pool"):
+        pick_covering(unit, score, 1025, radius)
 
 
 @pytest.fixture(scope="module")
