@@ -89,8 +89,10 @@ def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, bl
     ensemble's spread is highest. ``block`` (one label per row) keeps the correlation within a space."""
     if n > unit.shape[0]:
         raise ValueError(f"--n: asked for {n} points from a pool of {unit.shape[0]}; enlarge --pool")
-    block = np.zeros(unit.shape[0], int) if block is None else np.asarray(block)
     s = np.asarray(score, dtype=np.float64)
+    if not (np.isfinite(s).all() and s.max() > 0):
+        raise ValueError("refine: the ensemble's spread is not finite and positive over the pool (a degenerate model?)")
+    block = np.zeros(unit.shape[0], int) if block is None else np.asarray(block)
     covs = []
     for b in np.unique(block):
         rows = np.flatnonzero(block == b)
@@ -104,6 +106,7 @@ def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, bl
         best = (-np.inf, 0, 0)
         for k, (rows, C) in enumerate(covs):
             gain = np.einsum("ij,ij->j", C, C) / (np.diag(C) + nugget)
+            gain[np.isin(rows, chosen)] = -np.inf
             j = int(np.argmax(gain))
             if gain[j] > best[0]:
                 best = (float(gain[j]), k, j)

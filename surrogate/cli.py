@@ -111,7 +111,7 @@ def refine(args: argparse.Namespace) -> int:
     root = Path(args.root)
     model = load(args.model)
     base = list(args.campaign or model.meta["campaigns"])
-    name = args.name or f"refine_{model.meta['data_hash'][:8]}_n{args.n}"
+    name = args.name or f"refine_{model.meta['data_hash'][:8]}_n{args.n}" + ("" if args.rule == "covering" else f"_{args.rule}")
     if name in base:
         raise ValueError(f"--name: {name!r} is one of the campaigns the model was trained on; choose another")
     store = ResultStore(root / name)
@@ -120,6 +120,9 @@ def refine(args: argparse.Namespace) -> int:
         selection = stored_selection(existing)
         if selection.n != args.n:
             raise ValueError(f"--name: refinement {name!r} exists with {selection.n} points, not {args.n}; choose another --name")
+        if selection.rule != args.rule:
+            raise ValueError(f"--rule: refinement {name!r} was picked by rule {selection.rule!r}, not {args.rule!r}; "
+                             "choose another --name")
         logger.info("refine: resuming %s (%d points picked earlier)", name, selection.n)
         manifest = existing
     else:
@@ -131,7 +134,7 @@ def refine(args: argparse.Namespace) -> int:
                            rule=args.rule)
         manifest = manifest_of(selection, args.model, base)
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": selection.designs[0].seed, "pool": args.pool, "model": args.model,
+    params = None if args.no_mlflow else {"design": "refine", "n": args.n, "seed": selection.designs[0].seed, "pool": args.pool, "rule": selection.rule, "model": args.model,
                                           "base_campaigns": ",".join(base), "executor": repr(executor)}
     summary = run_tracked(store, selection.points(), manifest, executor, params, progress=not args.json)
     out: dict[str, Any] = {"campaign": name, "picked": selection.n, "ran": summary.ran, "failed": summary.failed,

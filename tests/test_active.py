@@ -109,6 +109,8 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
 
     assert main([*args[:5], "5", *args[6:]]) == 2
     assert "refinement 'ref' exists with 4 points, not 5" in capsys.readouterr().err
+    assert main([*args, "--rule", "peak"]) == 2  # resuming under another rule would mislabel the picks
+    assert "picked by rule 'covering', not 'peak'" in capsys.readouterr().err
 
 
 def test_pick_batch_keeps_away_from_the_training_data():
@@ -119,3 +121,10 @@ def test_pick_batch_keeps_away_from_the_training_data():
     assert np.linalg.norm(unit[free[0]] - 0.2) < 0.1
     seen = pick_batch(unit, score, 1, existing=np.array([[0.2, 0.2]]))  # a run already sits there
     assert np.linalg.norm(unit[seen[0]] - 0.2) > np.linalg.norm(unit[free[0]] - 0.2)
+
+
+def test_pick_covering_refuses_a_degenerate_spread():
+    unit = np.random.default_rng(0).uniform(size=(50, 2))
+    for bad in (np.zeros(50), np.full(50, np.nan)):
+        with pytest.raises(ValueError, match="spread"):
+            pick_covering(unit, bad, 3, 0.2)

@@ -186,3 +186,31 @@ def test_a_punctured_point_takes_the_sensitivities_of_the_nearest_punctured_stat
     assert _punctured_sensitivities(0.2, force, J, held)[:, 0].tolist() == [0.0, 2.0, 2.0]
     # 0.06 punctures all; the first only has 0.05 below its 0.1 N
     assert _punctured_sensitivities(0.06, force, J, held)[:, 0].tolist() == [1.0, 1.0, 1.0]
+
+
+def test_whitened_fit_counts_correlated_errors_once_and_the_fine_span_stays_inside():
+    from validation.diagnose import Quantities
+
+    rng = np.random.default_rng(3)
+    m, rho = 40, 0.7
+    qty = Quantities(np.arange(m))
+    W = qty.whitening(m, rho)
+    # Correlated unit errors (motion, force) per point: whitened, chi^2 per point is ~1, not ~(1 + rho) / 1.
+    z = rng.standard_normal((2000, 2)) @ np.linalg.cholesky(np.array([[1.0, rho], [rho, 1.0]])).T
+    stacked = np.concatenate([z[:, 0].reshape(50, m), z[:, 1].reshape(50, m)], axis=1)
+    chi2 = np.square(stacked @ W.T).sum(axis=1).mean() / (2 * m)
+    assert chi2 == pytest.approx(1.0, abs=0.05)
+    assert Quantities(np.zeros(0, int)).whitening(m, rho) is None
+    # A fit with W recovers the parameters; its chi^2 is the whitened one.
+    p = rng.uniform(0.2, 2.0, 2 * m)
+    J = rng.normal(0.0, 1.0, (2 * m, 2))
+    u = np.full(2 * m, 1e-3)
+    y = p * (1 + J @ np.array([0.03, -0.01])) + u * stacked[0]
+    fit = fit_nuisance(p, y, u, J, np.array([1.0, 1.0]), W=W)
+    assert fit.theta == pytest.approx([0.03, -0.01], abs=2e-3)
+    e = W @ ((fit.predictions - y) / u)
+    assert fit.chi2 == pytest.approx(float(e @ e))
+    # interpolated(span=...) stays inside the span and the evaluated range, and keeps the values there.
+    grid, dense = interpolated([0.1, 0.2, 0.4, 0.8], np.array([[1.0], [2.0], [3.0], [4.0]]), log=True, n=11, span=(0.15, 2.0))
+    assert grid.min() == pytest.approx(0.15) and grid.max() == pytest.approx(0.8) and np.isclose(grid, 0.4).any()
+    assert np.all(np.diff(dense[:, 0]) >= 0)

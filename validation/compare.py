@@ -140,16 +140,25 @@ def _force_statistics(df: pd.DataFrame, pts: pd.DataFrame, keys: list[str], note
     grouped = df.groupby(keys, sort=False)["force_n"]
     pts["measured_force_n"] = grouped.mean().to_numpy()
     pts["sd_force_n"] = grouped.std().to_numpy()
-    ss = float(((df["force_n"] - grouped.transform("mean")) ** 2).sum())
+    force_dev = df["force_n"] - grouped.transform("mean")
+    ss = float((force_dev**2).sum())
     dof = int(pts.attrs["df_pe"])
     pooled = math.sqrt(ss / dof) if dof > 0 else float("nan")
+    median = float(df["force_n"].median())
+    if median < 0:
+        raise MeasurementError(f"force_n: the median force is {median:g} N; the indentor's force is positive in compression "
+                               "(as the model reports it): flip the sign of the column")
+    # The repeat's indentor position moves motion and force together: their replicate errors correlate.
+    motion_dev = df["target_motion_mm"] - df.groupby(keys, sort=False)["target_motion_mm"].transform("mean")
+    scale = pts.attrs["pooled_sd_mm"] * pooled
+    rho = float((motion_dev * force_dev).sum() / dof / scale) if dof > 0 and scale > 0 else 0.0
     if not (dof > 0 and pooled > 0):
         notes.append("force_n without repeats (or with identical repeats): its uncertainty is unknown; the force is "
                      "reported but not weighed in any test")
         pts["u_force_n"] = np.nan
     else:
         pts["u_force_n"] = pooled / np.sqrt(pts["n"].to_numpy(float))
-    pts.attrs.update(force_ss_pe=ss, force_pooled_sd_n=pooled)
+    pts.attrs.update(force_ss_pe=ss, force_pooled_sd_n=pooled, motion_force_correlation=float(np.clip(rho, -0.99, 0.99)))
 
 
 def _groups(pts: pd.DataFrame) -> list[tuple[str, str, pd.Series]]:

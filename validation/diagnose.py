@@ -165,13 +165,27 @@ def _predictions(points: pd.DataFrame, phantoms: dict[str, PhantomParams], predi
 @dataclass(frozen=True)
 class Quantities:
     """What a diagnosis fits, stacked into one vector: the motion at every point, then the indentor force at
-    the points where it was measured with repeats (``force``: their indices). Every fit, test and held-out
-    error runs on the stack, each entry in units of its own uncertainty."""
+    the points where the file gives it and the replicates give it an uncertainty (``force``: their indices;
+    a point with one repeat takes the pooled replicate sd). Every fit, test and held-out error runs on the
+    stack, each entry in units of its own uncertainty, motion and force decorrelated (:meth:`whitening`)."""
 
     force: np.ndarray
 
     def stack(self, motion: Any, force: Any) -> np.ndarray:
         return np.concatenate([np.asarray(motion), np.asarray(force)[self.force]])
+
+    def whitening(self, m: int, rho: float) -> np.ndarray | None:
+        """The matrix that decorrelates each point's motion and force errors (in units of their
+        uncertainties, correlation ``rho`` from the replicates: one indentor position moves both), so that
+        the stacked chi^2 counts them as the evidence they are; ``None`` without force."""
+        if not self.force.size:
+            return None
+        s = math.sqrt(1.0 - rho**2)
+        W = np.eye(m + self.force.size)
+        rows = m + np.arange(self.force.size)
+        W[rows, rows] = 1.0 / s
+        W[rows, self.force] = -rho / s
+        return W
 
     @property
     def names(self) -> list[str]:
@@ -183,8 +197,9 @@ def _aicc(chi2: float, k: int, m: int) -> float:
 
 
 def detectable_rms_mm(u: np.ndarray, dof: int, df_pe: int, power: float = 0.8) -> float:
-    """The RMS systematic error (over the points, in units of their uncertainties ``u``) that the lack-of-fit
-    test detects with probability ``power`` at the 5 % level: the noncentral F's noncentrality solved for."""
+    """The RMS systematic error (over the points ``u`` it acts on, in units of their uncertainties) that the
+    lack-of-fit test on ``dof`` degrees of freedom (those points and any others, such as the force) detects
+    with probability ``power`` at the 5 % level: the noncentral F's noncentrality solved for."""
     from scipy.optimize import brentq
 
     if dof <= 0:
@@ -199,7 +214,7 @@ def detectable_rms_mm(u: np.ndarray, dof: int, df_pe: int, power: float = 0.8) -
     while miss(hi) > 0 and hi < 1e4:  # bracket the root from below: the noncentral F's cdf is NaN far out
         hi *= 2.0
     lam = brentq(miss, 1e-9, hi)
-    return math.sqrt(lam / dof) * float(np.sqrt(np.mean(np.square(u))))
+    return math.sqrt(lam / u.size) * float(np.sqrt(np.mean(np.square(u))))
 
 
 @dataclass
@@ -313,6 +328,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     y = qty.stack(points["measured_mm"], points.get("measured_force_n", np.zeros(m)))
     M = len(y)
     conditions = qty.stack(points["condition"], points["condition"])
+    W = qty.whitening(m, float(points.attrs.get("motion_force_correlation", 0.0)))
     used = [nu for nu in nuisance if any(nu.applies(p) for p in phantoms.values())]
     prefetch(_planned_runs(points, phantoms, config, coarse, names, used), cache, workers)
     baseline_cmp = compare(df, Predictor(config=config, kind="fe", cache=cache), base, sigma_mm)
@@ -355,10 +371,10 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     df_pe = int(points.attrs["df_pe"])
     pooled = df_pe > 0 and bool((points["n"] >= 2).all())
     lr_crit = float(stats.f.ppf(0.95, 1, df_pe)) if df_pe > 0 else LR_95  # the pooled variance is estimated
-    base_fit = fit_nuisance(reference, y, u, J, prior)
+    base_fit = fit_nuisance(reference, y, u, J, prior, W=W)
     base_obj = base_fit.chi2 + base_fit.penalty
-    _, base_held = leave_one_out(reference, y, u, J, prior, conditions)
-    base_loco, base_loco_z = _heldout(base_held, y, u, m)
+    _, base_held = leave_one_out(reference, y, u, J, prior, conditions, W)
+    base_loco, base_loco_z = _heldout(base_held, y, u, m, W)
     # The priors of the uncertain parameters count as observations (one each, one parameter each): the
     # lack of fit is the objective (data + prior penalty) on m degrees of freedom; a baseline that fits the
     # data only with implausible parameters lacks fit.
@@ -405,17 +421,18 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 J_held = {min(evaluated): J}
         ranking.append(_score(name, cand, evaluated, y, u, J, prior, conditions, base_obj, lr_crit, m, failures,
                               qty.stack(force_ratio, force_ratio) if _unit(name, cand.parameter) == "N" else None,
-                              threshold, J_held))
+                              threshold, J_held, W))
         logger.info("diagnose: %s best %s = %s, objective %.1f (baseline %.1f)", name, cand.parameter,
                     ranking[-1].best, ranking[-1].objective, base_obj)
     ranking.sort(key=_rank_key)
-    if confirm and ranking and ranking[0].parameter is not None and ranking[0].best not in evaluations[ranking[0].name]:
+    if confirm and ranking and ranking[0].parameter is not None and not any(
+            math.isclose(ranking[0].best, v, rel_tol=1e-9) for v in evaluations[ranking[0].name]):
         top = ranking[0]
         cand = CANDIDATES[top.name]
         try:
             p = run(_with_effect(config, cand, top.best))  # on the reference mesh: no correction needed
             top.interpolation_error_u = float(np.max(np.abs(p - top.raw) / u))
-            fit = fit_nuisance(p, y, u, top.sensitivities, prior)
+            fit = fit_nuisance(p, y, u, top.sensitivities, prior, W=W)
             k = 1 + fit.k_eff
             top.chi2, top.objective, top.aicc, top.predictions, top.raw = fit.chi2, fit.chi2 + fit.penalty, \
                 _aicc(fit.chi2 + fit.penalty, k, M), fit.predictions, p
@@ -428,7 +445,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         ranking.sort(key=_rank_key)
     for s in ranking:
         s.explains = _explains(s, base_fit.predictions, y, u, group_masks)
-    detectable = detectable_rms_mm(u[:m], m, df_pe)
+    detectable = detectable_rms_mm(u[:m], M, df_pe)
     significant = lof["significant"]
     top = ranking[0] if ranking else None
     if not significant:
@@ -457,7 +474,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 pairs.append({"effects": [top.name, other.name], "separated_by": revealed})
     fitted_params = {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, base_fit.theta)}
     best_nuisance = {} if top is None else {nu.field: _nuisance_value(nu, th) for nu, th in
-                                            zip(used, fit_nuisance(top.raw, y, u, top.sensitivities, prior).theta)}
+                                            zip(used, fit_nuisance(top.raw, y, u, top.sensitivities, prior, W=W).theta)}
     return Diagnosis(outcome, message, ranking, base_fit.chi2, base_loco, lof, pairs, detectable, config, not_run,
                      groups=baseline_cmp.groups, refitted_groups=refitted_groups, nuisance=[nu.label() for nu in used], baseline_nuisance=fitted_params,
                      best_nuisance=best_nuisance, mesh_correction_rms=float(np.sqrt(np.mean((ratio[:m] - 1) ** 2))),
@@ -517,24 +534,25 @@ def _rank_key(s: Scored) -> tuple[float, float, str]:
     return (round(s.heldout_rms_z, 12), s.aicc, s.name)
 
 
-def _heldout(held: np.ndarray, y: np.ndarray, u: np.ndarray, m: int) -> tuple[float, float]:
+def _heldout(held: np.ndarray, y: np.ndarray, u: np.ndarray, m: int, W: np.ndarray | None = None) -> tuple[float, float]:
     """Held-out predictions' RMS error of the motion (the first ``m`` entries, mm) and of the whole stack in
-    units of the uncertainties."""
-    return float(np.sqrt(np.mean((held[:m] - y[:m]) ** 2))), float(np.sqrt(np.mean(((held - y) / u) ** 2)))
+    units of the uncertainties (decorrelated by ``W``)."""
+    z = (held - y) / u
+    return float(np.sqrt(np.mean((held[:m] - y[:m]) ** 2))), float(np.sqrt(np.mean(np.square(z if W is None else W @ z))))
 
 
 def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.ndarray, u: np.ndarray,
            J: np.ndarray, prior: np.ndarray, conditions: np.ndarray, base_obj: float, lr_crit: float, m: int,
            failures: list[str], scale: np.ndarray | None = None, threshold: np.ndarray | None = None,
-           J_held: dict[Any, np.ndarray] | None = None) -> Scored:
+           J_held: dict[Any, np.ndarray] | None = None, W: np.ndarray | None = None) -> Scored:
     """One candidate's fit: its parameter over the interpolated grid, the uncertain parameters refitted at
     every value; held-out error with both chosen without the left-out condition."""
     values = sorted(evaluated)
     P = np.array([evaluated[v] for v in values])
 
     def fitted(vals: np.ndarray, preds: np.ndarray) -> tuple[list[np.ndarray], list[Any]]:
-        Jvs = [J if threshold is None else _punctured_sensitivities(float(v), threshold, J, J_held) for v in vals]
-        return Jvs, [fit_nuisance(p, y, u, Jv, prior) for p, Jv in zip(preds, Jvs)]
+        Jvs = [J if threshold is None else _punctured_sensitivities(float(v), threshold, J, J_held, scale) for v in vals]
+        return Jvs, [fit_nuisance(p, y, u, Jv, prior, W=W) for p, Jv in zip(preds, Jvs)]
 
     if cand.parameter is not None and len(values) >= 2:
         log = min(values) > 0 and max(values) / min(values) >= 10.0
@@ -545,7 +563,7 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
         j = int(np.argmin([f.chi2 + f.penalty for f in fits]))
         fine_values, fine = interpolated(values, P, log, n=41, scale=scale, threshold=threshold,
                                          span=(dense_values[max(j - 1, 0)], dense_values[min(j + 1, dense_values.size - 1)]))
-        new = ~np.isin(fine_values, dense_values)
+        new = ~np.isclose(fine_values[:, None], dense_values[None, :], rtol=1e-9, atol=0.0).any(axis=1)
         fine_J, fine_fits = fitted(fine_values[new], fine[new])
         order = np.argsort(np.concatenate([dense_values, fine_values[new]]), kind="stable")
         dense_values = np.concatenate([dense_values, fine_values[new]])[order]
@@ -558,14 +576,14 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
     i = int(np.argmin(objective))
     labels = list(dict.fromkeys(conditions))
     held = np.empty(len(y))
-    loo = [leave_one_out(p, y, u, Jv, prior, conditions) for p, Jv in zip(P, Js)]
+    loo = [leave_one_out(p, y, u, Jv, prior, conditions, W) for p, Jv in zip(P, Js)]
     obj_out = np.array([o for o, _ in loo])  # (values, conditions)
     for c, label in enumerate(labels):
         rows = conditions == label
         held[rows] = loo[int(np.argmin(obj_out[:, c]))][1][rows]
     k_par = 0 if cand.parameter is None else 1
     k = k_par + fits[i].k_eff
-    held_mm, held_z = _heldout(held, y, u, m)
+    held_mm, held_z = _heldout(held, y, u, m, W)
     within = [v for v, o in zip(dense_values, objective) if o - objective[i] <= lr_crit]
     best = dense_values[i] if cand.parameter is None else float(dense_values[i])
     interval = (float(min(within)), float(max(within))) if k_par else None
@@ -575,14 +593,17 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
                   failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z)
 
 
-def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray]) -> np.ndarray:
+def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray],
+                             scale: np.ndarray | None = None) -> np.ndarray:
     """The sensitivities at threshold ``value``: a point whose force it does not reach keeps the baseline's
     ``J``; one it punctures takes those run at the ``held`` value nearest ``value`` (in its log) among the
-    ones that puncture that point too (below its force), else the lowest."""
+    ones that puncture that point too (below its force on the diagnosis mesh, ``threshold / scale``), else
+    the lowest."""
     out = J.copy()
     at = np.array(sorted(held), dtype=float)
+    on_run = threshold if scale is None else threshold / scale
     for i in np.flatnonzero(value < threshold):
-        ok = at[at < threshold[i]]
+        ok = at[at < on_run[i]]
         nearest = ok[np.argmin(np.abs(np.log(ok) - math.log(value)))] if ok.size else at[0]
         out[i] = held[nearest][i]
     return out

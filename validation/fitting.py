@@ -70,26 +70,32 @@ class NuisanceFit:
 
 
 def fit_nuisance(p: np.ndarray, y: np.ndarray, u: np.ndarray, J: np.ndarray, prior_sd: np.ndarray,
-                 mask: np.ndarray | None = None) -> NuisanceFit:
+                 mask: np.ndarray | None = None, W: np.ndarray | None = None) -> NuisanceFit:
     """The penalised linear fit of the module docstring on the points in ``mask`` (default all); the
-    returned predictions cover every point (the left-out ones are predicted)."""
+    returned predictions cover every point (the left-out ones are predicted). ``W`` whitens the residuals in
+    units of ``u`` where points are correlated (``chi2 = |W (p - y) / u|^2``): each row of ``W`` may mix only
+    points that ``mask`` keeps or drops together."""
     mask = np.ones(len(y), bool) if mask is None else mask
+
+    def white(v: np.ndarray) -> np.ndarray:
+        return v if W is None else W @ v
+
     q = J.shape[1]
     if q == 0:
-        e = (p - y)[mask] / u[mask]
+        e = white((p - y) / u)[mask]
         return NuisanceFit(np.zeros(0), p.copy(), float(e @ e), 0.0, 0.0)
-    A = (p[:, None] * J)[mask] / u[mask, None]
-    b = (y - p)[mask] / u[mask]
+    A = white((p[:, None] * J) / u[:, None])[mask]
+    b = white((y - p) / u)[mask]
     H = A.T @ A + np.diag(1.0 / np.square(prior_sd))
     theta = np.linalg.solve(H, A.T @ b)
     pred = p * (1.0 + J @ theta)
-    e = (pred - y)[mask] / u[mask]
+    e = white((pred - y) / u)[mask]
     k_eff = float(np.trace(np.linalg.solve(H, A.T @ A)))
     return NuisanceFit(theta, pred, float(e @ e), float(np.sum(np.square(theta / prior_sd))), k_eff)
 
 
 def leave_one_out(p: np.ndarray, y: np.ndarray, u: np.ndarray, J: np.ndarray, prior_sd: np.ndarray,
-                  groups: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                  groups: np.ndarray, W: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """For every group (condition) the objective on the others (data chi^2 + penalty) and the left-out
     group's predictions, the uncertain parameters refitted without it: ``(objective[g], predictions)``."""
     labels = list(dict.fromkeys(groups))
@@ -97,7 +103,7 @@ def leave_one_out(p: np.ndarray, y: np.ndarray, u: np.ndarray, J: np.ndarray, pr
     pred = np.empty_like(p)
     for i, g in enumerate(labels):
         out = groups == g
-        fit = fit_nuisance(p, y, u, J, prior_sd, ~out)
+        fit = fit_nuisance(p, y, u, J, prior_sd, ~out, W)
         objective[i] = fit.chi2 + fit.penalty
         pred[out] = fit.predictions[out]
     return objective, pred

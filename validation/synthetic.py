@@ -12,6 +12,7 @@ tracking error (``noise_mm``) on the motion; the indentor force is recorded too 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,13 @@ class Truth:
     """The load cell's noise (sd, N): 0.05 % of a 10 N cell's range."""
     perturbed: tuple[Nuisance, ...] = NUISANCE
     base: PhantomParams = field(default_factory=PhantomParams)
+
+    def __post_init__(self) -> None:
+        for name in ("noise_mm", "jitter_mm", "force_noise_n"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"Truth.{name}: got {value!r}; allowed: a finite number >= 0"
+                                 + (" (or None: no force column)" if name == "force_noise_n" else ""))
 
     def perturbation(self) -> dict[str, float]:
         """Each uncertain parameter's shift in prior sds (from the seed: reproducible)."""
