@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.distance import cdist
 from scipy.stats import qmc
 
 from sampling.designs import Design
@@ -96,9 +97,7 @@ def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, bl
     covs = []
     for b in np.unique(block):
         rows = np.flatnonzero(block == b)
-        u = unit[rows]
-        r2 = np.sum(u**2, axis=1)[:, None] + np.sum(u**2, axis=1)[None, :] - 2.0 * u @ u.T
-        r = np.sqrt(3.0 * np.maximum(r2, 0.0)) / radius
+        r = math.sqrt(3.0) * cdist(unit[rows], unit[rows]) / radius
         covs.append((rows, s[rows, None] * s[None, rows] * (1.0 + r) * np.exp(-r)))
     nugget = 1e-6 * float(np.max(s)) ** 2
     chosen: list[int] = []

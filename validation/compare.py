@@ -230,6 +230,18 @@ def group_table(ok: pd.DataFrame, df_pe: int) -> pd.DataFrame:
     return table
 
 
+def _lack_of_fit(n: pd.Series, error: pd.Series, ss_pe: float, df_pe: int, unit: str) -> dict[str, Any]:
+    """The F test of the replicated points' means about the predictions (``error``, ``n`` repeats each)
+    against the pure error ``ss_pe`` on ``df_pe``, and the systematic error's size, in ``unit``."""
+    ss_lof, df_lof = float((n * error**2).sum()), len(n)
+    ms_pe = ss_pe / df_pe
+    F = (ss_lof / df_lof) / ms_pe if ms_pe > 0 else float("inf")
+    p = float(stats.f.sf(F, df_lof, df_pe))
+    return {"tested": True, "F": F, "df_lof": df_lof, "df_pe": df_pe, "p_value": p, "significant": p < ALPHA,
+            f"pure_error_sd_{unit}": math.sqrt(ms_pe),
+            f"systematic_{unit}": math.sqrt(max(0.0, ss_lof / df_lof - ms_pe) / float(n.mean()))}
+
+
 def _force_comparison(pts: pd.DataFrame, ran: pd.Series, crit: float) -> dict[str, Any]:
     """The indentor force's errors (columns ``force_error_n``, ``force_rel_error``, ``force_z``,
     ``force_verdict`` on ``pts``) and its overall figures, with its own lack-of-fit test."""
@@ -247,11 +259,7 @@ def _force_comparison(pts: pd.DataFrame, ran: pd.Series, crit: float) -> dict[st
     rep = ok[weighed[ran] & (ok["n"] >= 2)]
     df_pe = int(pts.attrs["df_pe"])
     if len(rep) and df_pe > 0 and pts.attrs["force_ss_pe"] > 0:
-        ms_pe = pts.attrs["force_ss_pe"] / df_pe
-        F = float((rep["n"] * rep["force_error_n"] ** 2).sum() / len(rep) / ms_pe)
-        p = float(stats.f.sf(F, len(rep), df_pe))
-        out["lack_of_fit"] = {"tested": True, "F": F, "df_lof": len(rep), "df_pe": df_pe, "p_value": p,
-                              "significant": p < ALPHA, "pure_error_sd_n": math.sqrt(ms_pe)}
+        out["lack_of_fit"] = _lack_of_fit(rep["n"], rep["force_error_n"], pts.attrs["force_ss_pe"], df_pe, "n")
     else:
         out["lack_of_fit"] = {"tested": False, "reason": "no replicated force"}
     return out
@@ -348,14 +356,7 @@ def compare(df: pd.DataFrame, predictor: Predictor | None = None, base: PhantomP
     # Lack of fit: the replicated points only.
     rep = ok[ok["n"] >= 2]
     if len(rep) >= 1 and df_pe > 0:
-        ss_lof = float((rep["n"] * rep["error_mm"] ** 2).sum())
-        df_lof = len(rep)
-        ms_pe = pts.attrs["ss_pe"] / df_pe
-        F = (ss_lof / df_lof) / ms_pe if ms_pe > 0 else float("inf")
-        p = float(stats.f.sf(F, df_lof, df_pe))
-        nbar = float(rep["n"].mean())
-        lof = {"tested": True, "F": F, "df_lof": df_lof, "df_pe": df_pe, "p_value": p, "significant": p < ALPHA,
-               "pure_error_sd_mm": math.sqrt(ms_pe), "systematic_mm": math.sqrt(max(0.0, ss_lof / df_lof - ms_pe) / nbar)}
+        lof = _lack_of_fit(rep["n"], rep["error_mm"], pts.attrs["ss_pe"], df_pe, "mm")
     else:
         lof = {"tested": False, "reason": "no condition has two or more repeats: noise and model error cannot be "
                                           "separated; the verdicts use the stated sigma_mm"}

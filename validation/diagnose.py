@@ -174,6 +174,10 @@ class Quantities:
     def stack(self, motion: Any, force: Any) -> np.ndarray:
         return np.concatenate([np.asarray(motion), np.asarray(force)[self.force]])
 
+    def per_point(self, values: Any) -> np.ndarray:
+        """A property of the points (a label, a mask, a force) repeated for each of their quantities."""
+        return self.stack(values, values)
+
     def whitening(self, m: int, rho: float) -> np.ndarray | None:
         """The matrix that decorrelates each point's motion and force errors (in units of their
         uncertainties, correlation ``rho`` from the replicates: one indentor position moves both), so that
@@ -327,7 +331,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     u = qty.stack(points["u_mm"], points.get("u_force_n", np.zeros(m)))
     y = qty.stack(points["measured_mm"], points.get("measured_force_n", np.zeros(m)))
     M = len(y)
-    conditions = qty.stack(points["condition"], points["condition"])
+    conditions = qty.per_point(points["condition"])
     W = qty.whitening(m, float(points.attrs.get("motion_force_correlation", 0.0)))
     used = [nu for nu in nuisance if any(nu.applies(p) for p in phantoms.values())]
     prefetch(_planned_runs(points, phantoms, config, coarse, names, used), cache, workers)
@@ -384,7 +388,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
            "significant": bool(base_p < ALPHA), "compare": baseline_cmp.overall["lack_of_fit"]}
     fitted_pts = _with_predictions(points, base_fit.predictions[:m])
     refitted_groups = group_table(fitted_pts, df_pe)
-    group_masks = {(f, lab): qty.stack(msk.to_numpy(), msk.to_numpy()) for f, lab, msk in _groups(fitted_pts)}
+    group_masks = {(f, lab): qty.per_point(msk.to_numpy()) for f, lab, msk in _groups(fitted_pts)}
 
     not_run: dict[str, str] = {}
     ranking: list[Scored] = []
@@ -409,7 +413,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
             # and differently early and late: sensitivities at several punctured states (``held_at``). The
             # lowest alone (everything punctured in the first steps) made a 6 mm point, punctured late, 60 %
             # too sensitive to the skin's thickness.
-            threshold = qty.stack(reference_force, reference_force)
+            threshold = qty.per_point(reference_force)
             J_held = {}
             for at in (v for v in cand.held_at if v in evaluated):
                 try:
@@ -420,7 +424,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 failures.append("no punctured sensitivities; the baseline's used")
                 J_held = {min(evaluated): J}
         ranking.append(_score(name, cand, evaluated, y, u, J, prior, conditions, base_obj, lr_crit, m, failures,
-                              qty.stack(force_ratio, force_ratio) if _unit(name, cand.parameter) == "N" else None,
+                              qty.per_point(force_ratio) if _unit(name, cand.parameter) == "N" else None,
                               threshold, J_held, W))
         logger.info("diagnose: %s best %s = %s, objective %.1f (baseline %.1f)", name, cand.parameter,
                     ranking[-1].best, ranking[-1].objective, base_obj)
