@@ -266,7 +266,7 @@ def register(subparsers: Any) -> None:
     camp = subparsers.add_parser("campaign", help="campaigns of FE runs over a design of the parameter space")
     sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,refine,status}")
     run = sub.add_parser("run", help="evaluate (or resume) a campaign")
-    run.add_argument("--design", required=True, help="sobol, lhs, saltelli or oat")
+    run.add_argument("--design", required=True, help="sobol, lhs, random (independent uniform), saltelli or oat")
     run.add_argument("--n", type=int, required=True, help="number of points (Saltelli: base sample N, a power of 2)")
     run.add_argument("--name", required=True, help="the campaign's name: its store is ROOT/NAME")
     run.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,7 @@
 """Designs of experiments over a ``ParameterSpace``: points on the unit cube, with their seed and options.
 
-Scrambled Sobol' and maximin Latin hypercubes make training sets; Saltelli's scheme (SALib
+Scrambled Sobol' and maximin Latin hypercubes make training sets (independent uniform points are the plain
+random baseline active learning is measured against); Saltelli's scheme (SALib
 ``sample.sobol``) feeds the Sobol analysis (``sampling.sobol``); one-at-a-time sweeps around the baseline
 reproduce the paper's Fig. 9. ``DESIGNS`` is the registry and ``make_design`` its entry point.
 
@@ -163,6 +164,13 @@ def lhs_design(space: ParameterSpace, n: int, seed: int | None = None, candidate
     return Design("lhs", space, best, seed, {"candidates": candidates, "min_distance": float(best_distance)})
 
 
+def random_design(space: ParameterSpace, n: int, seed: int | None = None) -> Design:
+    """``n`` independent uniform points of the unit cube (``np.random.default_rng(seed)``): plain random
+    sampling, with neither the stratification of a Latin hypercube nor the balance of Sobol' points."""
+    n = _check_n(n)
+    return Design("random", space, np.random.default_rng(seed).random((n, space.d)), seed, {})
+
+
 def saltelli_design(space: ParameterSpace, n: int, seed: int | None = None, second_order: bool = False) -> Design:
     """Saltelli's cross-sampled Sobol' design for Sobol indices (SALib ``sample.sobol``).
 
@@ -214,6 +222,7 @@ def oat_design(space: ParameterSpace, n_per_dim: int = 5) -> Design:
 DESIGNS: dict[str, Callable[..., Design]] = {
     "sobol": sobol_design,
     "lhs": lhs_design,
+    "random": random_design,
     "saltelli": saltelli_design,
     "oat": oat_design,
 }

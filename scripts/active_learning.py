@@ -1,21 +1,26 @@
-"""Active learning against random sampling on a fresh small campaign (issue 5), with everything tracked.
+"""Active learning against random sampling on fresh small campaigns (issue 5), replicated, with everything tracked.
 
-    .venv/bin/python scripts/active_learning.py [--base 64] [--batch 32] [--rounds 2] [--seeds 0 1 2 3 4]
-                                                [--rule covering|peak] [--tag al4]
-                                                [--test test_cube_full] [--out runs/reports/active_learning]
+    .venv/bin/python scripts/active_learning.py [--replicates 3] [--base 64] [--batch 32] [--rounds 2]
+                                                [--seeds 0 1 2] [--rule covering|peak] [--tag al5]
+                                                [--cases cube_full [hemisphere ...]] [--out DIR]
 
-Both arms start from the same fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed 21,
-never used elsewhere) and add ``--batch`` FE runs per round:
+Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
+21, for ``b = 0``; ``al_base_b<b>``, seed ``21 + 100 b``, never used elsewhere) and three arms add ``--batch``
+FE runs to it per round. With ``--cases`` naming several cases, the base and each baseline batch are split evenly
+between them (one campaign per case, ``al_<cases>_...``) and the active arm's batch is one refinement over all
+their spaces, which decides how many runs each case gets; the test campaigns are ``test_<case>`` of each.
 
 - active: ``targetmotion campaign refine --model M --n BATCH --rule RULE`` (the command itself, in this
   process): the points where the current model's ensemble disagrees most; it runs them and retrains;
-- random: a maximin Latin hypercube of the same size per round (``al_random_r<k>``, seeds 31, 32, ...), a
-  stronger baseline than plain uniform sampling.
+- random: independent uniform points (design ``random``), what "the same number of random points" means;
+- lhs: a maximin Latin hypercube of the same size, a space-filling design and the stronger baseline.
 
-Every dataset of both arms is then trained with each of ``--seeds`` (same configuration) and evaluated on
-the test campaign, which neither arm saw; the table reports each seed and the figure the mean with the
-range over seeds. All FE runs are campaigns (resumable: rerun the script and it continues), every training is
-an MLflow run (purpose ``active-learning``) and none is promoted to champion.
+A replicate samples the design's variance (its base, the active arm's pool and picks, the baselines' draws);
+every dataset of every arm is then trained with each of ``--seeds`` (the training's variance) and evaluated on
+the test campaign, which no arm saw. The comparison is paired: within a replicate, the active arm against each
+baseline on the same base, the seed-mean of each metric. All FE runs are campaigns (resumable: rerun the script
+and it continues; a finished training is not redone), every training is an MLflow run (purpose
+``active-learning``) and none is promoted to champion.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
@@ -39,90 +45,240 @@ from surrogate.train import TrainConfig
 ROOT = Path("runs") / "campaigns"
 MODELS = Path("runs") / "models" / "active_learning"
 TM = [sys.executable, "-m", "planner.cli"]
+ARMS = ("active", "random", "lhs")
+METRICS = ("median_rel_error", "p95_rel_error", "max_rel_error")
+COLOURS = {"active": "C0", "random": "C1", "lhs": "C2"}
 
 
-def campaign(name: str, design: str, n: int, seed: int) -> None:
-    subprocess.run([*TM, "campaign", "run", "--design", design, "--n", str(n), "--seed", str(seed), "--name", name,
-                    "--executor", "process", "--workers", "2", "--json"], check=True, stdout=subprocess.DEVNULL)
+CASES = {"cube_full": ("cube", "full"), "cube_partial": ("cube", "partial"), "hemisphere": ("hemisphere", "full")}
+"""The cases a study can sample, with their test campaigns ``test_<case>``."""
 
 
-def fit(campaigns: list[str], test: str, seed: int, out: Path, cfg: TrainConfig) -> dict:
-    r = train_evaluate_log(load_tables(campaigns, ROOT), load_tables([test], ROOT), dataclasses.replace(cfg, seed=seed),
-                           out, promote=False, tags={"purpose": "active-learning", "datasets": ",".join(campaigns)})
-    return r["metrics"]["overall"] | {"runs": r["n_runs"]}
+@dataclasses.dataclass(frozen=True)
+class Campaign:
+    name: str
+    case: str
+    seed: int
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--base", type=int, default=64)
-    ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    ap.add_argument("--rule", choices=("covering", "peak"), default="covering", help="refine's batch rule")
-    ap.add_argument("--test", default="test_cube_full")
-    ap.add_argument("--out", default=str(Path("runs") / "reports" / "active_learning"))
-    ap.add_argument("--tag", default="al4", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
-                    "committed: al2 = peak, al4 = covering)")
-    args = ap.parse_args()
-    logging.basicConfig(level=logging.WARNING)
-    cfg = TrainConfig(members=5, width=64, depth=3, threads=2)
+@dataclasses.dataclass(frozen=True)
+class Replicate:
+    """The campaign and model names of replicate ``b`` of a study over ``cases``; the study of the baseline cube
+    alone keeps the names of the first, unreplicated one (``al_base``, ``al_random_r<k>``, ``<tag>_refine_r<k>``)."""
 
-    campaign("al_base", "sobol", args.base, 21)
-    arms = {"active": [["al_base"]], "random": [["al_base"]]}
-    model = MODELS / "m0"
+    b: int
+    tag: str
+    cases: tuple[str, ...] = ("cube_full",)
+
+    @property
+    def legacy(self) -> bool:
+        return self.cases == ("cube_full",)
+
+    @property
+    def study(self) -> str:
+        return "" if self.legacy else "_" + "_".join(self.cases)
+
+    @property
+    def sfx(self) -> str:
+        return "" if self.b == 0 else f"_b{self.b}"
+
+    def base(self) -> list[Campaign]:
+        if self.legacy:
+            return [Campaign(f"al_base{self.sfx}", "cube_full", 21 + 100 * self.b)]
+        return [Campaign(f"al{self.study}_base_{c}{self.sfx}", c, 21 + 100 * self.b + 1000 * i) for i, c in enumerate(self.cases)]
+
+    def batch(self, arm: str, k: int) -> list[Campaign]:
+        """Round ``k``'s campaigns of a baseline arm (one per case) and their design seeds."""
+        if self.legacy:
+            name = (f"al_random_r{k}" if self.b == 0 else f"al_lhs{self.sfx}_r{k}") if arm == "lhs" else f"al_uniform{self.sfx}_r{k}"
+            return [Campaign(name, "cube_full", (30 if arm == "lhs" else 40) + k + 100 * self.b)]
+        return [Campaign(f"al{self.study}_{arm}_{c}{self.sfx}_r{k}", c, (30 if arm == "lhs" else 40) + k + 100 * self.b + 1000 * i)
+                for i, c in enumerate(self.cases)]
+
+    def refinement(self, k: int) -> str:
+        return f"{self.tag}{self.study}{self.sfx}_refine_r{k}"
+
+    def model(self, what: str) -> Path:
+        """Where a model goes: the active arm's under the rule's tag, the base's and the baselines' shared by every tag."""
+        if what == "m0":
+            return MODELS / f"m0{self.study}{self.sfx}"
+        return MODELS / f"{self.tag if what.startswith('active') else 'al'}{self.study}{self.sfx}_{what}"
+
+
+def campaign(c: Campaign, design: str, n: int) -> None:
+    geometry, support = CASES[c.case]
+    subprocess.run([*TM, "campaign", "run", "--design", design, "--n", str(n), "--seed", str(c.seed), "--name", c.name,
+                    "--geometry", geometry, "--support", support, "--executor", "process", "--workers", "2", "--json"],
+                   check=True, stdout=subprocess.DEVNULL)
+
+
+def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: TrainConfig, replicate: int) -> dict:
+    """Train and evaluate once; a training already done with the same data, seed and tests is read back. The
+    overall metrics, and each case's as ``<case> <metric>`` when there are several."""
+    record = out / "al_fit.json"
+    key = {"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0]}
+    if record.exists():
+        done = json.loads(record.read_text())
+        if {k: done.get(k) for k in key} == key:
+            return done["metrics"]
+    r = train_evaluate_log(load_tables(campaigns, ROOT), load_tables(tests, ROOT), dataclasses.replace(cfg, seed=seed),
+                           out, promote=False, tags={"purpose": "active-learning", "datasets": ",".join(campaigns),
+                                                     "replicate": str(replicate)})
+    metrics = r["metrics"]["overall"] | {"runs": r["n_runs"]}
+    if len(tests) > 1:
+        metrics |= {f"{case} {m}": v for case, cm in r["metrics"]["per_case"].items() for m, v in cm.items() if m in METRICS}
+    atomic_write_text(record, json.dumps(key | {"metrics": metrics}, indent=1))
+    return metrics
+
+
+def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str, list[list[str]]]:
+    """Run (or resume) replicate ``rep``'s FE campaigns: its base and every arm's rounds; the datasets per round."""
+    per_case = args.base // len(rep.cases), args.batch // len(rep.cases)
+    base = rep.base()
+    for c in base:
+        campaign(c, "sobol", per_case[0])
+    arms = {arm: [[c.name for c in base]] for arm in ARMS}
+    model = rep.model("m0")
     if not (model / "model" / "surrogate.json").exists():
-        fit(["al_base"], args.test, 0, model, cfg)
+        fit(arms["active"][0], args.tests, 0, model, cfg, rep.b)
     for k in range(1, args.rounds + 1):
-        name = f"{args.tag}_refine_r{k}"
-        refined = MODELS / f"{args.tag}_active_r{k}"
+        name = rep.refinement(k)
+        refined = rep.model(f"active_r{k}")
         bases = [x for c in arms["active"][-1] for x in ("--campaign", c)]
+        tests = [x for t in args.tests for x in ("--test-campaign", t)]
         rc = cli(["campaign", "refine", "--model", str(model / "model"), "--n", str(args.batch), "--name", name,
-                  *bases, "--test-campaign", args.test, "--rule", args.rule,
-                  "--no-promote", "--out", str(refined), "--json"])
+                  *bases, *tests, "--rule", args.rule, "--no-promote", "--out", str(refined), "--json"])
         if rc != 0:
             raise SystemExit(f"campaign refine failed with exit code {rc}")
         arms["active"].append(arms["active"][-1] + [name])
         model = refined
-        campaign(f"al_random_r{k}", "lhs", args.batch, 30 + k)
-        arms["random"].append(arms["random"][-1] + [f"al_random_r{k}"])
+        for arm in ("random", "lhs"):
+            batch = rep.batch(arm, k)
+            for c in batch:
+                campaign(c, arm, per_case[1])
+            arms[arm].append(arms[arm][-1] + [c.name for c in batch])
+    return arms
+
+
+def scopes(df: pd.DataFrame) -> dict[str, tuple[str, ...]]:
+    """The metric columns per scope: ``overall`` and, with several cases, each case's."""
+    out = {"overall": METRICS}
+    for column in df.columns:
+        if column.endswith(f" {METRICS[0]}"):
+            case = column.split(" ")[0]
+            out[case] = tuple(f"{case} {m}" for m in METRICS)
+    return out
+
+
+def paired(df: pd.DataFrame, metrics: tuple[str, ...]) -> pd.DataFrame:
+    """Per replicate and round, the active arm's seed-mean of each metric against each baseline's."""
+    means = df[df["round"] > 0].groupby(["replicate", "runs", "arm"])[list(metrics)].mean()
+    rows = []
+    for (b, runs), g in means.groupby(level=[0, 1]):
+        g = g.droplevel([0, 1])
+        for other in ("random", "lhs"):
+            rows.append({"replicate": b, "runs": runs, "against": other,
+                         **{m: float(g.loc["active", m] - g.loc[other, m]) for m in metrics},
+                         **{f"{m} ratio": float(g.loc["active", m] / g.loc[other, m]) for m in metrics}})
+    return pd.DataFrame(rows)
+
+
+def figure(df: pd.DataFrame, path: Path, title: str) -> None:
+    """One row of panels (median, p95, max) per scope: each arm's mean over the designs of the seed-means, with
+    their range over the designs."""
+    rows = scopes(df)
+    seed_means = df.groupby(["arm", "replicate", "runs"])[[m for ms in rows.values() for m in ms]].mean().reset_index()
+    base = seed_means[seed_means["arm"] == "base"]
+    fig = Figure(figsize=(11, 3.4 * len(rows)))
+    for i, (scope, metrics) in enumerate(rows.items()):
+        for j, metric in enumerate(metrics):
+            ax = fig.add_subplot(len(rows), 3, 3 * i + j + 1)
+            for n, arm in enumerate(ARMS):
+                g = pd.concat([base, seed_means[seed_means["arm"] == arm]]).groupby("runs")[metric]
+                mean, lo, hi = 100 * g.mean(), 100 * g.min(), 100 * g.max()
+                ax.errorbar(mean.index + (n - 1) * 1.5, mean, yerr=[mean - lo, hi - mean], marker="o", capsize=3,
+                            color=COLOURS[arm], label=arm)
+            ax.set_xlabel("FE runs in the training set")
+            ax.set_ylabel(f"{METRICS[j].replace('_rel_error', '')} relative error (%)")
+            ax.set_title(scope, fontsize="small")
+            ax.grid(True, alpha=0.3)
+    fig.axes[0].legend(frameon=False)
+    fig.suptitle(title, fontsize="medium")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
+    """``results.csv``, ``paired.csv``, the figure and ``summary.md`` (returned)."""
+    atomic_write_text(out / "results.csv", df.to_csv(index=False))
+    figure(df, out / "active_learning.png", f"Test error on {' + '.join(args.tests)}: mean over {args.replicates} designs of "
+           f"the mean over {len(args.seeds)} training seeds; bars: range over the designs")
+    command = (f"`.venv/bin/python scripts/active_learning.py --cases {' '.join(args.cases)} --replicates {args.replicates} "
+               f"--rule {args.rule} --tag {args.tag} --seeds {' '.join(map(str, args.seeds))}`")
+    text = ["# Active learning against random sampling", "",
+            f"Rule {args.rule!r}; cases {', '.join(args.cases)} (test campaigns {', '.join(args.tests)}); {args.replicates} "
+            f"replicates (designs), each dataset trained with seeds {args.seeds}; a base of {args.base} Sobol' runs, then "
+            f"{args.rounds} rounds of {args.batch}. Command: {command}.", ""]
+    pairs = []
+    for scope, metrics in scopes(df).items():
+        seed_means = df.groupby(["arm", "runs", "replicate"])[list(metrics)].mean()
+        summary = seed_means.groupby(level=[0, 1]).agg(["mean", "min", "max"])
+        summary.columns = [f"{m.split(' ')[-1]} {a} (%)" for m, a in summary.columns]
+        pair = paired(df, metrics)
+        wins = pair.groupby(["runs", "against"]).agg(
+            **{f"{m.split(' ')[-1].replace('_rel_error', '')} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}")
+               for m in metrics},
+            **{f"{m.split(' ')[-1].replace('_rel_error', '')} ratio mean": (f"{m} ratio", "mean") for m in metrics})
+        per_rep = (100 * seed_means).round(3).unstack("replicate")
+        per_rep.columns = [f"{m.split(' ')[-1].replace('_rel_error', '')} b{r}" for m, r in per_rep.columns]
+        pairs.append(pair.assign(scope=scope))
+        text += [f"## {scope}", "", "Each arm: the seed-mean per design, then its mean and range over the designs.", "",
+                 (100 * summary).round(3).to_markdown(), "",
+                 "Paired, on the same base: `active lower` counts the designs where the active arm's error is the lower; "
+                 "`ratio` is active / baseline, the mean over the designs.", "", wins.round(3).to_markdown(), "",
+                 "Per design (seed-mean, %):", "", per_rep.to_markdown(), ""]
+    atomic_write_text(out / "paired.csv", pd.concat(pairs).to_csv(index=False))
+    atomic_write_text(out / "summary.md", "\n".join(text))
+    return "\n".join(text)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--replicates", type=int, default=3, help="independent designs (base campaign and every arm's picks)")
+    ap.add_argument("--base", type=int, default=64)
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per dataset")
+    ap.add_argument("--rule", choices=("covering", "peak"), default="covering", help="refine's batch rule")
+    ap.add_argument("--cases", nargs="+", choices=tuple(CASES), default=["cube_full"],
+                    help="the cases the fresh campaigns sample (the base and each baseline batch split evenly between them)")
+    ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
+    ap.add_argument("--tag", default="al5", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
+                    "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
+                    "scored by its root mean square over depth, the current rule)")
+    args = ap.parse_args()
+    if args.base % len(args.cases) or args.batch % len(args.cases):
+        ap.error(f"--base {args.base} and --batch {args.batch} must split evenly between the {len(args.cases)} cases")
+    args.tests = [f"test_{c}" for c in args.cases]
+    logging.basicConfig(level=logging.WARNING)
+    cfg = TrainConfig(members=5, width=64, depth=3, threads=2)
 
     rows = []
-    for arm, datasets in arms.items():
-        for k, names in enumerate(datasets):
-            if arm == "random" and k == 0:
-                continue  # the same dataset as the active arm's round 0
-            for seed in args.seeds:
-                m = fit(names, args.test, seed, MODELS / f"{args.tag}_{arm}_r{k}_s{seed}", cfg)
-                rows.append({"arm": arm if k else "both", "round": k, "seed": seed, "datasets": "+".join(names), **m})
-                print(json.dumps(rows[-1]), flush=True)
-    df = pd.DataFrame(rows)
-    out = Path(args.out)
-    atomic_write_text(out / "results.csv", df.to_csv(index=False))
-
-    fig = Figure(figsize=(10, 3.4))
-    for j, metric in enumerate(("median_rel_error", "p95_rel_error", "max_rel_error")):
-        ax = fig.add_subplot(1, 3, j + 1)
-        for arm, colour in (("active", "C0"), ("random", "C1")):
-            sel = df[(df["arm"] == arm) | (df["arm"] == "both")]
-            g = sel.groupby("runs")[metric]
-            mean, lo, hi = 100 * g.mean(), 100 * g.min(), 100 * g.max()
-            ax.errorbar(mean.index, mean, yerr=[mean - lo, hi - mean], marker="o", capsize=3, color=colour, label=arm)
-        ax.set_xlabel("FE runs in the training set")
-        ax.set_ylabel(f"{metric.replace('_rel_error', '')} relative error (%)")
-        ax.grid(True, alpha=0.3)
-    fig.axes[0].legend(frameon=False)
-    fig.suptitle(f"Test error on {args.test} (mean and range over {len(args.seeds)} training seeds)", fontsize="medium")
-    fig.tight_layout()
-    fig.savefig(out / "active_learning.png", dpi=120)
-
-    summary = df.groupby(["arm", "runs"])[["median_rel_error", "p95_rel_error", "max_rel_error", "coverage_90"]].agg(["mean", "std"])
-    summary.columns = [f"{m} {a} (%)" for m, a in summary.columns]
-    text = ["# Active learning against random sampling", "", f"Rule {args.rule!r} (campaigns {args.tag}_refine_r*); test campaign "
-            f"{args.test}; mean over training seeds {args.seeds}. Command: `.venv/bin/python scripts/active_learning.py "
-            f"--rule {args.rule} --tag {args.tag} --seeds {' '.join(map(str, args.seeds))}`.", "",
-            (100 * summary).round(3).to_markdown(), ""]
-    atomic_write_text(out / "summary.md", "\n".join(text))
-    print("\n".join(text))
+    for b in range(args.replicates):
+        rep = Replicate(b, args.tag, tuple(args.cases))
+        arms = grow(rep, args, cfg)
+        for arm, datasets in arms.items():
+            for k, names in enumerate(datasets):
+                if k == 0 and arm != "active":
+                    continue  # round 0 is the base, the same dataset for every arm
+                for seed in args.seeds:
+                    m = fit(names, args.tests, seed, rep.model(f"{arm}_r{k}_s{seed}" if k else f"base_s{seed}"), cfg, b)
+                    rows.append({"replicate": b, "arm": arm if k else "base", "round": k, "seed": seed,
+                                 "datasets": "+".join(names), **m})
+                    print(json.dumps(rows[-1]), flush=True)
+    study = Replicate(0, args.tag, tuple(args.cases)).study
+    out = Path(args.out) if args.out else Path("runs") / "reports" / f"active_learning{study}"
+    print(report(pd.DataFrame(rows), args, out))
     return 0
 
 

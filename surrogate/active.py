@@ -2,12 +2,17 @@
 
 Query by committee (Seung, Opper & Sompolinsky 1992) with the deep ensemble as the committee: a pool of
 scrambled Sobol' candidates in each space the model's training campaigns sampled is scored by the members'
-spread of ``log(U / delta)`` (a relative spread of the target motion), the largest over the trained
-indentation depths. A batch is picked by one of two rules (``RULES``):
+spread of ``log(U / delta)`` (a relative spread of the target motion) over the trained indentation depths. A
+batch is picked by one of two rules (``RULES``), each with its reduction over depth (``SCORES``):
 
 - ``covering`` (default, :func:`pick_covering`): the disagreement a run would remove from the whole pool,
   the spread read as a prior sd with a Matérn correlation over the spacing of the design, picked greedily
-  with the covariance updated after each pick (integrated-variance reduction, Cohn 1996);
+  with the covariance updated after each pick (integrated-variance reduction, Cohn 1996). The variance is
+  integrated over depth too (the root mean square of the spread over ``DEPTHS`` depths), as the test weighs
+  every recorded depth alike: the largest over depth let one depth decide, and in a study over the cube and
+  the hemisphere that was the hemisphere's shallowest (its spread there twice the cube's, the same at the
+  other depths), so the hemisphere took 31 of the first 32 picks and the cube's test error rose above random
+  sampling's (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4);
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points
@@ -50,8 +55,11 @@ def depths_of(model: Surrogate, k: int = 3) -> np.ndarray:
     return np.linspace(lo, hi, k)
 
 
-def disagreement(model: Surrogate, space: ParameterSpace, unit: np.ndarray, depths: Sequence[float]) -> np.ndarray:
-    """Per unit-cube row, the ensemble's spread (member std) of ``log(U / delta)``, the largest over ``depths``."""
+def disagreement(model: Surrogate, space: ParameterSpace, unit: np.ndarray, depths: Sequence[float], reduce: str = "max") -> np.ndarray:
+    """Per unit-cube row, the ensemble's spread (member std) of ``log(U / delta)``: the largest over ``depths``
+    (``reduce="max"``) or its root mean square over them (``"rms"``)."""
+    if reduce not in ("max", "rms"):
+        raise ValueError(f"reduce: got {reduce!r}; allowed: 'max', 'rms'")
     values = space.from_unit(unit)
     cols = space.phantom_columns(values)
     n = values.shape[0]
@@ -59,7 +67,8 @@ def disagreement(model: Surrogate, space: ParameterSpace, unit: np.ndarray, dept
     rep["indentation_mm"] = np.repeat(np.asarray(depths, dtype=float), n)
     X, _ = model._features(rep)
     members = model.members(X)[:, :, TARGETS.index("log_motion_per_mm")]  # (E, n * k)
-    return members.std(axis=0, ddof=1).reshape(len(depths), n).max(axis=0)
+    spread = members.std(axis=0, ddof=1).reshape(len(depths), n)
+    return spread.max(axis=0) if reduce == "max" else np.sqrt(np.mean(spread**2, axis=0))
 
 
 def _damping(unit: np.ndarray, points: np.ndarray, r0: float) -> np.ndarray:
@@ -158,6 +167,9 @@ class Selection:
 
 RULES = ("covering", "peak")
 """How a batch is picked: ``covering`` (:func:`pick_covering`, the default) or ``peak`` (:func:`pick_batch`)."""
+SCORES = {"covering": ("rms", 5), "peak": ("max", 3)}
+"""Each rule's reduction of the spread over depth and the number of depths spanning the trained range. A
+refinement's manifest records it (``score``); one without a record was scored by the largest over 3 depths."""
 
 
 def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0,
@@ -170,13 +182,14 @@ def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int
         raise ValueError(f"--n: got {n}; at least 1 point")
     if rule not in RULES:
         raise ValueError(f"--rule: got {rule!r}; allowed: {', '.join(RULES)}")
-    depths = depths_of(model)
+    reduce, k_depths = SCORES[rule]
+    depths = depths_of(model, k_depths)
     units, scores, owner = [], [], []
     have = [np.empty((0, s.d)) for s in spaces] if existing is None else [np.asarray(e, dtype=float) for e in existing]
     for k, space in enumerate(spaces):
         unit = qmc.Sobol(space.d, scramble=True, rng=seed + k).random(pool)
         units.append(unit)
-        scores.append(disagreement(model, space, unit, depths))
+        scores.append(disagreement(model, space, unit, depths, reduce))
         owner.append(np.full(pool, k))
     if len({s.d for s in spaces}) != 1:
         raise ValueError("refine: the campaigns' spaces have different dimensions; refine them one at a time (--campaign)")
@@ -236,6 +249,7 @@ def existing_units(space: ParameterSpace, tables: Sequence[Any]) -> np.ndarray:
 def manifest_of(selection: Selection, model_ref: str, base: Sequence[str]) -> dict[str, Any]:
     return {"design": DESIGN_NAME, "seed": selection.designs[0].seed, "space": None, "config": None,
             "model": model_ref, "base_campaigns": list(base), "rule": selection.rule,
+            "score": "{} of the spread over {} depths".format(*SCORES[selection.rule]),
             "designs": [d.to_dict() for d in selection.designs],
             "scores": [s.tolist() for s in selection.scores]}
 

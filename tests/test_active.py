@@ -64,7 +64,7 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     from planner.cli import main
     from sampling.campaign import status
     from sampling.store import ResultStore
-    from surrogate.active import depths_of, disagreement
+    from surrogate.active import SCORES, depths_of, disagreement
     from surrogate.model import Surrogate
     from surrogate.pipeline import load_tables
     from surrogate.train import TrainConfig, train
@@ -93,9 +93,17 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     from scipy.stats import qmc
 
     space = Design.from_dict(manifest["designs"][0]).space
-    pool = disagreement(Surrogate.load(tmp_path / "m0"), space, qmc.Sobol(space.d, scramble=True, rng=0).random(256),
-                        depths_of(model))
+    reduce, k = SCORES["covering"]
+    assert manifest["score"] == f"{reduce} of the spread over {k} depths"
+    m0, unit = Surrogate.load(tmp_path / "m0"), qmc.Sobol(space.d, scramble=True, rng=0).random(256)
+    pool = disagreement(m0, space, unit, depths_of(model, k), reduce)
     assert picked.min() > np.median(pool)
+    # The covering rule's score integrates the spread over depth: the root mean square of each depth's spread.
+    each = np.stack([disagreement(m0, space, unit, [d]) for d in depths_of(model, k)])
+    np.testing.assert_allclose(pool, np.sqrt(np.mean(each**2, axis=0)), rtol=1e-6)
+    np.testing.assert_allclose(disagreement(m0, space, unit, depths_of(model, k), "max"), each.max(axis=0), rtol=1e-6)
+    with pytest.raises(ValueError, match="reduce: got 'mean'"):
+        disagreement(m0, space, unit, depths_of(model, k), "mean")
 
     # A rerun resumes the same points (nothing runs again), and the retraining is an MLflow run tagged "refine".
     assert main(args) == 0

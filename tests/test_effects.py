@@ -6,6 +6,7 @@ model's. Runs use a coarse mesh (``COARSE``); what needs the production mesh is 
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -388,6 +389,16 @@ def test_large_deformation_newton_failure_is_reported(monkeypatch):
         run(effects=[{"name": "large_deformation"}], load_steps=2)
 
 
+def test_extreme_stretches_of_a_homogeneous_deformation_are_its_singular_values():
+    material, basis = _neo_hookean_block()
+    G = np.array([[1.3, 0.2, 0.0], [0.0, 0.8, 0.1], [0.05, 0.0, 1.1]])
+    x = material.extremes(basis.doflocs.T @ (G - np.eye(3)).T)
+    sv = np.linalg.svd(G, compute_uv=False)
+    assert x["stretch_min"][0] == pytest.approx(sv.min(), rel=1e-10)
+    assert x["stretch_max"][0] == pytest.approx(sv.max(), rel=1e-10)
+    assert x["j_min"][0] == pytest.approx(np.linalg.det(G), rel=1e-10)
+
+
 def test_a_stall_is_progress_that_stopped():
     from fem.effects.large_deformation import STALL_ITERATIONS, stalled
 
@@ -418,6 +429,11 @@ def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
         run(effects=[{"name": "large_deformation"}], load_steps=3)
     partial = info.value.partial
     assert [s.indentation_mm for s in partial.steps] == [2.0, 4.0]
+    # The message says where the last converged state strained most (stretches below and above 1, in a material).
+    found = re.search(r"At the last converged step \(4 mm\) the principal stretches span ([0-9.]+) \(at \(.*\) mm, "
+                      r"(skin|gel|target)\) to ([0-9.]+) .*J down to ([0-9.]+)", str(info.value))
+    assert found, str(info.value)
+    assert float(found[1]) < 1 < float(found[3]) and 0 < float(found[4]) < 1.5
     assert partial.value_at(3.0) > 0 and math.isnan(partial.value_at(5.0))
 
 

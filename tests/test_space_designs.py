@@ -14,7 +14,7 @@ from scipy.spatial.distance import pdist
 from scipy.stats import qmc
 
 from fem.params import ModelConfig, PhantomParams
-from sampling.designs import DESIGNS, Design, lhs_design, make_design, oat_design, saltelli_design, sobol_design
+from sampling.designs import DESIGNS, Design, lhs_design, make_design, oat_design, random_design, saltelli_design, sobol_design
 from sampling.space import SPACES, Dimension, ParameterSpace, table_i
 
 CASES = {"cube-full": ("cube", "full"), "cube-partial": ("cube", "partial"), "hemisphere": ("hemisphere", "full")}
@@ -179,6 +179,7 @@ SEEDED = {
     "sobol": (lambda s, seed: sobol_design(s, 16, seed), 16),
     "sobol-not-power-of-2": (lambda s, seed: sobol_design(s, 10, seed), 10),
     "lhs": (lambda s, seed: lhs_design(s, 12, seed, candidates=8), 12),
+    "random": (lambda s, seed: random_design(s, 12, seed), 12),
     "saltelli": (lambda s, seed: saltelli_design(s, 8, seed), 8 * (6 + 2)),
     "saltelli-second-order": (lambda s, seed: saltelli_design(s, 8, seed, second_order=True), 8 * (2 * 6 + 2)),
 }
@@ -206,6 +207,16 @@ def test_lhs_is_stratified_and_maximin():
     plain = qmc.LatinHypercube(space.d, rng=seed).random(n)
     assert pdist(design.unit).min() >= pdist(plain).min()
     assert design.options["min_distance"] == pytest.approx(pdist(design.unit).min())
+
+
+def test_random_design_is_not_stratified():
+    # Independent uniform points: a 20-point sample leaves some of its 20 bins empty in some dimension (a Latin
+    # hypercube never does), and its values are those of the seeded generator.
+    n, seed = 20, 5
+    design = random_design(table_i(), n, seed)
+    bins = np.floor(design.unit * n).astype(int)
+    assert any(len(set(column)) < n for column in bins.T)
+    assert np.array_equal(design.unit, np.random.default_rng(seed).random((n, table_i().d)))
 
 
 def test_saltelli_needs_power_of_2():
@@ -238,12 +249,12 @@ def test_oat_base_outside_range_is_named():
 
 def test_make_design_errors():
     space = table_i()
-    with pytest.raises(ValueError, match=r"'latin'.*sobol, lhs, saltelli, oat"):
+    with pytest.raises(ValueError, match=r"'latin'.*sobol, lhs, random, saltelli, oat"):
         make_design("latin", space, 8, 0)
     for n in (0, -4, 2.5, True):
         with pytest.raises(ValueError, match=r"n: got .*positive integer"):
             make_design("sobol", space, n, 0)
-    assert set(DESIGNS) == {"sobol", "lhs", "saltelli", "oat"}
+    assert set(DESIGNS) == {"sobol", "lhs", "random", "saltelli", "oat"}
     assert make_design("oat", space, 3).options["n_per_dim"] == 3
 
 
@@ -257,7 +268,7 @@ def test_design_rejects_wrong_shape_and_values():
         Design("lhs", space, unit)
 
 
-@pytest.mark.parametrize("name, n", [("sobol", 8), ("lhs", 5), ("saltelli", 4), ("oat", 3)])
+@pytest.mark.parametrize("name, n", [("sobol", 8), ("lhs", 5), ("random", 5), ("saltelli", 4), ("oat", 3)])
 def test_design_json_round_trip(name, n):
     space = table_i("cube", "partial")
     design = make_design(name, space, n, seed=3, **({"candidates": 4} if name == "lhs" else {}))
