@@ -5,10 +5,16 @@
                                                 [--cases cube_full [hemisphere ...]] [--out DIR]
 
 Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
-21, for ``b = 0``; ``al_base_b<b>``, seed ``21 + 100 b``, never used elsewhere) and three arms add ``--batch``
+21, for ``b = 0``; ``al_base_b<b>``, seed ``21 + 100 b``, used by these studies only) and three arms add ``--batch``
 FE runs to it per round. With ``--cases`` naming several cases, the base and each baseline batch are split evenly
 between them (one campaign per case, ``al_<cases>_...``) and the active arm's batch is one refinement over all
-their spaces, which decides how many runs each case gets; the test campaigns are ``test_<case>`` of each.
+their spaces, which decides how many runs each case gets; the test campaigns are ``test_<case>`` of each. The
+first case's campaigns take the single-case study's seeds, so the two-case study's cube base and uniform batches
+repeat the first points of the cube study's (``al_base``, ``al_uniform_r<k>``): the studies are not independent
+of each other, and neither arm's comparison is affected (both arms share the base).
+
+Names: campaign ``al_random_r<k>`` is the first study's LHS batch (its name from before the uniform arm existed);
+the uniform arm's campaigns are ``al_uniform...`` and its models ``al..._random_r<k>_s<seed>``.
 
 - active: ``targetmotion campaign refine --model M --n BATCH --rule RULE`` (the command itself, in this
   process): the points where the current model's ensemble disagrees most; it runs them and retrains;
@@ -19,7 +25,7 @@ A replicate samples the design's variance (its base, the active arm's pool and p
 every dataset of every arm is then trained with each of ``--seeds`` (the training's variance) and evaluated on
 the test campaign, which no arm saw. The comparison is paired: within a replicate, the active arm against each
 baseline on the same base, the seed-mean of each metric. All FE runs are campaigns (resumable: rerun the script
-and it continues; a finished training is not redone), every training is an MLflow run (purpose
+and it continues; a finished training, or a retrained refinement, is not redone), every training is an MLflow run (purpose
 ``active-learning``) and none is promoted to champion.
 """
 
@@ -113,10 +119,12 @@ def campaign(c: Campaign, design: str, n: int) -> None:
 
 
 def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: TrainConfig, replicate: int) -> dict:
-    """Train and evaluate once; a training already done with the same data, seed and tests is read back. The
-    overall metrics, and each case's as ``<case> <metric>`` when there are several."""
+    """Train and evaluate once; a training already done on the same campaigns with the same seed, configuration and
+    tests is read back (campaigns only grow by resuming, so their names stand for their data). The overall metrics,
+    and each case's as ``<case> <metric>`` when there are several."""
     record = out / "al_fit.json"
-    key = {"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0]}
+    key = json.loads(json.dumps({"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0],
+                                 "config": dataclasses.asdict(cfg)}))  # as it reads back (tuples become lists)
     if record.exists():
         done = json.loads(record.read_text())
         if {k: done.get(k) for k in key} == key:
@@ -146,8 +154,10 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
         refined = rep.model(f"active_r{k}")
         bases = [x for c in arms["active"][-1] for x in ("--campaign", c)]
         tests = [x for t in args.tests for x in ("--test-campaign", t)]
+        retrained = (refined / "model" / "surrogate.json").exists()  # a rerun only resumes the FE runs
         rc = cli(["campaign", "refine", "--model", str(model / "model"), "--n", str(args.batch), "--name", name,
-                  *bases, *tests, "--rule", args.rule, "--no-promote", "--out", str(refined), "--json"])
+                  *bases, *tests, "--rule", args.rule, "--no-promote", "--out", str(refined), "--json",
+                  *(["--no-retrain", "--no-mlflow"] if retrained else [])])
         if rc != 0:
             raise SystemExit(f"campaign refine failed with exit code {rc}")
         arms["active"].append(arms["active"][-1] + [name])
@@ -172,12 +182,12 @@ def scopes(df: pd.DataFrame) -> dict[str, tuple[str, ...]]:
 
 def paired(df: pd.DataFrame, metrics: tuple[str, ...]) -> pd.DataFrame:
     """Per replicate and round, the active arm's seed-mean of each metric against each baseline's."""
-    means = df[df["round"] > 0].groupby(["replicate", "runs", "arm"])[list(metrics)].mean()
+    means = df[df["round"] > 0].groupby(["replicate", "planned", "arm"])[list(metrics)].mean()
     rows = []
     for (b, runs), g in means.groupby(level=[0, 1]):
         g = g.droplevel([0, 1])
         for other in ("random", "lhs"):
-            rows.append({"replicate": b, "runs": runs, "against": other,
+            rows.append({"replicate": b, "planned": runs, "against": other,
                          **{m: float(g.loc["active", m] - g.loc[other, m]) for m in metrics},
                          **{f"{m} ratio": float(g.loc["active", m] / g.loc[other, m]) for m in metrics}})
     return pd.DataFrame(rows)
@@ -187,14 +197,14 @@ def figure(df: pd.DataFrame, path: Path, title: str) -> None:
     """One row of panels (median, p95, max) per scope: each arm's mean over the designs of the seed-means, with
     their range over the designs."""
     rows = scopes(df)
-    seed_means = df.groupby(["arm", "replicate", "runs"])[[m for ms in rows.values() for m in ms]].mean().reset_index()
+    seed_means = df.groupby(["arm", "replicate", "planned"])[[m for ms in rows.values() for m in ms]].mean().reset_index()
     base = seed_means[seed_means["arm"] == "base"]
     fig = Figure(figsize=(11, 3.4 * len(rows)))
     for i, (scope, metrics) in enumerate(rows.items()):
         for j, metric in enumerate(metrics):
             ax = fig.add_subplot(len(rows), 3, 3 * i + j + 1)
             for n, arm in enumerate(ARMS):
-                g = pd.concat([base, seed_means[seed_means["arm"] == arm]]).groupby("runs")[metric]
+                g = pd.concat([base, seed_means[seed_means["arm"] == arm]]).groupby("planned")[metric]
                 mean, lo, hi = 100 * g.mean(), 100 * g.min(), 100 * g.max()
                 ax.errorbar(mean.index + (n - 1) * 1.5, mean, yerr=[mean - lo, hi - mean], marker="o", capsize=3,
                             color=COLOURS[arm], label=arm)
@@ -214,18 +224,22 @@ def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
     figure(df, out / "active_learning.png", f"Test error on {' + '.join(args.tests)}: mean over {args.replicates} designs of "
            f"the mean over {len(args.seeds)} training seeds; bars: range over the designs")
     command = (f"`.venv/bin/python scripts/active_learning.py --cases {' '.join(args.cases)} --replicates {args.replicates} "
-               f"--rule {args.rule} --tag {args.tag} --seeds {' '.join(map(str, args.seeds))}`")
+               f"--base {args.base} --batch {args.batch} --rounds {args.rounds} --rule {args.rule} --tag {args.tag} "
+               f"--seeds {' '.join(map(str, args.seeds))} --out {out}`")
+    short = df[df["runs"] != df["planned"]]
+    failed = ([f"Some FE runs failed: {len(short)} trainings have fewer runs than planned (`results.csv`, `runs` against "
+               "`planned`); the tables compare by the planned count.", ""] if len(short) else [])
     text = ["# Active learning against random sampling", "",
-            f"Rule {args.rule!r}; cases {', '.join(args.cases)} (test campaigns {', '.join(args.tests)}); {args.replicates} "
-            f"replicates (designs), each dataset trained with seeds {args.seeds}; a base of {args.base} Sobol' runs, then "
-            f"{args.rounds} rounds of {args.batch}. Command: {command}.", ""]
+            f"Rule {args.rule!r}; cases {', '.join(args.cases)} (test campaigns {', '.join(args.tests)}); "
+            f"{args.replicates} design{'s' * (args.replicates != 1)} (replicates), each dataset trained with seeds {args.seeds}; a base of {args.base} Sobol' runs, then "
+            f"{args.rounds} rounds of {args.batch}. Command: {command}.", "", *failed]
     pairs = []
     for scope, metrics in scopes(df).items():
-        seed_means = df.groupby(["arm", "runs", "replicate"])[list(metrics)].mean()
+        seed_means = df.groupby(["arm", "planned", "replicate"])[list(metrics)].mean()
         summary = seed_means.groupby(level=[0, 1]).agg(["mean", "min", "max"])
         summary.columns = [f"{m.split(' ')[-1]} {a} (%)" for m, a in summary.columns]
         pair = paired(df, metrics)
-        wins = pair.groupby(["runs", "against"]).agg(
+        wins = pair.groupby(["planned", "against"]).agg(
             **{f"{m.split(' ')[-1].replace('_rel_error', '')} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}")
                for m in metrics},
             **{f"{m.split(' ')[-1].replace('_rel_error', '')} ratio mean": (f"{m} ratio", "mean") for m in metrics})
@@ -255,8 +269,11 @@ def main() -> int:
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
     ap.add_argument("--tag", default="al5", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
-                    "scored by its root mean square over depth, the current rule)")
+                    "scored by its root mean square over depth, the current rule). A tag names campaigns, not a score: "
+                    "a campaign picked anew is scored by the current rule (surrogate.active.SCORES, in its manifest)")
     args = ap.parse_args()
+    if len(set(args.cases)) != len(args.cases):
+        ap.error(f"--cases: {' '.join(args.cases)} names a case twice")
     if args.base % len(args.cases) or args.batch % len(args.cases):
         ap.error(f"--base {args.base} and --batch {args.batch} must split evenly between the {len(args.cases)} cases")
     args.tests = [f"test_{c}" for c in args.cases]
@@ -274,6 +291,7 @@ def main() -> int:
                 for seed in args.seeds:
                     m = fit(names, args.tests, seed, rep.model(f"{arm}_r{k}_s{seed}" if k else f"base_s{seed}"), cfg, b)
                     rows.append({"replicate": b, "arm": arm if k else "base", "round": k, "seed": seed,
+                                 "planned": args.base + k * args.batch,
                                  "datasets": "+".join(names), **m})
                     print(json.dumps(rows[-1]), flush=True)
     study = Replicate(0, args.tag, tuple(args.cases)).study

@@ -8,11 +8,14 @@ batch is picked by one of two rules (``RULES``), each with its reduction over de
 - ``covering`` (default, :func:`pick_covering`): the disagreement a run would remove from the whole pool,
   the spread read as a prior sd with a Matérn correlation over the spacing of the design, picked greedily
   with the covariance updated after each pick (integrated-variance reduction, Cohn 1996). The variance is
-  integrated over depth too (the root mean square of the spread over ``DEPTHS`` depths), as the test weighs
-  every recorded depth alike: the largest over depth let one depth decide, and in a study over the cube and
-  the hemisphere that was the hemisphere's shallowest (its spread there twice the cube's, the same at the
-  other depths), so the hemisphere took 31 of the first 32 picks and the cube's test error rose above random
-  sampling's (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4);
+  integrated over depth too (the root mean square of the spread over the depths of ``SCORES``), as the
+  variance a run removes is integrated over the pool and the test weighs every recorded depth alike. With the
+  largest spread over depth instead, one depth decided: in a study over the cube and the hemisphere the
+  hemisphere's shallowest (its spread there twice the cube's, the same at the other depths), which took 31 of
+  the first 32 picks (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4). The integrated
+  score did not cure that: 51 of 64 picks still went to the hemisphere, whose error fell a little faster than
+  with random points while the cube's rose well above random sampling's (tag al5); on the cube alone the two
+  scores did about as well as each other (runs/reports/active_learning*/);
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points

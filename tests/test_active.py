@@ -98,6 +98,9 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     m0, unit = Surrogate.load(tmp_path / "m0"), qmc.Sobol(space.d, scramble=True, rng=0).random(256)
     pool = disagreement(m0, space, unit, depths_of(model, k), reduce)
     assert picked.min() > np.median(pool)
+    # The scores stored are those of the picked points under the covering rule's reduction over depth.
+    picked_units = Design.from_dict(manifest["designs"][0]).unit
+    np.testing.assert_allclose(picked, disagreement(m0, space, picked_units, depths_of(model, k), reduce), rtol=1e-6)
     # The covering rule's score integrates the spread over depth: the root mean square of each depth's spread.
     each = np.stack([disagreement(m0, space, unit, [d]) for d in depths_of(model, k)])
     np.testing.assert_allclose(pool, np.sqrt(np.mean(each**2, axis=0)), rtol=1e-6)

@@ -397,6 +397,15 @@ def test_extreme_stretches_of_a_homogeneous_deformation_are_its_singular_values(
     assert x["stretch_min"][0] == pytest.approx(sv.min(), rel=1e-10)
     assert x["stretch_max"][0] == pytest.approx(sv.max(), rel=1e-10)
     assert x["j_min"][0] == pytest.approx(np.linalg.det(G), rel=1e-10)
+    # Non-uniform: u = (0.5 x^2, -0.3 y^2, 0) stretches x most at the largest x (1 + x) and shortens y most at the
+    # largest y (1 - 0.6 y); the element found is the one holding that quadrature point.
+    X = basis.doflocs.T
+    x = material.extremes(np.stack([0.5 * X[:, 0] ** 2, -0.3 * X[:, 1] ** 2, 0.0 * X[:, 2]], axis=1))
+    qx = np.asarray(basis.mapping.F(basis.X))  # (3, ne, nq) quadrature points
+    assert x["stretch_max"][0] == pytest.approx(1 + qx[0].max(), rel=1e-6)
+    assert x["stretch_min"][0] == pytest.approx(1 - 0.6 * qx[1].max(), rel=1e-6)
+    assert x["stretch_max"][2] in np.flatnonzero(np.isclose(qx[0], qx[0].max()).any(axis=1))
+    assert x["stretch_max"][1][0] > 0.5 and x["stretch_min"][1][1] > 0.5
 
 
 def test_a_stall_is_progress_that_stopped():
@@ -431,9 +440,9 @@ def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
     assert [s.indentation_mm for s in partial.steps] == [2.0, 4.0]
     # The message says where the last converged state strained most (stretches below and above 1, in a material).
     found = re.search(r"At the last converged step \(4 mm\) the principal stretches span ([0-9.]+) \(at \(.*\) mm, "
-                      r"(skin|gel|target)\) to ([0-9.]+) .*J down to ([0-9.]+)", str(info.value))
+                      r"(skin|gel|target), ([0-9.]+) R from the indentor's axis\) to ([0-9.]+) .*J down to ([0-9.]+)", str(info.value))
     assert found, str(info.value)
-    assert float(found[1]) < 1 < float(found[3]) and 0 < float(found[4]) < 1.5
+    assert float(found[1]) < 1 < float(found[4]) and 0 < float(found[5]) < 1.5 and float(found[3]) >= 0
     assert partial.value_at(3.0) > 0 and math.isnan(partial.value_at(5.0))
 
 

@@ -114,18 +114,17 @@ class NeoHookean:
         P = mu * (F - FinvT) + lam * lnJ[..., None, None] * FinvT
         return P, Finv, lnJ
 
-    def extremes(self, u: np.ndarray) -> dict[str, Any]:
-        """The smallest and largest principal stretch and the smallest ``J`` over the quadrature points, each with
-        the reference centroid (mm) and the material index of its element: where a failing run strained most."""
+    def extremes(self, u: np.ndarray) -> dict[str, tuple[float, np.ndarray, int]]:
+        """The smallest and largest principal stretch and the smallest ``J`` over the quadrature points, each as
+        ``(value, reference centroid of its element in mm, element index)``: where a failing run strained most."""
         F = self.deformation_gradient(u)
         stretches = np.sqrt(np.clip(np.linalg.eigvalsh(np.einsum("eqki,eqkj->eqij", F, F)), 0.0, None))  # (ne, nq, 3)
-        J = np.linalg.det(F)
         m = self.basis.mesh
         out = {}
         for key, values, pick in (("stretch_min", stretches.min(axis=2), np.argmin), ("stretch_max", stretches.max(axis=2), np.argmax),
-                                  ("j_min", J, np.argmin)):
-            e, _ = np.unravel_index(pick(values), values.shape)
-            out[key] = (float(values[e].min() if pick is np.argmin else values[e].max()), m.p[:, m.t[:, e]].mean(axis=1), int(e))
+                                  ("j_min", np.linalg.det(F), np.argmin)):
+            e, q = np.unravel_index(pick(values), values.shape)
+            out[key] = (float(values[e, q]), m.p[:, m.t[:, e]].mean(axis=1), int(e))
         return out
 
     def internal_force(self, u: np.ndarray) -> np.ndarray:
@@ -231,12 +230,17 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     except SolverError as exc:
         if not steps:
             raise
-        exc.args = (f"{exc.args[0]}. {strain_note(material, body.expand(q).reshape(-1, DIM), pm.material, steps[-1].indentation_mm)}",)
         exc.partial = FEResult(
             params=params, config=config, steps=tuple(steps), dofs=DIM * ns, elements=pm.mesh.t.shape[1],
             timings_s={"total": time.perf_counter() - t_start}, contact_iterations=tuple(iterations),
             model_version=model_version_of(physics.phantom), effect_outputs=outputs,
         )
+        try:
+            note = strain_note(material, body.expand(q).reshape(-1, DIM), pm, steps[-1].indentation_mm)
+        except Exception as extra:  # noqa: BLE001 - the note must never hide the solver's own error
+            logger.debug("large deformation: no strain note (%s)", extra)
+        else:
+            exc.args = (f"{exc.args[0]}. {note}",)
         raise
     finally:
         newton.close()
@@ -253,22 +257,34 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     return Solution(result, pm, basis, body.expand(q).reshape(ns, DIM).T if keep_field else None)
 
 
-def strain_note(material: NeoHookean, u: np.ndarray, element_material: np.ndarray, depth: float) -> str:
-    """Where the last converged state strained most, for a failure's message: a run that stops usually stops
-    where a sharp feature (the indentor's rim) concentrates strain beyond what the mesh can follow."""
+RIM_BAND = (0.7, 1.3)
+"""Distances from the indentor's axis, in indentor radii, that count as beside its rim."""
+
+
+def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float) -> str:  # noqa: ANN001 - a PhantomMesh
+    """Where the last converged state strained most, for a failure's message, with each place's distance from the
+    indentor's axis in indentor radii; when the largest stretch lies beside the rim, the hint that goes with it."""
     from fem.mesh import MATERIALS
 
+    g = pm.geometry
+    axis = np.asarray(g.axis, dtype=float) / np.linalg.norm(g.axis)
     x = material.extremes(u)
+
+    def radii(c: np.ndarray) -> float:
+        d = c - np.asarray(g.axis_origin, dtype=float)
+        return float(np.linalg.norm(d - (d @ axis) * axis)) / g.indentor_radius_mm
 
     def where(key: str) -> str:
         _, c, e = x[key]
-        return f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) mm, {MATERIALS[int(element_material[e])]}"
+        return f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) mm, {MATERIALS[int(pm.material[e])]}, {radii(c):.2f} R from the indentor's axis"
 
-    return (f"At the last converged step ({depth:g} mm) the principal stretches span {x['stretch_min'][0]:.2f} "
-            f"(at {where('stretch_min')}) to {x['stretch_max'][0]:.2f} (at {where('stretch_max')}), J down to "
-            f"{x['j_min'][0]:.2f}; stretches far from 1 beside the indentor's rim are the strain its sharp edge "
-            "concentrates, beyond what this mesh follows (a finer mesh there, or the skin's rupture, which this model "
-            "does not combine with large deformation)")
+    text = (f"At the last converged step ({depth:g} mm) the principal stretches span {x['stretch_min'][0]:.2f} (at "
+            f"{where('stretch_min')}) to {x['stretch_max'][0]:.2f} (at {where('stretch_max')}); J down to {x['j_min'][0]:.2f}")
+    if RIM_BAND[0] <= radii(x["stretch_max"][1]) <= RIM_BAND[1] and x["stretch_max"][0] > 1.5:
+        text += (". The largest stretch lies beside the indentor's rim, where its sharp edge concentrates strain: a mesh "
+                 "finer there may carry the run further, and a real skin may tear there (the rupture effect is not "
+                 "combined with large deformation)")
+    return text
 
 
 def stalled(history: list[float]) -> bool:
