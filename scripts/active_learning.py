@@ -106,8 +106,6 @@ class Replicate:
 
     def model(self, what: str) -> Path:
         """Where a model goes: the active arm's under the rule's tag, the base's and the baselines' shared by every tag."""
-        if what == "m0":
-            return MODELS / f"m0{self.study}{self.sfx}"
         return MODELS / f"{self.tag if what.startswith('active') else 'al'}{self.study}{self.sfx}_{what}"
 
 
@@ -146,9 +144,8 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
     for c in base:
         campaign(c, "sobol", per_case[0])
     arms = {arm: [[c.name for c in base]] for arm in ARMS}
-    model = rep.model("m0")
-    if not (model / "model" / "surrogate.json").exists():
-        fit(arms["active"][0], args.tests, 0, model, cfg, rep.b)
+    model = rep.model("base_s0")  # the first round's model: the base's training with seed 0 (read back if done)
+    fit(arms["active"][0], args.tests, 0, model, cfg, rep.b)
     for k in range(1, args.rounds + 1):
         name = rep.refinement(k)
         refined = rep.model(f"active_r{k}")

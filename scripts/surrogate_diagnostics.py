@@ -8,6 +8,10 @@
    them removed (one quantile for both sides).
 2. Where a campaign's points lie in the unit cube of its space: the fraction within a tenth of a face, per
    dimension (a space-filling design: about a fifth).
+3. With ``--spread-model DIR`` (a model trained by ``scripts/active_learning.py --cases cube_full hemisphere``,
+   e.g. ``runs/models/active_learning/al_cube_full_hemisphere_base_s0/model``): the median ensemble spread of
+   ``log(U / delta)`` per case and depth over a Sobol' pool of each space it was trained on, the score the
+   ``covering`` rule reduces over depth.
 """
 
 from __future__ import annotations
@@ -61,18 +65,35 @@ def near_faces(names: list[str], root: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def spread_by_depth(model: Surrogate, root: Path, depths: tuple[float, ...] = (0.3, 1.5, 3.15, 6.0)) -> pd.DataFrame:
+    from scipy.stats import qmc
+
+    from surrogate.active import disagreement, spaces_of
+
+    rows = []
+    for space in spaces_of([c for c in model.meta["campaigns"] if (ResultStore(root / c).manifest() or {}).get("space")], root):
+        unit = qmc.Sobol(space.d, scramble=True, rng=0).random(1024)
+        rows.append({"case": f"{space.base.geometry}_{space.base.support}",
+                     **{f"{d:g} mm": round(float(np.median(disagreement(model, space, unit, [d]))), 4) for d in depths}})
+    return pd.DataFrame(rows)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", default=str(Path("runs") / "models" / "champion"))
     ap.add_argument("--root", default=str(Path("runs") / "campaigns"))
     ap.add_argument("--campaigns", nargs="+", default=["al_base", "al_random_r1", "al2_refine_r1", "al2_refine_r2",
                                                        "al4_refine_r1", "al4_refine_r2"])
+    ap.add_argument("--spread-model", help="a model whose ensemble spread per case and depth is printed")
     args = ap.parse_args()
     root = Path(args.root)
     print("## Coverage of the 90 % interval on the model's calibration rows\n")
     print(calibration_coverage(Surrogate.load(args.model), root).to_markdown(index=False))
     print("\n## Fraction of each campaign's points within a tenth of a face of the unit cube\n")
     print(near_faces(args.campaigns, root).to_markdown(index=False))
+    if args.spread_model:
+        print(f"\n## Median ensemble spread of log(U / delta) per case and depth ({args.spread_model})\n")
+        print(spread_by_depth(Surrogate.load(args.spread_model), root).to_markdown(index=False))
     return 0
 
 

@@ -11,8 +11,8 @@ batch is picked by one of two rules (``RULES``), each with its reduction over de
   integrated over depth too (the root mean square of the spread over the depths of ``SCORES``), as the
   variance a run removes is integrated over the pool and the test weighs every recorded depth alike. With the
   largest spread over depth instead, one depth decided: in a study over the cube and the hemisphere the
-  hemisphere's shallowest (its spread there twice the cube's, the same at the other depths), which took 31 of
-  the first 32 picks (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4). The integrated
+  hemisphere's shallowest (its spread there twice the cube's, the same at the other depths:
+  ``scripts/surrogate_diagnostics.py --spread-model``), which took 31 of the first 32 picks (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4). The integrated
   score did not cure that: 51 of 64 picks still went to the hemisphere, whose error fell a little faster than
   with random points while the cube's rose well above random sampling's (tag al5); on the cube alone the two
   scores did about as well as each other (runs/reports/active_learning*/);

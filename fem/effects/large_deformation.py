@@ -267,12 +267,10 @@ def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float) -> str:  
     from fem.mesh import MATERIALS
 
     g = pm.geometry
-    axis = np.asarray(g.axis, dtype=float) / np.linalg.norm(g.axis)
     x = material.extremes(u)
 
     def radii(c: np.ndarray) -> float:
-        d = c - np.asarray(g.axis_origin, dtype=float)
-        return float(np.linalg.norm(d - (d @ axis) * axis)) / g.indentor_radius_mm
+        return float(g.radial_distance(c[None, :])[0]) / g.indentor_radius_mm
 
     def where(key: str) -> str:
         _, c, e = x[key]
