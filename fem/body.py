@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis
 
-from fem.assembly import elastic_operator, lame_parameters
+from fem.assembly import BlockPattern, elastic_operator, lame_parameters
 from fem.contact_zone import ContactZone
 from fem.effects import Physics
 from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
@@ -53,6 +53,27 @@ class Body:
     def reduce_matrix(self, K: sp.csr_matrix) -> sp.csr_matrix:
         return _reduce_matrix(K, self.free, self.tie, interface_springs=False)
 
+    def block_reduction(self, pattern: BlockPattern) -> BlockReduction:
+        """The map from summed blocks on ``pattern`` (the full vector DOFs) to the reduced matrix plus the
+        foundation's springs, with its sparsity fixed once (see ``BlockReduction``)."""
+        if self.tie is not None:
+            raise ValueError("block_reduction: a body with an interface tie mixes DOFs; use reduce_matrix")
+        ids = np.arange(1, DIM * DIM * pattern.n_blocks + 1, dtype=float)  # exact in double precision
+        reduced = self.reduce_matrix(pattern.matrix(ids.reshape(-1, DIM, DIM)))
+        reduced.sort_indices()
+        take = reduced.data.astype(np.int64) - 1
+        springs = np.zeros(take.size)
+        if self.springs.nnz:
+            S = self.springs.tocoo()
+            rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(reduced.indptr))
+            flat = rows * self.n + reduced.indices  # sorted: rows, then sorted columns
+            wanted = S.row.astype(np.int64) * self.n + S.col
+            at = np.minimum(np.searchsorted(flat, wanted), flat.size - 1)
+            if not np.array_equal(flat[at], wanted):
+                raise ValueError("block_reduction: the foundation's springs lie outside the stiffness's pattern")
+            np.add.at(springs, at, S.data)
+        return BlockReduction(take, reduced.indices.copy(), reduced.indptr.copy(), self.n, springs)
+
     def expand(self, q: np.ndarray) -> np.ndarray:
         u = np.zeros(DIM * self.basis.N)
         u[self.free] = q if self.tie is None else self.tie.T @ q
@@ -77,6 +98,25 @@ class Body:
         full = sp.kron(P, sp.identity(DIM), format="csr")  # rows 3 p + i, columns 3 s + i
         cols = full[:, self.free]
         return (cols if self.tie is None else cols @ self.tie.T).tocsr()
+
+
+@dataclass(frozen=True)
+class BlockReduction:
+    """Summed 3 x 3 blocks of the full vector DOFs straight to the reduced CSR matrix: one gather on a
+    sparsity computed once (sorted, the same object every time), for a tangent reassembled at every
+    Newton iteration."""
+
+    take: np.ndarray
+    """For each reduced entry, its index in the flattened (n_blocks, 3, 3) blocks."""
+    indices: np.ndarray
+    indptr: np.ndarray
+    n: int
+    springs: np.ndarray
+    """The foundation's springs on the reduced pattern (zeros without one)."""
+
+    def matrix(self, blocks: np.ndarray) -> sp.csr_matrix:
+        data = np.asarray(blocks).reshape(-1)[self.take] + self.springs
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
 def _reduce_matrix(K: sp.csr_matrix, free: np.ndarray, tie: InterfaceTie | None, interface_springs: bool = True) -> sp.csr_matrix:

@@ -69,8 +69,8 @@ class PardisoSchur:
             36: 2 if len(schur_dofs) else 0,  # Schur complement, and keep the factor for later solves
         }.items():
             self._iparm[one_based - 1] = value
-        self._upper = sp.triu(K, format="csr")
-        self._upper.sort_indices()
+        self._pattern_seen = None
+        self._upper = self._upper_of(K)
         self._n = K.shape[0]
         self._ia = (self._upper.indptr + 1).astype(np.int32)
         self._ja = (self._upper.indices + 1).astype(np.int32)
@@ -90,8 +90,7 @@ class PardisoSchur:
         only), when ``K``'s entries lie in the first matrix's sparsity pattern (entries that are exactly zero
         may be missing from either); ``False``, nothing done, when they do not. On a ``SolverError`` the old
         factor is gone."""
-        upper = sp.triu(K, format="csr")
-        upper.sort_indices()
+        upper = self._upper_of(K)
         if upper.shape != self._upper.shape:
             return False
         if not (np.array_equal(upper.indptr + 1, self._ia) and np.array_equal(upper.indices + 1, self._ja)):
@@ -109,6 +108,24 @@ class PardisoSchur:
         self._upper = upper
         self._factorize(22)
         return True
+
+    def _upper_of(self, K: sp.csr_matrix) -> sp.csr_matrix:
+        """The upper triangle of ``K``, sorted. For a canonical CSR matrix (sorted, no duplicates) the entries
+        it keeps are found once per sparsity and gathered after that: a tangent reassembled at every Newton
+        iteration on one pattern then skips ``triu``'s conversions."""
+        K = sp.csr_matrix(K)
+        if not K.has_canonical_format:
+            upper = sp.triu(K, format="csr")
+            upper.sort_indices()
+            return upper
+        seen = self._pattern_seen
+        if seen is None or not ((seen[0] is K.indptr and seen[1] is K.indices) or (
+                np.array_equal(seen[0], K.indptr) and np.array_equal(seen[1], K.indices))):
+            ids = sp.csr_matrix((np.arange(1, K.nnz + 1, dtype=float), K.indices, K.indptr), shape=K.shape)
+            pattern = sp.triu(ids, format="csr")
+            pattern.sort_indices()
+            seen = self._pattern_seen = (K.indptr, K.indices, pattern.data.astype(np.int64) - 1, pattern.indices, pattern.indptr)
+        return sp.csr_matrix((K.data[seen[2]], seen[3], seen[4]), shape=K.shape)
 
     @property
     def negative_eigenvalues(self) -> int:

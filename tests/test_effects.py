@@ -451,7 +451,7 @@ def test_a_failed_load_step_is_cut_and_retried(monkeypatch):
     from fem.errors import SolverError
 
     effects = [{"name": "large_deformation"}]
-    plain = run(effects=effects, load_steps=2).result
+    plain = run(effects=effects, load_steps=2, indentation_mm=2.0).result
     step, calls = ld.Newton.step, []
 
     def fails_once(self, *args, **kwargs):
@@ -461,8 +461,8 @@ def test_a_failed_load_step_is_cut_and_retried(monkeypatch):
         return step(self, *args, **kwargs)
 
     monkeypatch.setattr(ld.Newton, "step", fails_once)
-    cut = run(effects=effects, load_steps=2).result
-    assert calls == [3.0, 6.0, 4.5, 6.0]
+    cut = run(effects=effects, load_steps=2, indentation_mm=2.0).result
+    assert calls == [1.0, 2.0, 1.5, 2.0]
     assert cut.effect_outputs["step_cuts"] == 1 and plain.effect_outputs["step_cuts"] == 0
     assert len(cut.steps) == 2
     assert cut.final.target_motion_mm == pytest.approx(plain.final.target_motion_mm, rel=2e-3)
@@ -475,3 +475,34 @@ def test_gravity_matters_with_large_deformation():
     heavy = run(effects=[*ld, {"name": "gravity", "params": {"density_kg_m3": 1000.0}}], load_steps=4).result
     assert heavy.effect_outputs["gravity_target_displacement_mm"][1] > 0
     assert heavy.final.target_motion_mm != pytest.approx(plain.target_motion_mm, rel=1e-6)
+
+
+def test_closed_form_determinant_and_inverse_are_lapacks():
+    from fem.effects.large_deformation import det_inv
+
+    F = np.eye(3) + 0.4 * np.random.default_rng(5).standard_normal((50, 4, 3, 3))
+    J, Finv = det_inv(F)
+    assert np.allclose(J, np.linalg.det(F), rtol=1e-12, atol=1e-14)
+    assert np.allclose(Finv, np.linalg.inv(F), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("support", [{"mode": "bonded"}, {"mode": "foundation", "stiffness": 0.02}])
+def test_block_reduction_is_the_reduced_matrix_with_the_springs(support):
+    """The large-deformation tangent goes from element blocks straight to the reduced matrix; on a random
+    tangent that gather equals reducing the full matrix and adding the foundation's springs."""
+    from fem.body import build_body
+    from fem.effects.large_deformation import NeoHookean, element_lame
+    from fem.mesh import mesh_phantom
+
+    config = ModelConfig(effects=[{"name": "large_deformation"}, {"name": "support_condition", "params": support}], **SOFT)
+    physics = resolve_physics(PhantomParams(), config)
+    pm = mesh_phantom(physics.phantom, config.mesh_refinement)
+    body = build_body(pm, physics, config.element_order)
+    material = NeoHookean(body.basis, *element_lame(pm, physics))
+    u = 1e-3 * np.random.default_rng(6).standard_normal((body.basis.N, 3))
+    blocks, _ = material.tangent_blocks(u)
+    fast = body.block_reduction(material.pattern).matrix(blocks)
+    slow = body.reduce_matrix(material.pattern.matrix(blocks)) + body.springs
+    assert (support["mode"] == "foundation") == bool(body.springs.nnz)
+    assert abs(fast - slow).max() <= 1e-12 * abs(slow).max()
+    assert fast.has_canonical_format

@@ -129,3 +129,26 @@ def test_condensed_solve_adds_the_load_of_the_schur_part(solver, definite):
     e[dofs] = A @ x0[dofs]
     assert np.allclose(x, f.solve(b + e), rtol=1e-9, atol=1e-11)
     f.close()
+
+
+@needs_mkl
+def test_refactor_on_a_seen_pattern_gathers_its_upper_triangle():
+    """A tangent reassembled on one canonical pattern: the upper triangle is gathered, and the factor is that
+    of a fresh factorisation; a matrix on another pattern in between does not confuse the cache."""
+    K, _ = _clamped_block()
+    dofs = np.arange(0, 60, 5)
+    f = factorize(K, dofs, "pardiso")
+    b = np.random.default_rng(4).standard_normal(K.shape[0])
+    for scale in (1.5, 2.0):
+        K2 = sp.csr_matrix((K.data * scale, K.indices, K.indptr), shape=K.shape)  # the same index arrays
+        K2.data[K2.indptr[:-1]] += 0.1  # a change that is not a scaling
+        assert f.refactor(K2)
+        fresh = factorize(K2, dofs, "pardiso")
+        assert np.allclose(f.schur, fresh.schur, rtol=1e-10, atol=1e-12)
+        assert np.allclose(f.solve(b), fresh.solve(b), rtol=1e-10, atol=1e-12)
+        fresh.close()
+        dense = K2.toarray()
+        other = sp.csr_matrix(dense * (np.abs(dense) > 0.3 * np.abs(dense).max()) + 10.0 * np.eye(K.shape[0]))  # fewer entries
+        assert f.refactor(other)
+        assert np.linalg.norm(other @ f.solve(b) - b) <= 1e-9 * np.linalg.norm(b)
+    f.close()

@@ -10,11 +10,15 @@ factorised and condensed onto the contact DOFs (as the linear model does once), 
 becomes a displacement offset of the contact solve, and the contact forces and the displacement increment
 come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
 the deformed configuration; the candidate nodes are those under the face in the reference one. A tangent
-is reused across iterations (and steps) while it keeps converging fast; it is refactorised (in place, the
-ordering kept) when the residual falls by less than ``REFACTOR_RATIO`` per iteration, and factorised as
-symmetric indefinite where it has lost definiteness. A step that fails (``MAX_ITERATIONS``, a stall of
+is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
+the kept tangent drifts mostly beside the rim, a few modes that the mixing removes); it is refactorised (in
+place, the ordering kept) when an iteration reduces the residual by less than ``REFACTOR_RATIO`` (not
+counting a step's first, which meets the new indentation), and factorised as symmetric indefinite where it
+has lost definiteness. A step that fails (``MAX_ITERATIONS``, a stall of
 ``STALL_ITERATIONS`` iterations without progress, a contact solve that does not converge, an inverted
-element) is cut in two from the last converged state, up to ``MAX_CUTS`` times; past that a ``SolverError``
+element) is cut in two from the last converged state, its halves solved by full Newton (a fresh tangent at
+the start, another whenever the residual falls by less than ``NEWTON_RATIO``), up to ``MAX_CUTS`` times
+deep; past that a ``SolverError``
 names the step, the residual history and a hint, never a hang, and carries the converged steps
 (``partial``).
 """
@@ -32,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis
 
+from fem.anderson import Anderson
 from fem.assembly import BlockPattern, lame_parameters
 from fem.effects.base import Effect, Physics
 from fem.errors import SolverError
@@ -47,8 +52,12 @@ STALL_ITERATIONS = 8
 """A step fails when this many iterations in a row do not lower the residual below its best before them."""
 MAX_CUTS = 4
 """A failed load step is halved at most this many times (down to 1/16 of it)."""
-REFACTOR_RATIO = 0.2
+REFACTOR_RATIO = 0.5
 """Refactorise the tangent when one iteration reduces the residual by less than this factor."""
+NEWTON_RATIO = 0.2
+"""In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
+ANDERSON_DEPTH = 5
+"""Iterates over which the kept tangent's iteration is extrapolated (``fem.anderson``)."""
 
 
 class LargeDeformation(Effect):
@@ -70,6 +79,17 @@ class LargeDeformation(Effect):
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
         return physics.set(cls.name, large_deformation=True)
+
+
+def det_inv(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinant and inverse of a stack of 3 x 3 matrices in closed form (the rows of ``F^-1`` are the cross
+    products of ``F``'s columns over ``det F``): several times faster than LAPACK's batched ``inv`` on small
+    matrices. The inverse is only meaningful where the determinant is not zero."""
+    c0, c1, c2 = F[..., :, 0], F[..., :, 1], F[..., :, 2]
+    rows = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=-2)
+    J = np.einsum("...i,...i->...", c0, rows[..., 0, :])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return J, rows / J[..., None, None]
 
 
 @dataclass
@@ -97,7 +117,7 @@ class NeoHookean:
 
     def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` (raises if an element inverts)."""
-        J = np.linalg.det(F)
+        J, Finv = det_inv(F)
         if (J <= 0).any():
             bad = np.flatnonzero((J <= 0).any(axis=1))
             m = self.basis.mesh
@@ -107,7 +127,6 @@ class NeoHookean:
                 f"around ({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) mm in the reference configuration; the mesh "
                 "cannot follow the deformation there (possibly at the rigid indentor's sharp rim, a strain singularity)"
             )
-        Finv = np.linalg.inv(F)
         FinvT = Finv.swapaxes(-1, -2)
         lnJ = np.log(J)
         lam, mu = self.lam[:, None, None, None], self.mu[:, None, None, None]
@@ -138,29 +157,34 @@ class NeoHookean:
 
     def tangent(self, u: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """The consistent tangent ``dR/du`` (CSR, interleaved) and the internal force."""
+        blocks, f_int = self.tangent_blocks(u)
+        return self.pattern.matrix(blocks), f_int
+
+    def tangent_blocks(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tangent as the summed (n_blocks, 3, 3) blocks of ``self.pattern``, and the internal force."""
         F = self.deformation_gradient(u)
         P, Finv, lnJ = self.stress(F)
         g, dx = self.grads, self.dx
         f_int = self._assemble(np.einsum("eq,eqij,eqaj->eai", dx, P, g, optimize=True))
-        # A_iJkL = mu d_ik d_JL + (mu - lam lnJ) Finv_Li Finv_Jk + lam Finv_Ji Finv_Lk
-        lam = self.lam[:, None]
-        mu = self.mu[:, None]
-        # h[e,q,a,i] = Finv_Ji g_aJ  (the spatial gradient of N_a)
+        # A_iJkL = mu d_ik d_JL + (mu - lam lnJ) Finv_Li Finv_Jk + lam Finv_Ji Finv_Lk; with the spatial
+        # gradients h_ai = Finv_Ji g_aJ, the block of nodes (a, b) at (i, k) is
+        #   sum_q  w3 h_ai h_bk + w2 h_ak h_bi + w1 (g_a . g_b) d_ik.
+        lam, mu = self.lam[:, None], self.mu[:, None]
         h = np.einsum("eqJi,eqaJ->eqai", Finv, g, optimize=True)
-        w1 = dx * mu
-        w2 = dx * (mu - lam * lnJ)
-        w3 = dx * lam
         ne, nq, nloc = g.shape[:3]
-        # Batched (30 x nq) @ (nq x 30) products per element: H[e, q, (a, i)] = h_ai.
         H = h.reshape(ne, nq, nloc * DIM)
         Ht = H.transpose(0, 2, 1)
-        K = (Ht @ (w3[..., None] * H)).reshape(ne, nloc, DIM, nloc, DIM)  # sum_q w3 h_ai h_bk at (a, i, b, k)
-        K += (Ht @ (w2[..., None] * H)).reshape(ne, nloc, DIM, nloc, DIM).transpose(0, 1, 4, 3, 2)  # w2 h_ak h_bi
-        gg = g.transpose(0, 2, 1, 3).reshape(ne, nloc, nq * DIM)  # sum_q w1 g_aJ g_bJ
-        wg = (g * w1[:, :, None, None]).transpose(0, 2, 1, 3).reshape(ne, nloc, nq * DIM)
-        K += (gg @ wg.transpose(0, 2, 1))[:, :, None, :, None] * np.eye(DIM)[None, None, :, None, :]
-        blocks = self.scatter @ K.transpose(0, 1, 3, 2, 4).reshape(-1, DIM * DIM)
-        return self.pattern.matrix(blocks.reshape(-1, DIM, DIM)), f_int
+        shape = (ne, nloc, DIM, nloc, DIM)
+        a = (Ht @ ((dx * lam)[..., None] * H)).reshape(shape)  # (e, a, i, b, k)
+        b = (Ht @ ((dx * (mu - lam * lnJ))[..., None] * H)).reshape(shape)
+        K = a.transpose(0, 1, 3, 2, 4) + b.transpose(0, 1, 3, 4, 2)  # (e, a, b, i, k): b at (a, k, b, i)
+        del a, b
+        wg = g * (dx * mu)[:, :, None, None]
+        L = np.einsum("eqaJ,eqbJ->eab", wg, g, optimize=True)
+        for i in range(DIM):
+            K[:, :, :, i, i] += L
+        blocks = self.scatter @ K.reshape(-1, DIM * DIM)
+        return blocks.reshape(-1, DIM, DIM), f_int
 
 
 def element_lame(pm, physics: Physics) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
@@ -297,6 +321,7 @@ class Newton:
 
     def __init__(self, body, material: NeoHookean, zmap, solver: str) -> None:  # noqa: ANN001
         self.body, self.material, self.zmap, self.solver = body, material, zmap, solver
+        self.reduction = body.block_reduction(material.pattern)  # the same sparsity for every tangent
         self.factor = None
         self.C_hat = None
         self.factorizations = 0
@@ -311,12 +336,8 @@ class Newton:
     def _residual_tangent(self, q: np.ndarray, tangent: bool):  # noqa: ANN202
         u = self.body.expand(q).reshape(-1, DIM)
         if tangent:
-            Kt, f_int = self.material.tangent(u)
-            K = self.body.reduce_matrix(Kt)
-            if self.body.springs.nnz:  # summed without pruning zeros: the pattern stays that of every tangent
-                A, B = K.tocoo(), self.body.springs.tocoo()
-                K = sp.csr_matrix((np.r_[A.data, B.data], (np.r_[A.row, B.row], np.r_[A.col, B.col])), shape=K.shape)
-            return self.body.reduce(f_int) + self.body.springs @ q, K
+            blocks, f_int = self.material.tangent_blocks(u)
+            return self.body.reduce(f_int) + self.body.springs @ q, self.reduction.matrix(blocks)
         return self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q, None
 
     def _refactor(self, K: sp.csr_matrix) -> None:
@@ -372,18 +393,25 @@ class Newton:
         history: list[float] = []
         contact = previous
         force = np.zeros((self.zmap.weights.shape[0], DIM)) if previous is None else previous.force
+        # A retried (cut) step is solved by full Newton from a fresh tangent, the robust path; the rest by the
+        # kept tangent with Anderson mixing, which refactorises only when the mixed iteration slows down.
+        mixing = Anderson(0 if fresh else ANDERSON_DEPTH)
+        ratio, first = (NEWTON_RATIO, 1) if fresh else (REFACTOR_RATIO, 2)
+        drift = 0.0  # the last mixing's move of the zone away from the state its contact forces were solved on
         for it in range(1, MAX_ITERATIONS + 1):
             r_int, _ = self._residual_tangent(q, tangent=False)
             load_c = self.zmap.load(force) if problem_of is not None else 0.0
             out_of_balance = f_ext + load_c - r_int
             scale = max(float(np.abs(f_ext).max()), float(np.abs(load_c).max()) if problem_of is not None else 0.0, 1e-12)
             history.append(float(np.abs(out_of_balance).max()) / scale)
-            if it > 1 and history[-1] < TOLERANCE:
+            if it > 1 and history[-1] < TOLERANCE and drift <= TOLERANCE * max(abs(delta), 1.0):
                 break
             if stalled(history):
                 break
-            slow = len(history) > 1 and history[-1] > REFACTOR_RATIO * history[-2]
+            # The first solve of a step meets the new indentation: its rise is the load's, not slowness.
+            slow = len(history) > first and history[-1] > ratio * history[-2]
             if self.factor is None or slow or it == 1 and (previous is None or fresh):
+                mixing.reset()
                 try:
                     self._refactor(self._residual_tangent(q, tangent=True)[1])
                 except SolverError as exc:
@@ -393,7 +421,7 @@ class Newton:
                         "have lost stability (a buckling skin); more load steps, or a smaller indentation"
                     ) from exc
             if problem_of is None:
-                q = q + self.factor.solve(f_ext - r_int)
+                q = mixing(q, q + self.factor.solve(f_ext - r_int))
                 continue
             # The contact solved on the condensed tangent inside one solve: the rest of the load moves the zone
             # by x_s, which is the contact problem's offset; its forces are added before the back substitution.
@@ -405,7 +433,9 @@ class Newton:
                 contact = problem.solve_step(delta, previous, guess, offset)
                 return self.zmap.dof_load(contact.force)
 
-            q = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
+            q_next = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
+            q = mixing(q, q_next)
+            drift = float(np.abs(q[self.zmap.dofs] - q_next[self.zmap.dofs]).max())
             force = contact.force
         if not history[-1] < TOLERANCE:
             how = "stalled" if stalled(history) else "did not converge"
@@ -415,7 +445,8 @@ class Newton:
                 "Hint: more load steps (ModelConfig.load_steps) make each step smaller; a very soft gel under a "
                 "stiff skin may need a smaller indentation."
             )
-        logger.debug("large deformation: %s converged in %d iterations: %s", where, it, " ".join(f"{h:.1e}" for h in history))
+        logger.debug("large deformation: %s converged in %d iterations (%d factorisations so far): %s", where, it,
+                     self.factorizations, " ".join(f"{h:.1e}" for h in history))
         if problem_of is not None:
             contact = dataclasses.replace(contact, iterations=it)
         return q, contact, it
