@@ -103,8 +103,8 @@ class Body:
 @dataclass(frozen=True)
 class BlockReduction:
     """Summed 3 x 3 blocks of the full vector DOFs straight to the reduced CSR matrix: one gather on a
-    sparsity computed once (sorted, the same object every time), for a tangent reassembled at every
-    Newton iteration."""
+    sparsity computed once (canonical: sorted, no duplicates), for a tangent reassembled at every Newton
+    iteration."""
 
     take: np.ndarray
     """For each reduced entry, its index in the flattened (n_blocks, 3, 3) blocks."""

@@ -119,12 +119,13 @@ class PardisoSchur:
             upper.sort_indices()
             return upper
         seen = self._pattern_seen
-        if seen is None or not ((seen[0] is K.indptr and seen[1] is K.indices) or (
-                np.array_equal(seen[0], K.indptr) and np.array_equal(seen[1], K.indices))):
+        if seen is None or not (np.array_equal(seen[0], K.indptr) and np.array_equal(seen[1], K.indices)):
             ids = sp.csr_matrix((np.arange(1, K.nnz + 1, dtype=float), K.indices, K.indptr), shape=K.shape)
             pattern = sp.triu(ids, format="csr")
             pattern.sort_indices()
-            seen = self._pattern_seen = (K.indptr, K.indices, pattern.data.astype(np.int64) - 1, pattern.indices, pattern.indptr)
+            # Copies: a caller that later changes its arrays in place cannot make the cache lie.
+            seen = self._pattern_seen = (K.indptr.copy(), K.indices.copy(), pattern.data.astype(np.int64) - 1,
+                                         pattern.indices, pattern.indptr)
         return sp.csr_matrix((K.data[seen[2]], seen[3], seen[4]), shape=K.shape)
 
     @property

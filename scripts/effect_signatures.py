@@ -39,7 +39,7 @@ CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geom
 
 
 def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> pd.DataFrame:
-    rows, cost, failures = [], {}, {}
+    rows, cost, failures, intrusions = [], {}, {}, {}
     simulate(PhantomParams(), ModelConfig(mesh_refinement=refinement))  # warm-up: imports, gmsh, MKL (not timed)
     for case, params in CASES.items():
         runs = {"baseline": None, **{name: [{"name": name, "params": values}] for name, values in REPRESENTATIVE.items()}}
@@ -63,6 +63,10 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 wall = r.wall_s
                 base_wall = wall if label == "baseline" else base_wall
                 cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall}
+            depths = [s.indentation_mm for s in r.steps]
+            inside = [(d, v) for d, v in zip(depths, r.effect_outputs.get("rim_intrusion_mm", ())) if v > 0]
+            if inside:
+                intrusions[(case, label)] = (len(inside), len(depths), inside[0][0], max(inside, key=lambda dv: dv[1]))
             for d in DEPTHS_MM:
                 rows.append({
                     "case": case, "effect": label, "params": json.dumps(REPRESENTATIVE.get(label, {})), "indentation_mm": d,
@@ -100,6 +104,13 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 cells = [c if c else f"failed (note {len(notes) + 1})" for c in cells]
                 notes.append(f"{label}: converged to {cost[case][label]['reached_mm']:g} mm, then {failures[(case, label)]}")
                 ratio += f" (to {cost[case][label]['reached_mm']:g} mm)"
+            if (case, label) in intrusions:
+                k, n, d0, (d1, v1) = intrusions[(case, label)]
+                ratio += f" (note {len(notes) + 1})"
+                notes.append(f"{label}: surface nodes outside the contact zone lie inside the indentor (skin drawn in "
+                             f"under the face from beside the rim, or nodes of facets that straddle the rim, which the "
+                             f"zone leaves out; the side wall is not modelled) at {k} of {n} load steps, the first at "
+                             f"{d0:g} mm, the deepest {v1:.3f} mm at {d1:g} mm: `rim_intrusion_mm`")
             lines.append(f"| {label} | {value} | " + " | ".join(cells) + f" | {ratio} |")
         lines += [""] + [f"{i}. {n}".replace("|", "/") for i, n in enumerate(notes, 1)] + ([""] if notes else [])
     atomic_write_text(out / "signatures.md", "\n".join(lines))

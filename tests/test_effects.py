@@ -451,6 +451,8 @@ def test_a_failed_load_step_is_cut_and_retried(monkeypatch):
     from fem.errors import SolverError
 
     effects = [{"name": "large_deformation"}]
+    # 2 mm in two steps: the plain run needs no cut (at 6 mm, 3-mm steps on the coarse mesh, the kept tangent's
+    # first attempt at the second step fails and is cut by itself).
     plain = run(effects=effects, load_steps=2, indentation_mm=2.0).result
     step, calls = ld.Newton.step, []
 
@@ -506,3 +508,40 @@ def test_block_reduction_is_the_reduced_matrix_with_the_springs(support):
     assert (support["mode"] == "foundation") == bool(body.springs.nnz)
     assert abs(fast - slow).max() <= 1e-12 * abs(slow).max()
     assert fast.has_canonical_format
+    import dataclasses
+
+    import scipy.sparse as sp
+
+    far = sp.csr_matrix(([1.0, 1.0], ([0, body.n - 1], [body.n - 1, 0])), shape=(body.n, body.n))  # no element couples them
+    with pytest.raises(ValueError, match="springs lie outside the stiffness's pattern"):
+        dataclasses.replace(body, springs=(body.springs + far).tocsr()).block_reduction(material.pattern)
+
+
+def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():
+    """A radial contraction by a fraction ``c`` towards the indentor's axis brings the ring of surface nodes
+    beside the rim inside the indentor's radius; with the face ``h`` below the flat top they are inside the
+    indentor by ``min(R - r (1 - c), h)``, and not at all when the face has not passed the top."""
+    from fem.body import build_body
+    from fem.contact_zone import contact_zone
+    from fem.effects.large_deformation import RimIntrusion
+    from fem.mesh import mesh_phantom
+
+    config = ModelConfig(effects=[{"name": "large_deformation"}], **SOFT)
+    physics = resolve_physics(PhantomParams(), config)
+    pm = mesh_phantom(physics.phantom, config.mesh_refinement)
+    body = build_body(pm, physics, config.element_order)
+    zone = contact_zone(pm, body.basis, config.element_order, config.indentation_mm)
+    g, c = pm.geometry, 0.3
+    X = body.basis.doflocs.T
+    radial = (X - g.axis_origin) - np.outer((X - g.axis_origin) @ g.axis, g.axis)
+    u = -c * radial
+    meter = RimIntrusion(pm, body.basis, zone)
+    top = meter.outside[np.isclose(g.initial_gap(X[meter.outside]), 0.0)]
+    r0 = g.radial_distance(X[top])
+    # The face 10 mm down: the side wall's term decides; the zone's nodes (the centre would give R) are left out.
+    expected = float(np.max(g.indentor_radius_mm - r0 * (1 - c)))
+    assert 0.05 < expected < 0.5 * g.indentor_radius_mm  # the test bites: ring nodes well inside, not the zone's
+    assert meter.depth(u, 10.0) == pytest.approx(expected, rel=1e-9)
+    assert meter.depth(u, 0.02) == pytest.approx(min(expected, 0.02), rel=1e-9)  # the face's term decides
+    assert meter.depth(u, 0.0) == 0.0
+    assert meter.depth(np.zeros_like(u), 0.2) == 0.0

@@ -118,12 +118,12 @@ class NeoHookean:
     def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` (raises if an element inverts)."""
         J, Finv = det_inv(F)
-        if (J <= 0).any():
-            bad = np.flatnonzero((J <= 0).any(axis=1))
+        if not (J > 0).all():  # a NaN too: an iterate gone astray is reported where it went
+            bad = np.flatnonzero(~(J > 0).all(axis=1))
             m = self.basis.mesh
             where = m.p[:, m.t[:, bad]].mean(axis=(1, 2))
             raise SolverError(
-                f"large deformation: {int((J <= 0).sum())} quadrature points in {bad.size} elements inverted (det F <= 0), "
+                f"large deformation: {int((~(J > 0)).sum())} quadrature points in {bad.size} elements inverted (det F <= 0), "
                 f"around ({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) mm in the reference configuration; the mesh "
                 "cannot follow the deformation there (possibly at the rigid indentor's sharp rim, a strain singularity)"
             )
@@ -230,13 +230,17 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     try:
         q = np.zeros(body.n)
         gap0 = zone.gap0
+        face_shift = 0.0
+        intrusion = RimIntrusion(pm, basis, zone)
+        outputs["rim_intrusion_mm"] = []
         if physics.body_force is not None:
             # Preload: the weight in its own ramp, before the indentor touches.
             for k in range(1, 6):
                 q, _, _ = newton.step(q, f_body * k / 5, None, 0.0, None, f"gravity preload step {k}/5")
             w_pre = newton.zmap.displacement(q)
             gap0 = gap0 + w_pre[:, 0]
-            gap0 = gap0 - gap0.min()  # the indentor is placed against the preloaded skin
+            face_shift = float(gap0.min())
+            gap0 = gap0 - face_shift  # the indentor is placed against the preloaded skin
             d_pre = (probe @ q).reshape(-1, DIM) @ frame.T
             outputs["gravity_target_displacement_mm"] = [float(c) for c in d_pre[:TRACKED_POINTS].mean(axis=0)]
         q_pre = q.copy()
@@ -249,6 +253,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             q, contact, its = newton.advance(q, f_body, problem, delta - config.indentation_mm / config.load_steps, delta, previous, where, w_ref)
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
             steps.append(step_record(d, contact, zone, delta))
+            outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), delta + face_shift))
             iterations.append(its)
             previous = contact
     except SolverError as exc:
@@ -279,6 +284,33 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         contact_iterations=tuple(iterations), model_version=model_version_of(physics.phantom), effect_outputs=outputs,
     )
     return Solution(result, pm, basis, body.expand(q).reshape(ns, DIM).T if keep_field else None)
+
+
+class RimIntrusion:
+    """How far the outer surface outside the contact zone has passed into the indentor. The zone holds the
+    facets that lie wholly under the face at rest (exact for small displacements where the mesh follows the
+    rim), so neither skin drawn in under the face from beside the rim nor the nodes under the face of facets
+    that straddle the rim (a mesh that does not follow it: the production hemisphere's) are held by it, and the
+    indentor has no side wall. For each surface node outside the zone that lies within the
+    indentor's radius and above its face, the smaller of its distance inside the side wall and its height
+    above the face; ``depth`` is the largest (0 when none intrudes). Reported per load step as
+    ``rim_intrusion_mm``: the model's own measure of where its contact stops being valid."""
+
+    def __init__(self, pm, basis, zone) -> None:  # noqa: ANN001
+        surface = np.unique(basis.get_dofs(pm.surface_facets).all())
+        self.outside = np.setdiff1d(surface, zone.dofs)
+        self.x0 = basis.doflocs[:, self.outside].T
+        self.g = pm.geometry
+
+    def depths(self, u: np.ndarray, face_at: float) -> np.ndarray:
+        """Each outside node's intrusion (negative: outside the indentor) for the displacement field ``u``
+        (n_scalar, 3), the face at ``face_at`` mm along the axis from the first-contact point."""
+        x = self.x0 + np.asarray(u)[self.outside]
+        return np.minimum(self.g.indentor_radius_mm - self.g.radial_distance(x), face_at - self.g.initial_gap(x))
+
+    def depth(self, u: np.ndarray, face_at: float) -> float:
+        """The largest intrusion (0 when no node intrudes)."""
+        return float(max(self.depths(u, face_at).max(initial=0.0), 0.0))
 
 
 RIM_BAND = (0.7, 1.3)
@@ -398,18 +430,24 @@ class Newton:
         mixing = Anderson(0 if fresh else ANDERSON_DEPTH)
         ratio, first = (NEWTON_RATIO, 1) if fresh else (REFACTOR_RATIO, 2)
         drift = 0.0  # the last mixing's move of the zone away from the state its contact forces were solved on
+        converged = False
         for it in range(1, MAX_ITERATIONS + 1):
             r_int, _ = self._residual_tangent(q, tangent=False)
             load_c = self.zmap.load(force) if problem_of is not None else 0.0
             out_of_balance = f_ext + load_c - r_int
             scale = max(float(np.abs(f_ext).max()), float(np.abs(load_c).max()) if problem_of is not None else 0.0, 1e-12)
             history.append(float(np.abs(out_of_balance).max()) / scale)
-            if it > 1 and history[-1] < TOLERANCE and drift <= TOLERANCE * max(abs(delta), 1.0):
-                break
-            if stalled(history):
+            if it > 1 and history[-1] < TOLERANCE:
+                if drift <= TOLERANCE * max(abs(delta), 1.0):
+                    converged = True
+                    break
+                # In balance, but the mixing moved the zone off the state its contact forces were solved on:
+                # one unmixed update (the history forgotten) brings them together, no new tangent needed.
+                mixing.reset()
+            elif stalled(history):
                 break
             # The first solve of a step meets the new indentation: its rise is the load's, not slowness.
-            slow = len(history) > first and history[-1] > ratio * history[-2]
+            slow = len(history) > first and history[-1] > ratio * history[-2] and history[-1] >= TOLERANCE
             if self.factor is None or slow or it == 1 and (previous is None or fresh):
                 mixing.reset()
                 try:
@@ -437,7 +475,7 @@ class Newton:
             q = mixing(q, q_next)
             drift = float(np.abs(q[self.zmap.dofs] - q_next[self.zmap.dofs]).max())
             force = contact.force
-        if not history[-1] < TOLERANCE:
+        if not converged:
             how = "stalled" if stalled(history) else "did not converge"
             raise SolverError(
                 f"large deformation: Newton {how} at {where} in {len(history)} iterations; "
