@@ -4,7 +4,8 @@
 
 The contact zone holds the outer-surface facets wholly under the indentor's face at rest; surface nodes
 outside it that end inside the indentor (within its radius, above its face) are held by nothing: nodes of
-facets that straddle the rim where the mesh does not follow it, or skin drawn in from beside the rim in large
+facets at the rim that the zone leaves out (the hemisphere's rim vertices lie up to 1e-4 R off r = R, beyond
+the zone's tolerance), or skin drawn in from beside the rim in large
 deformation. Prints, at each depth, how many of each there are and the deepest (``fem.effects.
 large_deformation.RimIntrusion``; large-deformation runs also report it per load step as ``rim_intrusion_mm``).
 In the linear model the second is only a sign that the displacements are no longer small; the first is a
