@@ -21,6 +21,7 @@ from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
 from fem.effects.near_incompressible import volumetric_stiffness
 from fem.effects.support_condition import foundation_matrix, sliding_fixed_dofs
 from fem.errors import SolverError
+from fem.linsolve import csr_keys, entry_positions
 from fem.mesh import MATERIALS, PhantomMesh
 from fem.params import PhantomParams
 
@@ -65,11 +66,8 @@ class Body:
         springs = np.zeros(take.size)
         if self.springs.nnz:
             S = self.springs.tocoo()
-            rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(reduced.indptr))
-            flat = rows * self.n + reduced.indices  # sorted: rows, then sorted columns
-            wanted = S.row.astype(np.int64) * self.n + S.col
-            at = np.minimum(np.searchsorted(flat, wanted), flat.size - 1)
-            if not np.array_equal(flat[at], wanted):
+            at = entry_positions(csr_keys(reduced.indptr, reduced.indices, self.n), S.row.astype(np.int64) * self.n + S.col)
+            if at is None:
                 raise ValueError("block_reduction: the foundation's springs lie outside the stiffness's pattern")
             np.add.at(springs, at, S.data)
         return BlockReduction(take, reduced.indices.copy(), reduced.indptr.copy(), self.n, springs)

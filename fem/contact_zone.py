@@ -43,6 +43,13 @@ class ContactZone:
     is the sum over the vertices in contact."""
 
 
+RIM_TOLERANCE = 1e-9
+"""A facet belongs to the zone when all its vertices lie within ``R (1 + RIM_TOLERANCE)`` of the axis. The
+hemisphere's rim vertices lie up to 3e-6 R off r = R (gmsh's sphere-cylinder intersection), so with this
+value its facets at the rim are left out (``scripts/rim_intrusion.py --rim-tolerance`` measures what taking
+them in changes); the model's results are computed with this value."""
+
+
 def _triangle_areas(p: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], axis=0), axis=0)
 
@@ -52,7 +59,7 @@ def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: floa
     g, mesh = pm.geometry, pm.mesh
     verts = mesh.facets[:, pm.surface_facets]  # (3, n_surface)
     x = mesh.p[:, verts].reshape(3, -1).T
-    inside = (g.radial_distance(x) <= g.indentor_radius_mm * (1.0 + 1e-9) + 1e-9).reshape(verts.shape)
+    inside = (g.radial_distance(x) <= g.indentor_radius_mm * (1.0 + RIM_TOLERANCE) + 1e-9).reshape(verts.shape)
     gap = g.initial_gap(x).reshape(verts.shape)
     keep = inside.all(axis=0) & (gap >= -1e-9).all(axis=0) & (gap.min(axis=0) < indentation_mm)
     if not keep.any():

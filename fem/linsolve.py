@@ -25,6 +25,20 @@ from fem.errors import SolverError
 logger = logging.getLogger(__name__)
 
 
+def csr_keys(indptr: np.ndarray, indices: np.ndarray, n: int) -> np.ndarray:
+    """``row * n + column`` of each stored entry of a CSR sparsity (sorted when the matrix is canonical)."""
+    return np.repeat(np.arange(len(indptr) - 1, dtype=np.int64), np.diff(indptr)) * n + np.asarray(indices, dtype=np.int64)
+
+
+def entry_positions(pattern_keys: np.ndarray, keys: np.ndarray) -> np.ndarray | None:
+    """Where each of ``keys`` lies in the sorted ``pattern_keys`` (both from ``csr_keys``); ``None`` if any is
+    not there."""
+    if not pattern_keys.size:
+        return None if keys.size else np.zeros(0, dtype=np.int64)
+    at = np.minimum(np.searchsorted(pattern_keys, keys), pattern_keys.size - 1)
+    return at if np.array_equal(pattern_keys[at], keys) else None
+
+
 class Factorization(Protocol):
     schur: np.ndarray
     """Dense stiffness condensed onto the Schur DOFs, in the order they were given."""
@@ -94,13 +108,10 @@ class PardisoSchur:
         if upper.shape != self._upper.shape:
             return False
         if not (np.array_equal(upper.indptr + 1, self._ia) and np.array_equal(upper.indices + 1, self._ja)):
-            rows = np.repeat(np.arange(self._n, dtype=np.int64), np.diff(upper.indptr))
-            keys = rows * self._n + upper.indices
             if self._keys is None:
-                own_rows = np.repeat(np.arange(self._n, dtype=np.int64), np.diff(self._ia))
-                self._keys = own_rows * self._n + (self._ja - 1)
-            at = np.searchsorted(self._keys, keys)
-            if (at >= self._keys.size).any() or not np.array_equal(self._keys[at], keys):
+                self._keys = csr_keys(self._ia - 1, self._ja - 1, self._n)
+            at = entry_positions(self._keys, csr_keys(upper.indptr, upper.indices, self._n))
+            if at is None:
                 return False
             data = np.zeros(self._keys.size)
             data[at] = upper.data

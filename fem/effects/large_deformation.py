@@ -290,7 +290,7 @@ class RimIntrusion:
     """How far the outer surface outside the contact zone has passed into the indentor. The zone holds the
     facets that lie wholly under the face at rest (exact for small displacements), so neither skin drawn in
     under the face from beside the rim nor the nodes under the face of facets that the zone leaves out at the
-    rim (the production hemisphere's rim vertices lie up to 1e-4 R off r = R, beyond the zone's tolerance)
+    rim (the production hemisphere's rim vertices lie up to 3e-6 R off r = R, beyond the zone's tolerance)
     are held by it, and the indentor has no side wall. For each surface node outside the zone that lies within
     the indentor's radius and above its face, the smaller of its distance inside the side wall and its height
     above the face; ``depth`` is the largest (0 when none intrudes). Reported per load step as
