@@ -1,7 +1,7 @@
 """Active learning against random sampling on fresh small campaigns (issue 5), replicated, with everything tracked.
 
     .venv/bin/python scripts/active_learning.py [--replicates 3] [--base 64] [--batch 32] [--rounds 2]
-                                                [--seeds 0 1 2] [--rule covering|peak] [--tag al5]
+                                                [--seeds 0 1 2 3 4] [--rule covering|peak] [--tag al6]
                                                 [--cases cube_full [hemisphere ...]] [--out DIR]
 
 Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
@@ -22,8 +22,12 @@ the uniform arm's campaigns are ``al_uniform...`` and its models ``al..._random_
 - lhs: a maximin Latin hypercube of the same size, a space-filling design and the stronger baseline.
 
 A replicate samples the design's variance (its base, the active arm's pool and picks, the baselines' draws);
-every dataset of every arm is then trained with each of ``--seeds`` (the training's variance) and evaluated on
-the test campaign, which no arm saw. The comparison is paired: within a replicate, the active arm against each
+every dataset of every arm is then trained with each of ``--seeds`` (the initialisation's variance) and
+evaluated on the test campaign, which no arm saw. Every training of a replicate validates and calibrates on the
+same runs of its base (split seed ``SPLIT_SEED``) and fits every added run (fit-only, as a refinement's runs
+always are), so its arms differ by the runs they add and the seed only. (Studies up to tag al5 split the runs
+anew with each training seed and added runs were split like the base; their reports regenerate at commit
+2533129.) The comparison is paired: within a replicate, the active arm against each
 baseline on the same base, the seed-mean of each metric. All FE runs are campaigns (resumable: rerun the script
 and it continues; a finished training, or a retrained refinement, is not redone), every training is an MLflow run (purpose
 ``active-learning``) and none is promoted to champion.
@@ -54,6 +58,11 @@ TM = [sys.executable, "-m", "planner.cli"]
 ARMS = ("active", "random", "lhs")
 METRICS = ("median_rel_error", "p95_rel_error", "max_rel_error")
 COLOURS = {"active": "C0", "random": "C1", "lhs": "C2"}
+
+
+SPLIT_SEED = 0
+"""Every training of a replicate splits its base alike (validation, calibration) whatever its seed; the added runs
+are fit-only (``surrogate.train``): the arms differ by the runs they add and the initialisation's seed only."""
 
 
 CASES = {"cube_full": ("cube", "full"), "cube_partial": ("cube", "partial"), "hemisphere": ("hemisphere", "full")}
@@ -105,7 +114,8 @@ class Replicate:
         return f"{self.tag}{self.study}{self.sfx}_refine_r{k}"
 
     def model(self, what: str) -> Path:
-        """Where a model goes: the active arm's under the rule's tag, the base's and the baselines' shared by every tag."""
+        """Where a model goes: the active arm's under the rule's tag, the base's and the baselines' shared by every tag
+        (a study under another training configuration, such as an earlier commit's split, retrains them in place)."""
         return MODELS / f"{self.tag if what.startswith('active') else 'al'}{self.study}{self.sfx}_{what}"
 
 
@@ -116,20 +126,22 @@ def campaign(c: Campaign, design: str, n: int) -> None:
                    check=True, stdout=subprocess.DEVNULL)
 
 
-def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: TrainConfig, replicate: int) -> dict:
-    """Train and evaluate once; a training already done on the same campaigns with the same seed, configuration and
-    tests is read back (campaigns only grow by resuming, so their names stand for their data). The overall metrics,
-    and each case's as ``<case> <metric>`` when there are several."""
+def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: TrainConfig, replicate: int, n_base: int) -> dict:
+    """Train and evaluate once, the campaigns after the first ``n_base`` (the base) fit-only; a training already
+    done on the same campaigns with the same seed, configuration and tests is read back (campaigns only grow by
+    resuming, so their names stand for their data). The overall metrics, and each case's as ``<case> <metric>``
+    when there are several."""
     record = out / "al_fit.json"
+    fit_only = campaigns[n_base:]
     key = json.loads(json.dumps({"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0],
-                                 "config": dataclasses.asdict(cfg)}))  # as it reads back (tuples become lists)
+                                 "config": dataclasses.asdict(cfg), "fit_only": fit_only}))  # as it reads back (tuples become lists)
     if record.exists():
         done = json.loads(record.read_text())
         if {k: done.get(k) for k in key} == key:
             return done["metrics"]
     r = train_evaluate_log(load_tables(campaigns, ROOT), load_tables(tests, ROOT), dataclasses.replace(cfg, seed=seed),
                            out, promote=False, tags={"purpose": "active-learning", "datasets": ",".join(campaigns),
-                                                     "replicate": str(replicate)})
+                                                     "replicate": str(replicate)}, fit_only=fit_only)
     metrics = r["metrics"]["overall"] | {"runs": r["n_runs"]}
     if len(tests) > 1:
         metrics |= {f"{case} {m}": v for case, cm in r["metrics"]["per_case"].items() for m, v in cm.items() if m in METRICS}
@@ -145,7 +157,7 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
         campaign(c, "sobol", per_case[0])
     arms = {arm: [[c.name for c in base]] for arm in ARMS}
     model = rep.model("base_s0")  # the first round's model: the base's training with seed 0 (read back if done)
-    fit(arms["active"][0], args.tests, 0, model, cfg, rep.b)
+    fit(arms["active"][0], args.tests, 0, model, cfg, rep.b, len(base))
     for k in range(1, args.rounds + 1):
         name = rep.refinement(k)
         refined = rep.model(f"active_r{k}")
@@ -259,14 +271,15 @@ def main() -> int:
     ap.add_argument("--base", type=int, default=64)
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per dataset")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="training seeds per dataset")
     ap.add_argument("--rule", choices=("covering", "peak"), default="covering", help="refine's batch rule")
     ap.add_argument("--cases", nargs="+", choices=tuple(CASES), default=["cube_full"],
                     help="the cases the fresh campaigns sample (the base and each baseline batch split evenly between them)")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
-    ap.add_argument("--tag", default="al5", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
+    ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
-                    "scored by its root mean square over depth, the current rule). A tag names campaigns, not a score: "
+                    "scored by its root mean square over depth, the current rule; al6 = al5's rule with fit-only added runs "
+                    "and one split per replicate). A tag names campaigns, not a score: "
                     "a campaign picked anew is scored by the current rule (surrogate.active.SCORES, in its manifest)")
     args = ap.parse_args()
     if len(set(args.cases)) != len(args.cases):
@@ -275,7 +288,7 @@ def main() -> int:
         ap.error(f"--base {args.base} and --batch {args.batch} must split evenly between the {len(args.cases)} cases")
     args.tests = [f"test_{c}" for c in args.cases]
     logging.basicConfig(level=logging.WARNING)
-    cfg = TrainConfig(members=5, width=64, depth=3, threads=2)
+    cfg = TrainConfig(members=5, width=64, depth=3, threads=2, split_seed=SPLIT_SEED)
 
     rows = []
     for b in range(args.replicates):
@@ -286,7 +299,8 @@ def main() -> int:
                 if k == 0 and arm != "active":
                     continue  # round 0 is the base, the same dataset for every arm
                 for seed in args.seeds:
-                    m = fit(names, args.tests, seed, rep.model(f"{arm}_r{k}_s{seed}" if k else f"base_s{seed}"), cfg, b)
+                    m = fit(names, args.tests, seed, rep.model(f"{arm}_r{k}_s{seed}" if k else f"base_s{seed}"), cfg, b,
+                            len(rep.base()))
                     rows.append({"replicate": b, "arm": arm if k else "base", "round": k, "seed": seed,
                                  "planned": args.base + k * args.batch,
                                  "datasets": "+".join(names), **m})

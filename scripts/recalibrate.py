@@ -3,7 +3,7 @@
     .venv/bin/python scripts/recalibrate.py [--model runs/models/champion]
 
 For a model trained before a change of the calibration (``surrogate.train.calibrate``): the calibration runs
-are the same ones training set aside (the split is drawn from the model's seed over its training campaigns,
+are the same ones training set aside (the split is drawn as the training drew it: its seed, campaigns and fit-only campaigns,
 whose data hash must match), so nothing the model was fitted or tuned on enters, and the test campaigns stay
 unseen. The model directory is rewritten in place (``surrogate.json`` atomically).
 """
@@ -13,9 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from surrogate.dataset import from_tables, split_runs
 from surrogate.model import Surrogate
-from surrogate.pipeline import load_tables
+from surrogate.pipeline import training_split
 from surrogate.train import calibrate
 
 
@@ -25,12 +24,9 @@ def main() -> int:
     ap.add_argument("--root", default=str(Path("runs") / "campaigns"))
     args = ap.parse_args()
     model = Surrogate.load(args.model)
-    names = list(model.meta["campaigns"])
-    data = from_tables(list(load_tables(names, Path(args.root)).values()), names, features=model.features)
+    _, data, (_, _, ca) = training_split(model, Path(args.root))
     if data.data_hash != model.meta["data_hash"]:
         raise SystemExit(f"--model: trained on data {model.meta['data_hash']}, the campaigns now hold {data.data_hash}")
-    cfg = model.meta["train_config"]
-    _, _, ca = split_runs(data.run, cfg["split"], cfg["seed"])
     metrics = model.meta.pop("test_metrics", None)
     calibrate(model, data, ca, float(model.meta["level"]))
     model.save(args.model)

@@ -26,18 +26,13 @@ import pandas as pd
 from sampling.campaign import load_table
 from sampling.space import ParameterSpace
 from sampling.store import ResultStore
-from surrogate.dataset import from_tables, split_runs
 from surrogate.evaluate import predictions
 from surrogate.model import Surrogate
-from surrogate.pipeline import load_tables
+from surrogate.pipeline import training_split
 
 
 def calibration_coverage(model: Surrogate, root: Path) -> pd.DataFrame:
-    names = list(model.meta["campaigns"])
-    tables = load_tables(names, root)
-    data = from_tables(list(tables.values()), names, features=model.features)
-    cfg = model.meta["train_config"]
-    _, _, ca = split_runs(data.run, cfg["split"], cfg["seed"])
+    tables, data, (_, _, ca) = training_split(model, root)
     keys = set(np.unique(data.run[ca]))
     pooled = Surrogate(model.net, {k: v for k, v in copy.deepcopy(model.meta).items() if k != "conformal_q_sides"})
     rows = []

@@ -15,7 +15,10 @@ batch is picked by one of two rules (``RULES``), each with its reduction over de
   ``scripts/surrogate_diagnostics.py --spread-model``), which took 31 of the first 32 picks (``scripts/active_learning.py --cases cube_full hemisphere``, tag al4). The integrated
   score did not cure that: 51 of 64 picks still went to the hemisphere, whose error fell a little faster than
   with random points while the cube's rose well above random sampling's (tag al5); on the cube alone the two
-  scores did about as well as each other (runs/reports/active_learning*/);
+  scores did about as well as each other. On the cube with the refinements fit-only (``surrogate.train``; tag
+  al6, 3 designs, 5 training seeds, 128 runs) its median and p95 errors were below random points' in every
+  design (ratios 0.93 and 0.90), its largest error not (1.09; the integrated score weighs a region by the
+  volume it holds, so the box's corners get few runs) (runs/reports/active_learning*/);
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points

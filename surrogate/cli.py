@@ -31,15 +31,20 @@ def _report(m: dict, out: str | None, as_json: bool) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from surrogate.pipeline import load_tables, train_evaluate_log
+    from surrogate.pipeline import load_tables, picked_campaigns, train_evaluate_log
     from surrogate.train import TrainConfig
 
     root = Path(args.root)
     train_tables = load_tables(args.campaign or list(TRAIN), root, required=bool(args.campaign))
     test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
     cfg = TrainConfig(members=args.members, width=args.width, depth=args.depth, max_epochs=args.epochs, seed=args.seed,
-                      patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch)
-    r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote)
+                      patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch, split_seed=args.split_seed)
+    picked = picked_campaigns(list(train_tables), root)
+    fit_only = list(dict.fromkeys([*(args.fit_only or []), *picked]))
+    if picked:
+        logger.info("train: %s picked by a model (refine): fit-only", ", ".join(picked))
+    r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote,
+                           fit_only=fit_only)
     m, history, info = r["metrics"], r["history"], r["mlflow"]
     if args.json:
         print(dumps_json({"model": str(r["model_dir"]), "epochs": history["epochs"], "train_s": history["train_s"],
@@ -82,6 +87,10 @@ def register(subparsers: Any) -> None:
     tr.add_argument("--lr", type=float, default=3e-3, help="AdamW learning rate (halved on validation plateaus)")
     tr.add_argument("--batch", type=int, default=512)
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--split-seed", type=int, default=None, help="seed of the split by run (default: --seed)")
+    tr.add_argument("--fit-only", action="append", metavar="CAMPAIGN",
+                    help="a training campaign whose runs are only fitted, never validate or calibrate (repeatable; "
+                         "refinements, picked by a model, always are)")
     tr.add_argument("--threads", type=int, default=0)
     tr.add_argument("--no-mlflow", action="store_true")
     tr.add_argument("--no-promote", action="store_true", help="register the model but never move the champion alias")
@@ -102,9 +111,9 @@ def refine(args: argparse.Namespace) -> int:
     from sampling.executors import make_executor
     from sampling.store import ResultStore
     from surrogate.active import existing_units, manifest_of, select, spaces_of, stored_selection
-    from surrogate.pipeline import load_tables, train_evaluate_log
+    from surrogate.pipeline import load_tables, picked_campaigns, train_evaluate_log
     from surrogate.registry import load
-    from surrogate.train import TrainConfig
+    from surrogate.train import TrainConfig, split_seed
 
     if args.n < 1:
         raise ValueError(f"--n: got {args.n}; at least 1 point")
@@ -145,10 +154,15 @@ def refine(args: argparse.Namespace) -> int:
         test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
         tc = dict(model.meta["train_config"], split=tuple(model.meta["train_config"]["split"]))
         if args.train_seed is not None:
+            tc["split_seed"] = split_seed(tc)  # another initialisation, the base's split kept
             tc["seed"] = args.train_seed
+        # The model's own fit-only campaigns stay so, and every refinement is.
+        fit_only = [c for c in model.meta.get("fit_only_campaigns", []) if c in base]
+        fit_only = list(dict.fromkeys([*fit_only, *picked_campaigns(base + [name], root)]))
         r = train_evaluate_log(train_tables, test_tables, TrainConfig(**tc), Path(args.out or Path("runs") / "models" / name),
                                mlflow=not args.no_mlflow, promote=not args.no_promote,
-                               tags={"purpose": "refine", "refine_campaign": name, "base_campaigns": ",".join(base)})
+                               tags={"purpose": "refine", "refine_campaign": name, "base_campaigns": ",".join(base)},
+                               fit_only=fit_only)
         out.update(model=str(r["model_dir"]), trained_runs=r["n_runs"], test=r["metrics"]["overall"],
                    per_case=r["metrics"]["per_case"], mlflow=r["mlflow"])
     if args.json:
@@ -174,7 +188,8 @@ def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> Non
     rf.add_argument("--rule", choices=("covering", "peak"), default="covering",  # surrogate.active.RULES (not imported: torch)
                     help="covering: the disagreement each pick removes from the pool (default); peak: the largest disagreements, spread apart")
     rf.add_argument("--seed", type=int, default=None, help="seed of the candidate pool (default: from the model's data hash)")
-    rf.add_argument("--train-seed", type=int, default=None, help="seed of the retraining (default: the model's)")
+    rf.add_argument("--train-seed", type=int, default=None,
+                    help="seed of the retraining's initialisation (default: the model's; the split stays the model's)")
     rf.add_argument("--out", help="where the retrained model goes (default runs/models/<name>)")
     rf.add_argument("--executor", choices=executors, default="process")
     rf.add_argument("--workers", type=int, default=2)

@@ -92,6 +92,10 @@ class Dataset:
     """Candidate features that did not vary, with their value."""
     campaigns: tuple[str, ...]
     data_hash: str
+    fit_only: np.ndarray | None = None
+    """(n_rows,) True for the rows of runs that may only be fitted, never validate or calibrate (``split_runs``);
+    None: none."""
+    fit_only_campaigns: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         n = self.X.shape[0]
@@ -100,21 +104,32 @@ class Dataset:
         if self.Y.shape != (n, len(TARGETS)) or self.run.shape != (n,):
             raise ValueError(f"Dataset: X has {n} rows but Y has shape {self.Y.shape} and run {self.run.shape}; "
                              f"expected ({n}, {len(TARGETS)}) and ({n},)")
+        if self.fit_only is not None and np.shape(self.fit_only) != (n,):
+            raise ValueError(f"Dataset.fit_only: shape {np.shape(self.fit_only)}; expected ({n},)")
 
     @property
     def n_runs(self) -> int:
         return int(np.unique(self.run).size)
 
 
-def from_tables(tables: Sequence[pd.DataFrame], names: Sequence[str], features: Sequence[str] | None = None) -> Dataset:
+def from_tables(tables: Sequence[pd.DataFrame], names: Sequence[str], features: Sequence[str] | None = None,
+                fit_only: Sequence[str] = ()) -> Dataset:
     """A dataset from campaign tables (``sampling.campaign.load_table``), dropping failed runs.
 
     ``features`` fixes the feature list (to evaluate a trained model on other campaigns); by default it is
-    the base features plus the optional ones that vary in the data.
+    the base features plus the optional ones that vary in the data. The runs of the campaigns named in
+    ``fit_only`` may only be fitted (``Dataset.fit_only``).
     """
     if not tables:
         raise ValueError("dataset: no campaign tables given")
-    df = pd.concat(list(tables), ignore_index=True)
+    if isinstance(fit_only, str):
+        raise TypeError(f"fit_only: a sequence of campaign names, not the string {fit_only!r}")
+    if len(names) != len(tables):
+        raise ValueError(f"dataset: {len(tables)} tables but {len(names)} names")
+    unknown = sorted(set(fit_only) - set(names))
+    if unknown:
+        raise ValueError(f"--fit-only: {', '.join(unknown)} is not one of the training campaigns ({', '.join(names)})")
+    df = pd.concat([t.assign(_fit_only=name in fit_only) for t, name in zip(tables, names)], ignore_index=True)
     df = df[df["status"] == "ok"]
     n_runs = df["key"].nunique() if len(df) else 0
     if n_runs < MIN_RUNS:
@@ -130,14 +145,24 @@ def from_tables(tables: Sequence[pd.DataFrame], names: Sequence[str], features: 
         features = list(BASE_FEATURES) + varying
     fixed = {c: float(F[c].iloc[0]) for c in F.columns if c not in features and F[c].nunique() == 1}
     digest = hashlib.sha256(pd.util.hash_pandas_object(df[["key", "step"]], index=False).values.tobytes()).hexdigest()[:16]
+    marked = df["_fit_only"].to_numpy(dtype=bool)
     return Dataset(F[list(features)].to_numpy(), T[list(TARGETS)].to_numpy(), df["key"].to_numpy(), tuple(features),
-                   fixed, tuple(names), digest)
+                   fixed, tuple(names), digest, marked if marked.any() else None,
+                   tuple(n for n in names if n in fit_only))
 
 
-def split_runs(run: np.ndarray, fractions: Sequence[float], seed: int) -> list[np.ndarray]:
-    """Row masks that split the runs (never the rows of one run) by ``fractions`` (summing to 1)."""
-    keys = np.unique(run)
+def split_runs(run: np.ndarray, fractions: Sequence[float], seed: int, fit_only: np.ndarray | None = None) -> list[np.ndarray]:
+    """Row masks that split the runs (never the rows of one run) by ``fractions`` (summing to 1), the first
+    part the training one. The runs of the rows marked ``fit_only`` all go to the training part and the
+    others are split as if those were absent (the same seed splits them the same way whatever is added)."""
+    only = np.zeros(run.shape[0], bool) if fit_only is None else np.asarray(fit_only, dtype=bool)
+    keys = np.unique(run[~only])
+    both = np.intersect1d(keys, run[only])
+    if both.size:
+        raise ValueError(f"split: run {both[0]} is both in a fit-only campaign and in another ({both.size} such runs)")
     rng = np.random.default_rng(seed)
     rng.shuffle(keys)
     edges = np.round(np.cumsum([0.0, *fractions]) * keys.size).astype(int)
-    return [np.isin(run, keys[a:b]) for a, b in zip(edges[:-1], edges[1:])]
+    parts = [np.isin(run, keys[a:b]) & ~only for a, b in zip(edges[:-1], edges[1:])]
+    parts[0] |= only
+    return parts

@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from fem.io import atomic_write_text
-from surrogate.dataset import from_tables
+from surrogate.dataset import Dataset, from_tables, split_runs
 from surrogate.evaluate import evaluate, figures
 from surrogate.model import METRICS
-from surrogate.train import TrainConfig, train
+from surrogate.train import TrainConfig, split_seed, train
 
 logger = logging.getLogger(__name__)
 
@@ -38,14 +39,33 @@ def load_tables(names: list[str], root: Path, required: bool = True) -> dict[str
     return tables
 
 
+def training_split(model: Any, root: Path) -> tuple[dict[str, pd.DataFrame], Dataset, list[np.ndarray]]:
+    """A saved model's training campaigns, its dataset and its split (training, validation, calibration row
+    masks) as its training drew them: the same campaigns, fit-only ones and split seed."""
+    names = list(model.meta["campaigns"])
+    tables = load_tables(names, root)
+    data = from_tables(list(tables.values()), names, features=model.features, fit_only=model.meta.get("fit_only_campaigns", ()))
+    cfg = model.meta["train_config"]
+    return tables, data, split_runs(data.run, cfg["split"], split_seed(cfg), data.fit_only)
+
+
+def picked_campaigns(names: list[str], root: Path) -> list[str]:
+    """The campaigns among ``names`` whose points a model picked (design ``refine``): fit-only in a training."""
+    from sampling.store import ResultStore
+
+    return [n for n in names if (ResultStore(root / n).manifest() or {}).get("design") == "refine"]
+
+
 def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Mapping[str, pd.DataFrame], cfg: TrainConfig,
-                       out: Path, mlflow: bool = True, promote: bool = True, tags: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """Train on ``train_tables``, save under ``out/model``, evaluate on ``test_tables`` (metrics and figures under
-    ``out``) and, with ``mlflow``, log and register the run (champion only if ``promote`` and it is better)."""
+                       out: Path, mlflow: bool = True, promote: bool = True, tags: Mapping[str, str] | None = None,
+                       fit_only: Sequence[str] = ()) -> dict[str, Any]:
+    """Train on ``train_tables`` (those named in ``fit_only`` only fitted: ``surrogate.train``), save under
+    ``out/model``, evaluate on ``test_tables`` (metrics and figures under ``out``) and, with ``mlflow``, log and
+    register the run (champion only if ``promote`` and it is better)."""
     overlap = set(train_tables) & set(test_tables)
     if overlap:
         raise ValueError(f"--test-campaign: {', '.join(sorted(overlap))} is also a training campaign")
-    data = from_tables(list(train_tables.values()), list(train_tables))
+    data = from_tables(list(train_tables.values()), list(train_tables), fit_only=fit_only)
     model, history = train(data, cfg)
     out = Path(out)
     model.save(out / "model")

@@ -38,6 +38,7 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
     from mlflow.tracking import MlflowClient
 
     from surrogate import mlflow_model
+    from surrogate.train import split_seed
 
     exp = experiment("surrogate")
     net = model.meta.get("train_config", {})
@@ -46,7 +47,8 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
             "members": net.get("members"), "width": net.get("width"), "depth": net.get("depth"), "lr": net.get("lr"),
             "batch": net.get("batch"), "seed": seed, "data_hash": model.meta["data_hash"],
             "campaigns": ",".join(model.meta["campaigns"]), "features": ",".join(model.features),
-            "epochs": history["epochs"],
+            "fit_only_campaigns": ",".join(model.meta.get("fit_only_campaigns", [])),
+            "split_seed": split_seed(net) if net else seed, "epochs": history["epochs"],
         })
         from mlflow.entities import Metric
         import time as _t

@@ -5,6 +5,12 @@ early stopping, and a calibration part for the conformal quantiles; the test cam
 Split-conformal prediction (Vovk et al. 2005; Angelopoulos & Bates 2021, arXiv:2107.07511) with the
 ensemble spread as the scale: the score ``|y - mean| / spread`` of the calibration rows gives the quantile
 ``q`` such that ``mean +- q spread`` covers the chosen level, per case and pooled.
+
+Campaigns whose points a model picked (active learning's refinements) are fit-only: their runs all go to the
+training part. The conformal guarantee needs calibration rows exchangeable with the test rows, and a point
+picked where the ensemble disagrees most is not (nor does it stand in for the test set in early stopping);
+the other runs are split as if the fit-only ones were absent, so a refinement adds to the training part and
+leaves the validation and calibration runs where they were.
 """
 
 from __future__ import annotations
@@ -46,6 +52,9 @@ class TrainConfig:
     split: tuple[float, float, float] = (0.75, 0.10, 0.15)
     threads: int = 0
     """Torch threads (0: torch's default)."""
+    split_seed: int | None = None
+    """Seed of the split by run (None: ``seed``); fixed, it keeps the validation and calibration runs while the
+    initialisation's seed varies."""
 
     def __post_init__(self) -> None:
         if not (0.5 <= self.level < 1.0):
@@ -60,6 +69,12 @@ def _case_of(X: np.ndarray, features: tuple[str, ...]) -> np.ndarray:
     for name, (ch, cp) in CASES.items():
         names[(h == ch) & (p == cp)] = name
     return names
+
+
+def split_seed(cfg: TrainConfig | dict) -> int:
+    """The seed of a training's split by run (a ``TrainConfig`` or a model's recorded ``train_config``)."""
+    c = cfg if isinstance(cfg, dict) else asdict(cfg)
+    return c["seed"] if c.get("split_seed") is None else c["split_seed"]
 
 
 def conformal_quantile(scores: np.ndarray, level: float) -> np.ndarray:
@@ -79,9 +94,10 @@ def train(data: Dataset, cfg: TrainConfig = TrainConfig(), on_epoch: Callable[[i
 
 
 def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, float], None] | None) -> tuple[Surrogate, dict]:
-    tr, va, ca = split_runs(data.run, cfg.split, cfg.seed)
+    tr, va, ca = split_runs(data.run, cfg.split, split_seed(cfg), data.fit_only)
     if min(np.unique(data.run[m]).size for m in (tr, va, ca)) < 2:
-        raise ValueError(f"train: {data.n_runs} runs are too few to split into training, validation and calibration")
+        fit = f" ({np.unique(data.run[data.fit_only]).size} of them fit-only)" if data.fit_only is not None else ""
+        raise ValueError(f"train: {data.n_runs} runs{fit} are too few to split into training, validation and calibration")
     x_mean, x_std = data.X[tr].mean(axis=0), data.X[tr].std(axis=0)
     x_std = np.where(x_std > 0, x_std, 1.0)
     y_mean, y_std = data.Y[tr].mean(axis=0), data.Y[tr].std(axis=0)
@@ -148,6 +164,7 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
         "case_bounds": {c: {"low": data.X[tr][cases[tr] == c].min(axis=0).tolist(), "high": data.X[tr][cases[tr] == c].max(axis=0).tolist()}
                         for c in CASES if (cases[tr] == c).any()},
         "campaigns": list(data.campaigns),
+        "fit_only_campaigns": list(data.fit_only_campaigns),
         "data_hash": data.data_hash,
         "level": cfg.level,
         "train_config": asdict(cfg),

@@ -85,6 +85,8 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     assert out["trained_runs"] == 28 and 0 < out["test"]["median_rel_error"] < 1
     s = status(ResultStore(campaigns / "ref"))
     assert s["done"] == 4 and s["pending"] == 0 and s["design"] == "refine"
+    # The picks train the new model but never validate or calibrate it (they are not drawn like the test set).
+    assert Surrogate.load(out["model"]).meta["fit_only_campaigns"] == ["ref"]
 
     # The picks are where the model is least sure: above the pool's median spread.
     manifest = ResultStore(campaigns / "ref").manifest()

@@ -194,3 +194,62 @@ def test_conformal_cells_per_side_of_the_axis_cover_each_side():
     model.meta.pop("conformal_q_sides")  # one quantile for both sides: each side is wrong in its own way
     pooled_neg, pooled_pos = coverage(model)
     assert pooled_neg < min(0.85, neg - 0.04) and pooled_pos > pos + 0.02
+
+
+def test_fit_only_campaigns_only_train_and_leave_the_split_of_the_others_alone(tmp_path, capsys):
+    """Runs a model picked (a refinement) are exchangeable with nothing: they must never calibrate the interval
+    or stop the training early; adding them leaves the base's validation and calibration runs as they were."""
+    from planner.cli import main
+    from sampling.store import ResultStore
+    from surrogate.dataset import split_runs
+    import copy
+
+    from surrogate.pipeline import training_split
+    from surrogate.train import calibrate
+
+    base, picked = synthetic_table(40, 31), synthetic_table(12, 32)
+    alone = from_tables([base], ["base"])
+    data = from_tables([base, picked], ["base", "picked"], fit_only=["picked"])
+    assert data.fit_only_campaigns == ("picked",) and alone.fit_only is None
+    marked = np.isin(data.run, picked["key"].unique())
+    assert (data.fit_only == marked).all() and marked.any()
+    tr, va, ca = split_runs(data.run, (0.75, 0.1, 0.15), 4, data.fit_only)
+    assert tr[marked].all() and not (va | ca)[marked].any()
+    tr0, va0, ca0 = split_runs(alone.run, (0.75, 0.1, 0.15), 4)
+    assert set(data.run[va]) == set(alone.run[va0]) and set(data.run[ca]) == set(alone.run[ca0])
+    # Without the mark the picked runs are split with the rest, and the base's split changes.
+    tr1, va1, ca1 = split_runs(data.run, (0.75, 0.1, 0.15), 4)
+    assert (va1 | ca1)[marked].any()
+    with pytest.raises(ValueError, match="--fit-only: nope is not one of the training campaigns"):
+        from_tables([base], ["base"], fit_only=["nope"])
+    twice = from_tables([base, base], ["a", "b"], fit_only=["b"])
+    with pytest.raises(ValueError, match="both in a fit-only campaign and in another"):
+        split_runs(twice.run, (0.75, 0.1, 0.15), 0, twice.fit_only)
+
+    # Through the CLI: a campaign of design "refine" is fit-only without being named; --fit-only names others;
+    # the split seed is the model's, and the saved model rebuilds its split.
+    root = tmp_path / "c"
+    for name, n, seed in (("syn_base", 40, 31), ("syn_more", 12, 33), ("syn_test", 15, 34)):
+        _store_synthetic(root, name, n, seed)
+    _store_synthetic(root, "syn_picked", 12, 32)
+    manifest = ResultStore(root / "syn_picked").manifest()
+    (root / "syn_picked" / "manifest.json").write_text(json.dumps(manifest | {"design": "refine"}))
+    splits = []
+    for seed in (1, 2):
+        out = tmp_path / f"m{seed}"
+        assert main(["train", "--campaign", "syn_base", "--campaign", "syn_picked", "--campaign", "syn_more", "--fit-only", "syn_more",
+                     "--test-campaign", "syn_test", "--root", str(root), "--members", "2", "--width", "16", "--depth", "1",
+                     "--epochs", "5", "--patience", "5", "--threads", "1", "--seed", str(seed), "--split-seed", "9",
+                     "--no-mlflow", "--out", str(out), "--json"]) == 0
+        capsys.readouterr()
+        model = Surrogate.load(out / "model")
+        assert model.meta["fit_only_campaigns"] == ["syn_picked", "syn_more"]
+        assert model.meta["train_config"]["split_seed"] == 9 and model.meta["train_config"]["seed"] == seed
+        _, rebuilt, (tr, va, ca) = training_split(model, root)
+        assert not (va | ca)[rebuilt.fit_only].any() and rebuilt.fit_only.sum() == 240
+        # The rebuilt calibration rows are the training's own: calibrated on them anew, the same quantiles.
+        again = Surrogate(model.net, copy.deepcopy(model.meta))
+        calibrate(again, rebuilt, ca, float(model.meta["level"]))
+        assert again.meta["conformal_q"] == model.meta["conformal_q"]
+        splits.append((set(rebuilt.run[va]), set(rebuilt.run[ca])))
+    assert splits[0] == splits[1]  # one split seed: the same validation and calibration runs whatever the seed
