@@ -23,13 +23,35 @@ def tracking_uri() -> str:
     return os.environ.get("MLFLOW_TRACKING_URI", DEFAULT_URI)
 
 
+def ensure_sqlite_store(path: Path) -> None:
+    """Create MLflow's SQLite store at ``path`` whole or not at all: its schema (some forty migrations, seconds on a
+    busy machine) is built in a file beside it, which is then linked into place only if no store has appeared
+    meanwhile. A process killed while MLflow built the schema in place left a half-migrated database that every
+    later call refused, so a campaign killed in its first seconds could not be resumed."""
+    if path.exists():
+        return
+    from mlflow.tracking import MlflowClient
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        MlflowClient(tracking_uri=f"sqlite:///{tmp}").search_experiments()  # builds the schema
+        try:
+            os.link(tmp, path)  # atomic, and refuses to replace a store another process has just made
+        except FileExistsError:
+            pass
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def experiment(name: str) -> str:
-    """Set the tracking URI and return the id of experiment ``name``, creating it if needed."""
+    """Set the tracking URI and return the id of experiment ``name``, creating it (and a SQLite store) if needed."""
     import mlflow
 
     uri = tracking_uri()
     if uri.startswith("sqlite:///"):
-        Path(uri.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+        ensure_sqlite_store(Path(uri.removeprefix("sqlite:///")))
     mlflow.set_tracking_uri(uri)
     found = mlflow.get_experiment_by_name(name)
     if found is not None:

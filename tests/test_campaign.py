@@ -220,3 +220,31 @@ def test_existing_dask_cluster_of_separate_processes_gives_the_in_process_result
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_a_process_killed_while_mlflow_builds_its_sqlite_store_leaves_no_half_store(tmp_path):
+    """MLflow builds a new SQLite store's schema in seconds of migrations; killed in between, an in-place build
+    left a database every later call refused. The store is built aside and linked in whole."""
+    db = tmp_path / "runs" / "mlflow.db"
+    env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{db}")
+    code = "from sampling.tracking import experiment; experiment('campaigns')"
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not (db.parent.exists() and any(db.parent.iterdir())) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.3)  # into the migrations
+    building = proc.poll() is None
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert building, "the first call finished before it could be killed: the test proves nothing"
+    assert not db.exists()  # nothing half-built in place
+    again = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr[-2000:]
+    from mlflow.tracking import MlflowClient
+
+    assert MlflowClient(tracking_uri=env["MLFLOW_TRACKING_URI"]).get_experiment_by_name("campaigns") is not None
+    inode = db.stat().st_ino
+    from sampling.tracking import ensure_sqlite_store
+
+    ensure_sqlite_store(db)  # an existing store is left as it is
+    assert db.stat().st_ino == inode
