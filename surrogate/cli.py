@@ -31,7 +31,7 @@ def _report(m: dict, out: str | None, as_json: bool) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from surrogate.pipeline import load_tables, picked_campaigns, train_evaluate_log
+    from surrogate.pipeline import fit_only_of, load_tables, train_evaluate_log
     from surrogate.train import TrainConfig
 
     root = Path(args.root)
@@ -39,12 +39,8 @@ def _train(args: argparse.Namespace) -> int:
     test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
     cfg = TrainConfig(members=args.members, width=args.width, depth=args.depth, max_epochs=args.epochs, seed=args.seed,
                       patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch, split_seed=args.split_seed)
-    picked = picked_campaigns(list(train_tables), root)
-    fit_only = list(dict.fromkeys([*(args.fit_only or []), *picked]))
-    if picked:
-        logger.info("train: %s picked by a model (refine): fit-only", ", ".join(picked))
     r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote,
-                           fit_only=fit_only)
+                           fit_only=fit_only_of(list(train_tables), root, args.fit_only or ()))
     m, history, info = r["metrics"], r["history"], r["mlflow"]
     if args.json:
         print(dumps_json({"model": str(r["model_dir"]), "epochs": history["epochs"], "train_s": history["train_s"],
@@ -111,7 +107,7 @@ def refine(args: argparse.Namespace) -> int:
     from sampling.executors import make_executor
     from sampling.store import ResultStore
     from surrogate.active import existing_units, manifest_of, select, spaces_of, stored_selection
-    from surrogate.pipeline import load_tables, picked_campaigns, train_evaluate_log
+    from surrogate.pipeline import fit_only_of, load_tables, train_evaluate_log
     from surrogate.registry import load
     from surrogate.train import TrainConfig, split_seed
 
@@ -157,8 +153,7 @@ def refine(args: argparse.Namespace) -> int:
             tc["split_seed"] = split_seed(tc)  # another initialisation, the base's split kept
             tc["seed"] = args.train_seed
         # The model's own fit-only campaigns stay so, and every refinement is.
-        fit_only = [c for c in model.meta.get("fit_only_campaigns", []) if c in base]
-        fit_only = list(dict.fromkeys([*fit_only, *picked_campaigns(base + [name], root)]))
+        fit_only = fit_only_of(base + [name], root, [c for c in model.meta.get("fit_only_campaigns", []) if c in base])
         r = train_evaluate_log(train_tables, test_tables, TrainConfig(**tc), Path(args.out or Path("runs") / "models" / name),
                                mlflow=not args.no_mlflow, promote=not args.no_promote,
                                tags={"purpose": "refine", "refine_campaign": name, "base_campaigns": ",".join(base)},

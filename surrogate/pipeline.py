@@ -49,11 +49,15 @@ def training_split(model: Any, root: Path) -> tuple[dict[str, pd.DataFrame], Dat
     return tables, data, split_runs(data.run, cfg["split"], split_seed(cfg), data.fit_only)
 
 
-def picked_campaigns(names: list[str], root: Path) -> list[str]:
-    """The campaigns among ``names`` whose points a model picked (design ``refine``): fit-only in a training."""
+def fit_only_of(names: list[str], root: Path, named: Sequence[str] = ()) -> list[str]:
+    """A training's fit-only campaigns: those ``named`` and, among ``names``, every one whose points a model picked
+    (design ``refine``), in that order, each once."""
     from sampling.store import ResultStore
 
-    return [n for n in names if (ResultStore(root / n).manifest() or {}).get("design") == "refine"]
+    picked = [n for n in names if (ResultStore(root / n).manifest() or {}).get("design") == "refine"]
+    if picked:
+        logger.info("training: %s picked by a model (refine): fit-only", ", ".join(picked))
+    return list(dict.fromkeys([*named, *picked]))
 
 
 def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Mapping[str, pd.DataFrame], cfg: TrainConfig,

@@ -199,11 +199,11 @@ def test_conformal_cells_per_side_of_the_axis_cover_each_side():
 def test_fit_only_campaigns_only_train_and_leave_the_split_of_the_others_alone(tmp_path, capsys):
     """Runs a model picked (a refinement) are exchangeable with nothing: they must never calibrate the interval
     or stop the training early; adding them leaves the base's validation and calibration runs as they were."""
+    import copy
+
     from planner.cli import main
     from sampling.store import ResultStore
     from surrogate.dataset import split_runs
-    import copy
-
     from surrogate.pipeline import training_split
     from surrogate.train import calibrate
 
