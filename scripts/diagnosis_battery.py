@@ -1,9 +1,11 @@
 """The diagnosis against hidden effects: 5 effects x 3 seeds, 5 null seeds, one effect outside the library.
 
-    python scripts/diagnosis_battery.py [--cache DIR] [--truth-cache DIR] [--out runs/reports/diagnose]
+    python scripts/diagnosis_battery.py [--cache DIR] [--truth-cache DIR] [--out runs/reports/diagnose] [--truths-only]
 
 Writes battery.json (every case and the scores) and battery.md; the FE runs go to the two result stores
-(the diagnosis's shared by all cases; the truth's per seed). The same battery runs as a slow test.
+(the diagnosis's shared by all cases; the truth's per seed). The same battery runs as a slow test, from a copy
+of the committed truth store (``runs/cache/truth``, which ``--truths-only`` regenerates: the truths' FE runs
+alone, about 11 min on 2 cores) and an empty diagnosis store.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import time
 from pathlib import Path
 
 from fem.io import atomic_write_text, dumps_json
-from validation.battery import run_battery
+from sampling.store import ResultStore
+from validation.battery import run_battery, run_truths
 
 
 def main() -> None:
@@ -23,9 +26,15 @@ def main() -> None:
     ap.add_argument("--cache", default="runs/cache/diagnose")
     ap.add_argument("--truth-cache", default="runs/cache/truth")
     ap.add_argument("--out", default="runs/reports/diagnose")
+    ap.add_argument("--truths-only", action="store_true", help="only run the truths' FE runs missing from --truth-cache")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     t0 = time.perf_counter()
+    if args.truths_only:
+        ran = run_truths(args.truth_cache)
+        ResultStore(args.truth_cache).compact()  # one table to commit
+        print(f"{ran} truth runs added to {args.truth_cache} in {time.perf_counter() - t0:.0f} s")
+        return
 
     def log(r: dict) -> None:
         print(f"{str(r['hidden']):20} seed {r['seed']:3} {r['library']:18} -> {r['outcome']:15} {','.join(r['ranking'][:2]):40} "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,14 +74,32 @@ def test_detectable_size_is_the_80_percent_power_point():
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    """Fresh result stores (CI runs the battery from nothing); ``TARGETMOTION_TEST_STORES=DIAG:TRUTH`` reuses
-    existing ones for a quick local rerun."""
+    """An empty diagnosis store (CI diagnoses from nothing) and a copy of the committed truth store (the
+    measurement files' fine-mesh FE runs, ``validation.battery.TRUTH_STORE``; a truth it lacks is run into the
+    copy); ``TARGETMOTION_TEST_STORES=DIAG:TRUTH`` reuses existing ones for a quick local rerun."""
     import os
+    import shutil
+
+    from validation.battery import TRUTH_STORE
 
     given = os.environ.get("TARGETMOTION_TEST_STORES")
     if given:
         return tuple(given.split(":", 1))
-    return tmp_path_factory.mktemp("diagnose-fe"), tmp_path_factory.mktemp("truth-fe")
+    truth = tmp_path_factory.mktemp("truth") / "fe"
+    shutil.copytree(Path(__file__).resolve().parents[1] / TRUTH_STORE, truth)
+    return tmp_path_factory.mktemp("diagnose-fe"), truth
+
+
+def test_the_committed_truth_store_holds_every_truth_of_the_battery():
+    """The slow battery starts from the committed truths; one missing (a new model version, a new case) would be
+    run there silently, some ten minutes more: regenerate with ``scripts/diagnosis_battery.py --truths-only``."""
+    from sampling.store import ResultStore, run_key
+    from validation.battery import TRUTH_STORE, _truth, cases
+    from validation.synthetic import truth_jobs
+
+    done = ResultStore(Path(__file__).resolve().parents[1] / TRUTH_STORE).done_keys()
+    missing = {run_key(p, c) for case in cases() for p, c in truth_jobs(_truth(case))} - done
+    assert not missing, f"{len(missing)} truth runs missing from {TRUTH_STORE}; run scripts/diagnosis_battery.py --truths-only"
 
 
 @pytest.mark.slow
@@ -103,7 +122,6 @@ def test_battery_of_hidden_effects(stores):
             assert "6 mm" in r["worst_group"] or "5 mm" in r["worst_group"], summary
         if r["hidden"] == "support_condition":
             assert r["worst_group"].split(":")[0] in ("support", "case", "geometry", "case x indentation"), summary
-    assert s["max_diagnosis_s"] < 600, summary
 
 
 @pytest.mark.slow

@@ -89,14 +89,26 @@ def score(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def run_battery(cache: str | Path, truth_cache: str | Path, selection: Sequence[Case] | None = None,
-                log: Any = None, workers: int = 2) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+TRUTH_STORE = Path("runs") / "cache" / "truth"
+"""The committed result store of the battery's truths (the fine-mesh FE runs behind its measurement files):
+the slow test starts from a copy of it, as from a lab's files, and diagnoses from nothing.
+``python scripts/diagnosis_battery.py --truths-only`` regenerates it (:func:`run_truths`)."""
+
+
+def run_truths(truth_cache: str | Path, selection: Sequence[Case] | None = None, workers: int = 2) -> int:
+    """Run the truths' FE runs that ``truth_cache`` does not hold, ``workers`` at a time (each file's are
+    independent of the diagnosis); the number run."""
     from validation.predict import prefetch
     from validation.synthetic import truth_jobs
 
     selection = list(selection if selection is not None else cases())
-    # The truths' FE runs first, two at a time (each file's are independent of the diagnosis).
-    prefetch([j for c in selection for j in truth_jobs(_truth(c))], truth_cache, workers)
+    return prefetch([j for c in selection for j in truth_jobs(_truth(c))], truth_cache, workers)
+
+
+def run_battery(cache: str | Path, truth_cache: str | Path, selection: Sequence[Case] | None = None,
+                log: Any = None, workers: int = 2) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    selection = list(selection if selection is not None else cases())
+    run_truths(truth_cache, selection, workers)
     results = []
     for case in selection:
         r = run_case(case, cache, truth_cache)
