@@ -272,7 +272,7 @@ def main() -> int:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="training seeds per dataset")
-    ap.add_argument("--rule", choices=("covering", "peak"), default="covering", help="refine's batch rule")
+    ap.add_argument("--rule", choices=("covering", "mixed", "peak"), default="covering", help="refine's batch rule")
     ap.add_argument("--cases", nargs="+", choices=tuple(CASES), default=["cube_full"],
                     help="the cases the fresh campaigns sample (the base and each baseline batch split evenly between them)")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")

@@ -91,7 +91,8 @@ def ball_radius(n: int, d: int) -> float:
     return (math.gamma(d / 2 + 1) / (math.pi ** (d / 2) * n)) ** (1.0 / d)
 
 
-def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, block: np.ndarray | None = None) -> np.ndarray:
+def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, block: np.ndarray | None = None,
+                  minimax_every: int = 0) -> np.ndarray:
     """Indices of ``n`` rows chosen greedily by the disagreement they would remove from the whole pool.
 
     The ensemble's spread ``s`` is read as a prior standard deviation with a Matérn-3/2 correlation of length
@@ -102,7 +103,13 @@ def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, bl
     before the next pick, so a batch neither repeats itself nor crowds one region. Unlike the peak of the
     spread, this weighs a candidate by how much of the parameter space shares its uncertainty, so the batch
     does not pile onto the faces of the box, where a space-filling test set puts few points and a small
-    ensemble's spread is highest. ``block`` (one label per row) keeps the correlation within a space."""
+    ensemble's spread is highest. ``block`` (one label per row) keeps the correlation within a space.
+
+    With ``minimax_every = k > 0`` every ``k``-th pick is instead the candidate whose variance, after the batch's
+    earlier picks, is the largest (greedy minimax: it aims at the largest error, where the covering's integral
+    counts the box's corners and faces by the little volume they hold); the covariance is updated alike."""
+    if minimax_every < 0:
+        raise ValueError(f"minimax_every: got {minimax_every}; 0 (never) or a positive period")
     if n > unit.shape[0]:
         raise ValueError(f"--n: asked for {n} points from a pool of {unit.shape[0]}; enlarge --pool")
     s = np.asarray(score, dtype=np.float64)
@@ -116,10 +123,11 @@ def pick_covering(unit: np.ndarray, score: np.ndarray, n: int, radius: float, bl
         covs.append((rows, s[rows, None] * s[None, rows] * (1.0 + r) * np.exp(-r)))
     nugget = 1e-6 * float(np.max(s)) ** 2
     chosen: list[int] = []
-    for _ in range(n):
+    for i in range(n):
+        minimax = minimax_every > 0 and i % minimax_every == minimax_every - 1
         best = (-np.inf, 0, 0)
         for k, (rows, C) in enumerate(covs):
-            gain = np.einsum("ij,ij->j", C, C) / (np.diag(C) + nugget)
+            gain = np.diag(C).copy() if minimax else np.einsum("ij,ij->j", C, C) / (np.diag(C) + nugget)
             gain[np.isin(rows, chosen)] = -np.inf
             j = int(np.argmax(gain))
             if gain[j] > best[0]:
@@ -171,9 +179,10 @@ class Selection:
         return [p for d in self.designs for p in d.points()]
 
 
-RULES = ("covering", "peak")
-"""How a batch is picked: ``covering`` (:func:`pick_covering`, the default) or ``peak`` (:func:`pick_batch`)."""
-SCORES = {"covering": ("rms", 5), "peak": ("max", 3)}
+RULES = ("covering", "mixed", "peak")
+"""How a batch is picked: ``covering`` (:func:`pick_covering`, the default), ``mixed`` (the covering rule with every
+other pick the largest remaining variance, ``minimax_every=2``) or ``peak`` (:func:`pick_batch`)."""
+SCORES = {"covering": ("rms", 5), "mixed": ("rms", 5), "peak": ("max", 3)}
 """Each rule's reduction of the spread over depth and the number of depths spanning the trained range. A
 refinement's manifest records it (``score``); one without a record was scored by the largest over 3 depths."""
 
@@ -204,8 +213,9 @@ def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int
     offset = 10.0 * owner_all[:, None]
     have_all = np.vstack([np.hstack([h, np.full((h.shape[0], 1), 10.0 * k)]) for k, h in enumerate(have)])
     n_have = max(h.shape[0] for h in have)
-    if rule == "covering":
-        picks = pick_covering(unit_all, score_all, n, ball_radius(n + n_have, unit_all.shape[1]), block=owner_all)
+    if rule in ("covering", "mixed"):
+        picks = pick_covering(unit_all, score_all, n, ball_radius(n + n_have, unit_all.shape[1]), block=owner_all,
+                              minimax_every=2 if rule == "mixed" else 0)
     else:
         picks = pick_batch(np.hstack([unit_all, offset]), score_all, n, radius=0.5 * (n + n_have) ** (-1.0 / unit_all.shape[1]),
                            existing=have_all)

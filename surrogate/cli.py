@@ -180,8 +180,9 @@ def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> Non
     rf.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
     rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>)")
     rf.add_argument("--pool", type=int, default=4096, help="candidates per space (scrambled Sobol')")
-    rf.add_argument("--rule", choices=("covering", "peak"), default="covering",  # surrogate.active.RULES (not imported: torch)
-                    help="covering: the disagreement each pick removes from the pool (default); peak: the largest disagreements, spread apart")
+    rf.add_argument("--rule", choices=("covering", "mixed", "peak"), default="covering",  # surrogate.active.RULES (not imported: torch)
+                    help="covering: the disagreement each pick removes from the pool (default); mixed: covering with every other pick "
+                         "the largest remaining disagreement; peak: the largest disagreements, spread apart")
     rf.add_argument("--seed", type=int, default=None, help="seed of the candidate pool (default: from the model's data hash)")
     rf.add_argument("--train-seed", type=int, default=None,
                     help="seed of the retraining's initialisation (default: the model's; the split stays the model's)")

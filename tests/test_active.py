@@ -44,6 +44,29 @@ def test_pick_covering_weighs_the_uncertain_region_not_its_peak():
         pick_covering(unit, score, 1025, radius)
 
 
+def test_mixed_rule_sends_every_other_pick_to_the_largest_remaining_variance():
+    from scipy.stats import qmc
+
+    unit = qmc.Sobol(2, scramble=True, rng=0).random(1024)
+    bump = np.exp(-np.sum((unit - 0.5) ** 2, axis=1) / 0.02)
+    sliver = unit[:, 0] < 0.02
+    score = 0.1 + bump + 1.5 * sliver
+    radius = ball_radius(20, 2)
+    covering = pick_covering(unit, score, 10, radius)
+    mixed = pick_covering(unit, score, 10, radius, minimax_every=2)
+    assert mixed[0] == covering[0]  # the first pick is the covering rule's
+    assert sliver[mixed[1::2]].all() and not sliver[covering].all()  # the minimax picks go to the most uncertain face
+    ys = np.sort(unit[mixed[1::2], 1])
+    assert np.diff(ys).min() > 0.5 * radius  # and along it, each covering its stretch of the face
+    # A minimax pick is the candidate whose variance, given the earlier picks, is the largest.
+    C = score[:, None] * score[None, :] * (lambda r: (1 + r) * np.exp(-r))(np.sqrt(3) * np.linalg.norm(unit[:, None] - unit[None], axis=2) / radius)
+    c = C[:, mixed[0]]
+    C1 = C - np.outer(c, c) / (C[mixed[0], mixed[0]] + 1e-6 * score.max() ** 2)
+    assert mixed[1] == np.argmax(np.diag(C1))
+    with pytest.raises(ValueError, match="minimax_every: got -1"):
+        pick_covering(unit, score, 2, radius, minimax_every=-1)
+
+
 @pytest.fixture(scope="module")
 def campaigns(tmp_path_factory):
     """A small coarse-mesh Table I campaign and a test campaign, run by FE through the CLI."""
