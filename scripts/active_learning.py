@@ -1,7 +1,7 @@
 """Active learning against random sampling on fresh small campaigns (issue 5), replicated, with everything tracked.
 
     .venv/bin/python scripts/active_learning.py [--replicates 3] [--base 64] [--batch 32] [--rounds 2]
-                                                [--seeds 0 1 2 3 4] [--rule covering|peak] [--tag al6]
+                                                [--seeds 0 1 2 3 4] [--rule covering|mixed|peak] [--tag al6]
                                                 [--cases cube_full [hemisphere ...]] [--out DIR]
 
 Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
@@ -279,7 +279,7 @@ def main() -> int:
     ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
                     "scored by its root mean square over depth, the current rule; al6 = al5's rule with fit-only added runs "
-                    "and one split per replicate). A tag names campaigns, not a score: "
+                    "and one split per replicate; al7 = rule mixed, as al6 otherwise). A tag names campaigns, not a score: "
                     "a campaign picked anew is scored by the current rule (surrogate.active.SCORES, in its manifest)")
     args = ap.parse_args()
     if len(set(args.cases)) != len(args.cases):

@@ -4,8 +4,8 @@
 
 Writes battery.json (every case and the scores) and battery.md; the FE runs go to the two result stores
 (the diagnosis's shared by all cases; the truth's per seed). The same battery runs as a slow test, from a copy
-of the committed truth store (``runs/cache/truth``, which ``--truths-only`` regenerates: the truths' FE runs
-alone, about 11 min on 2 cores) and an empty diagnosis store.
+of the committed truth store (``runs/cache/truth``, which ``--truths-only`` regenerates: the FE runs behind the
+battery's measurement files and the rupture story's, about 11 min on 2 cores) and an empty diagnosis store.
 """
 
 from __future__ import annotations
@@ -18,13 +18,13 @@ from pathlib import Path
 
 from fem.io import atomic_write_text, dumps_json
 from sampling.store import ResultStore
-from validation.battery import run_battery, run_truths
+from validation.battery import TRUTH_STORE, run_battery, run_truths
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cache", default="runs/cache/diagnose")
-    ap.add_argument("--truth-cache", default="runs/cache/truth")
+    ap.add_argument("--truth-cache", default=str(TRUTH_STORE), help="run from the repository's root")
     ap.add_argument("--out", default="runs/reports/diagnose")
     ap.add_argument("--truths-only", action="store_true", help="only run the truths' FE runs missing from --truth-cache")
     args = ap.parse_args()

@@ -3,7 +3,7 @@
 Query by committee (Seung, Opper & Sompolinsky 1992) with the deep ensemble as the committee: a pool of
 scrambled Sobol' candidates in each space the model's training campaigns sampled is scored by the members'
 spread of ``log(U / delta)`` (a relative spread of the target motion) over the trained indentation depths. A
-batch is picked by one of two rules (``RULES``), each with its reduction over depth (``SCORES``):
+batch is picked by one of three rules (``RULES``), each with its reduction over depth (``SCORES``):
 
 - ``covering`` (default, :func:`pick_covering`): the disagreement a run would remove from the whole pool,
   the spread read as a prior sd with a Matérn correlation over the spacing of the design, picked greedily
@@ -181,7 +181,9 @@ class Selection:
 
 RULES = ("covering", "mixed", "peak")
 """How a batch is picked: ``covering`` (:func:`pick_covering`, the default), ``mixed`` (the covering rule with every
-other pick the largest remaining variance, ``minimax_every=2``) or ``peak`` (:func:`pick_batch`)."""
+other pick the largest remaining variance, ``minimax_every=2``: a batch of one is the covering rule's; over several
+spaces the largest variance is compared across them, so the minimax picks go first to the space whose ensemble
+disagrees most) or ``peak`` (:func:`pick_batch`)."""
 SCORES = {"covering": ("rms", 5), "mixed": ("rms", 5), "peak": ("max", 3)}
 """Each rule's reduction of the spread over depth and the number of depths spanning the trained range. A
 refinement's manifest records it (``score``); one without a record was scored by the largest over 3 depths."""
@@ -190,7 +192,8 @@ refinement's manifest records it (``score``); one without a record was scored by
 def select(model: Surrogate, spaces: Sequence[ParameterSpace], n: int, pool: int = 4096, seed: int = 0,
            existing: Sequence[np.ndarray] | None = None, rule: str = "covering") -> Selection:
     """Pick ``n`` FE points over ``spaces`` (together) where the ensemble disagrees most: by ``rule``
-    (``RULES``), the disagreement each pick removes from the pool (``covering``), or the peaks of the
+    (``RULES``), the disagreement each pick removes from the pool (``covering``; ``mixed``: every other pick the
+    largest disagreement left after the earlier picks), or the peaks of the
     disagreement, away from each other and from ``existing`` (per space, the unit-cube rows of the runs
     already in the training data; ``peak``)."""
     if n < 1:

@@ -55,14 +55,19 @@ def test_mixed_rule_sends_every_other_pick_to_the_largest_remaining_variance():
     covering = pick_covering(unit, score, 10, radius)
     mixed = pick_covering(unit, score, 10, radius, minimax_every=2)
     assert mixed[0] == covering[0]  # the first pick is the covering rule's
-    assert sliver[mixed[1::2]].all() and not sliver[covering].all()  # the minimax picks go to the most uncertain face
-    ys = np.sort(unit[mixed[1::2], 1])
-    assert np.diff(ys).min() > 0.5 * radius  # and along it, each covering its stretch of the face
-    # A minimax pick is the candidate whose variance, given the earlier picks, is the largest.
-    C = score[:, None] * score[None, :] * (lambda r: (1 + r) * np.exp(-r))(np.sqrt(3) * np.linalg.norm(unit[:, None] - unit[None], axis=2) / radius)
-    c = C[:, mixed[0]]
-    C1 = C - np.outer(c, c) / (C[mixed[0], mixed[0]] + 1e-6 * score.max() ** 2)
-    assert mixed[1] == np.argmax(np.diag(C1))
+    assert sliver[mixed[1::2]].all() and sliver[mixed].sum() > sliver[covering].sum()  # the minimax picks: the face
+    # Written out: a pick's covariance update applies to the next, whichever criterion picked it.
+    r = np.sqrt(3) * np.linalg.norm(unit[:, None] - unit[None], axis=2) / radius
+    C = score[:, None] * score[None, :] * (1 + r) * np.exp(-r)
+    nugget, expected = 1e-6 * score.max() ** 2, []
+    for i in range(10):
+        gain = np.diag(C).copy() if i % 2 else np.sum(C**2, axis=0) / (np.diag(C) + nugget)
+        gain[expected] = -np.inf
+        j = int(np.argmax(gain))
+        C = C - np.outer(C[:, j], C[:, j]) / (C[j, j] + nugget)
+        expected.append(j)
+    assert mixed.tolist() == expected
+    assert pick_covering(unit, score, 1, radius, minimax_every=2).tolist() == covering[:1].tolist()  # n < 2: no minimax pick
     with pytest.raises(ValueError, match="minimax_every: got -1"):
         pick_covering(unit, score, 2, radius, minimax_every=-1)
 

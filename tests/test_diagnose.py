@@ -94,11 +94,11 @@ def test_the_committed_truth_store_holds_every_truth_of_the_battery():
     """The slow battery starts from the committed truths; one missing (a new model version, a new case) would be
     run there silently, some ten minutes more: regenerate with ``scripts/diagnosis_battery.py --truths-only``."""
     from sampling.store import ResultStore, run_key
-    from validation.battery import TRUTH_STORE, _truth, cases
-    from validation.synthetic import truth_jobs
+    from validation.battery import TRUTH_STORE, truth_runs
 
-    done = ResultStore(Path(__file__).resolve().parents[1] / TRUTH_STORE).done_keys()
-    missing = {run_key(p, c) for case in cases() for p, c in truth_jobs(_truth(case))} - done
+    runs = ResultStore(Path(__file__).resolve().parents[1] / TRUTH_STORE).runs()
+    ok = set(runs.loc[runs["status"] == "ok", "key"])
+    missing = {run_key(p, c) for p, c in truth_runs()} - ok  # the battery's and the story's
     assert not missing, f"{len(missing)} truth runs missing from {TRUTH_STORE}; run scripts/diagnosis_battery.py --truths-only"
 
 
@@ -143,11 +143,11 @@ def test_the_rupture_story_through_the_cli(stores, tmp_path, monkeypatch, capsys
     """compare (the deep indentations fail) -> diagnose (rupture) -> apply -> compare (the error falls), in MLflow."""
     from mlflow.tracking import MlflowClient
 
-    from validation.battery import HIDDEN
+    from validation.battery import HIDDEN, STORY_SEED
     from validation.synthetic import Truth, write_measurements
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-    path = write_measurements(tmp_path / "m.csv", Truth(HIDDEN["rupture"], 5), stores[1])
+    path = write_measurements(tmp_path / "m.csv", Truth(HIDDEN["rupture"], STORY_SEED), stores[1])
     assert "rupture" not in path.read_text() and "threshold" not in path.read_text()  # only measurements
     common = ["--measurements", str(path), "--cache", str(stores[0]), "--json"]
     assert main(["compare", *common, "--model", "fe", "--out", str(tmp_path / "v0")]) == 0

@@ -89,26 +89,42 @@ def score(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+STORY_SEED = 5
+"""The seed of the rupture story's measurement file (``scripts/rupture_story.sh``, and its slow test)."""
+
 TRUTH_STORE = Path("runs") / "cache" / "truth"
-"""The committed result store of the battery's truths (the fine-mesh FE runs behind its measurement files):
-the slow test starts from a copy of it, as from a lab's files, and diagnoses from nothing.
+"""The committed result store of the truths (the fine-mesh FE runs behind the battery's measurement files and
+the story's): the slow tests start from a copy of it, as from a lab's files, and diagnose from nothing.
 ``python scripts/diagnosis_battery.py --truths-only`` regenerates it (:func:`run_truths`)."""
 
 
-def run_truths(truth_cache: str | Path, selection: Sequence[Case] | None = None, workers: int = 2) -> int:
-    """Run the truths' FE runs that ``truth_cache`` does not hold, ``workers`` at a time (each file's are
-    independent of the diagnosis); the number run."""
-    from validation.predict import prefetch
+def truth_runs(selection: Sequence[Case] | None = None, story: bool = True) -> list[tuple[Any, ModelConfig]]:
+    """The FE runs behind the measurement files of ``selection`` (default: the whole battery) and, with
+    ``story``, of the rupture story."""
     from validation.synthetic import truth_jobs
 
-    selection = list(selection if selection is not None else cases())
-    return prefetch([j for c in selection for j in truth_jobs(_truth(c))], truth_cache, workers)
+    truths = [_truth(c) for c in (selection if selection is not None else cases())]
+    if story:
+        truths.append(Truth(HIDDEN["rupture"], STORY_SEED))
+    return [j for t in truths for j in truth_jobs(t)]
+
+
+def run_truths(truth_cache: str | Path, selection: Sequence[Case] | None = None, workers: int = 2,
+               story: bool = True) -> int:
+    """Run the truths' FE runs (:func:`truth_runs`) that ``truth_cache`` does not hold, ``workers`` (at least
+    2) at a time: each file's are independent of the diagnosis. Returns the number run."""
+    from validation.predict import prefetch
+
+    if workers < 2:
+        raise ValueError(f"workers: got {workers}; the truths run on a pool of at least 2 processes")
+    return prefetch(truth_runs(selection, story), truth_cache, workers)
 
 
 def run_battery(cache: str | Path, truth_cache: str | Path, selection: Sequence[Case] | None = None,
                 log: Any = None, workers: int = 2) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     selection = list(selection if selection is not None else cases())
-    run_truths(truth_cache, selection, workers)
+    if workers > 1:
+        run_truths(truth_cache, selection, workers, story=False)
     results = []
     for case in selection:
         r = run_case(case, cache, truth_cache)
