@@ -18,6 +18,7 @@ import numpy as np
 import scipy.linalg as la
 from skfem import Basis
 
+from fem.effects.indentor_edge import edge_setback
 from fem.errors import SolverError
 from fem.mesh import PhantomMesh
 
@@ -54,13 +55,18 @@ def _triangle_areas(p: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], axis=0), axis=0)
 
 
-def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: float) -> ContactZone:
-    """The outer-surface facets under the indentor face that it can reach, with their mortar weights."""
+def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: float, edge_radius_mm: float = 0.0) -> ContactZone:
+    """The outer-surface facets under the indentor face that it can reach, with their mortar weights; the gap
+    is along the axis to the face, rounded at the rim with ``edge_radius_mm`` (``fem.effects.indentor_edge``)."""
     g, mesh = pm.geometry, pm.mesh
     verts = mesh.facets[:, pm.surface_facets]  # (3, n_surface)
     x = mesh.p[:, verts].reshape(3, -1).T
     inside = (g.radial_distance(x) <= g.indentor_radius_mm * (1.0 + RIM_TOLERANCE) + 1e-9).reshape(verts.shape)
-    gap = g.initial_gap(x).reshape(verts.shape)
+
+    def gap_of(points: np.ndarray) -> np.ndarray:
+        return g.initial_gap(points) + edge_setback(g.radial_distance(points), g.indentor_radius_mm, edge_radius_mm)
+
+    gap = gap_of(x).reshape(verts.shape)
     keep = inside.all(axis=0) & (gap >= -1e-9).all(axis=0) & (gap.min(axis=0) < indentation_mm)
     if not keep.any():
         raise SolverError("no facet of the skin surface lies under the indentor face: is the mesh too coarse?")
@@ -94,7 +100,7 @@ def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: floa
     M = np.zeros((vertices.size, dofs.size))
     np.add.at(M, (rows, col_index), vals)
     W = M / M.sum(axis=1, keepdims=True)
-    gap_dofs = np.maximum(g.initial_gap(basis.doflocs[:, dofs].T), 0.0)
+    gap_dofs = np.maximum(gap_of(basis.doflocs[:, dofs].T), 0.0)
     vertex_areas = np.bincount(facet_vertices.ravel(), weights=np.tile(areas / 3.0, 3), minlength=vertices.size)
     return ContactZone(dofs, vertices, W, W @ gap_dofs, facets, vertex_areas)
 

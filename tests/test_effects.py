@@ -48,7 +48,7 @@ def same_steps(a, b, rel=1e-9):
 
 
 EXPECTED = {"large_deformation", "near_incompressible", "contact_friction", "support_condition", "rupture",
-            "viscoelastic", "interface_slip", "gravity"}
+            "viscoelastic", "interface_slip", "gravity", "indentor_edge"}
 
 
 def test_every_effect_is_registered_and_described():
@@ -131,6 +131,7 @@ AT_BASELINE = {
     "viscoelastic": {"g1": 0.0, "g2": 0.0},
     "interface_slip": {"shear_stiffness": math.inf},
     "gravity": {"density_kg_m3": 0.0},
+    "indentor_edge": {"edge_radius_mm": 0.0},
 }
 
 
@@ -144,6 +145,29 @@ def test_effect_at_its_baseline_value_is_the_baseline_model(name, baseline):
 
 
 # --- each effect against a known answer ------------------------------------------------------------------
+
+
+def test_rounded_rim_against_sneddons_axisymmetric_punch():
+    """Frictionless, on a homogeneous block: the force at the depth where Sneddon's contact radius is 0.9 R,
+    a quarter below the sharp punch's (whose own known answer is tests/test_fem_verification.py's)."""
+    from fem.effects.indentor_edge import edge_setback, sneddon_rounded_punch
+
+    E, nu, rho = 0.01, 0.3, 0.5
+    p = PhantomParams(skin_modulus_mpa=E, target_modulus_mpa=E, gel_modulus_kpa=1e3 * E, poisson_ratio=nu)
+    R = p.indentor_radius_mm
+    depth, force = sneddon_rounded_punch(0.9 * R, R, rho, E / (1 - nu**2))
+    edge = [{"name": "indentor_edge", "params": {"edge_radius_mm": rho}}]
+    r = final(p, edge, friction=0.0, load_steps=2, indentation_mm=depth, mesh_refinement=0.7071)
+    assert r.force_n == pytest.approx(force, rel=0.05)
+    assert r.force_n < 0.85 * 2 * R * E / (1 - nu**2) * depth  # the sharp punch's force at that depth
+    # the contact zone: past the flat part, short of the rim (Sneddon's a = 0.9 R; the mesh's vertices decide)
+    assert math.pi * (R - rho) ** 2 < r.contact_area_mm2 < math.pi * R**2
+    assert edge_setback(np.array([0.0, R - rho, R]), R, rho) == pytest.approx([0.0, 0.0, rho])
+    assert edge_setback(np.array([0.3, R]), R, 0.0).tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="'edge_radius_mm': got 1.5; allowed: at most the indentor's radius, 1 mm"):
+        resolve_physics(p, ModelConfig(effects=[{"name": "indentor_edge", "params": {"edge_radius_mm": 1.5}}]))
+    with pytest.raises(ValueError, match="contact_radius_mm: got 0.4"):
+        sneddon_rounded_punch(0.4, R, rho, 1.0)
 
 
 def test_friction_limits_bracket_coulomb():
@@ -373,6 +397,15 @@ def test_large_deformation_small_indentation_is_the_linear_model():
     nl = final(effects=[{"name": "large_deformation"}], indentation_mm=0.1, load_steps=2)
     assert nl.target_motion_mm == pytest.approx(lin.target_motion_mm, rel=5e-3)
     assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
+
+
+def test_large_deformation_meets_the_rounded_rim_as_the_linear_model_does():
+    edge = [{"name": "indentor_edge", "params": {"edge_radius_mm": 0.5}}]
+    lin, lin_sharp = final(effects=edge, indentation_mm=0.1, load_steps=2), final(indentation_mm=0.1, load_steps=2)
+    nl = final(effects=[{"name": "large_deformation"}, *edge], indentation_mm=0.1, load_steps=2)
+    assert lin.force_n < 0.95 * lin_sharp.force_n  # the rim set back: less force at the same depth
+    assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
+    assert nl.target_motion_mm == pytest.approx(lin.target_motion_mm, rel=5e-3)
 
 
 def test_large_deformation_newton_failure_is_reported(monkeypatch):

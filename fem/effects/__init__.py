@@ -8,7 +8,7 @@ reduces exactly to the baseline model) and writes its settings into ``Physics`` 
 which is all that ``fem.model`` reads.
 
 >>> sorted(REGISTRY)[:3]
-['contact_friction', 'gravity', 'interface_slip']
+['contact_friction', 'gravity', 'indentor_edge']
 >>> resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "contact_friction", "params": {"law": "bonded"}}])).friction
 inf
 """
@@ -21,6 +21,7 @@ from typing import Any
 from fem.effects.base import Effect, Parameter, Physics
 from fem.effects.contact_friction import ContactFriction
 from fem.effects.gravity import Gravity
+from fem.effects.indentor_edge import IndentorEdge
 from fem.effects.interface_slip import InterfaceSlip
 from fem.effects.large_deformation import LargeDeformation
 from fem.effects.near_incompressible import NearIncompressible
@@ -31,7 +32,8 @@ from fem.params import ModelConfig, PhantomParams
 
 REGISTRY: dict[str, type[Effect]] = {
     e.name: e
-    for e in (LargeDeformation, NearIncompressible, ContactFriction, SupportCondition, Rupture, Viscoelastic, InterfaceSlip, Gravity)
+    for e in (LargeDeformation, NearIncompressible, ContactFriction, SupportCondition, Rupture, Viscoelastic, InterfaceSlip, Gravity,
+              IndentorEdge)
 }
 
 __all__ = ["REGISTRY", "Effect", "Parameter", "Physics", "describe_effects", "resolve_physics", "validate_effects"]

@@ -96,6 +96,8 @@ class Physics:
     rupture_threshold_n: float = math.inf
     rupture_residual_fraction: float = 1.0
     large_deformation: bool = False
+    indentor_edge_radius_mm: float = 0.0
+    """The indentor rim's fillet radius (``0``: the sharp flat punch)."""
     owners: Mapping[str, str] = field(default_factory=dict)
     """Which effect set each field (so that two effects cannot silently set the same one)."""
 

@@ -215,7 +215,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     basis = body.basis
     ns = basis.N
     material = NeoHookean(basis, *element_lame(pm, physics))
-    zone = contact_zone(pm, basis, config.element_order, config.indentation_mm)
+    zone = contact_zone(pm, basis, config.element_order, config.indentation_mm, physics.indentor_edge_radius_mm)
     contact_dofs = body.zone_dofs(zone)
     R = local_frame(pm.geometry.axis)
     probe = body.probe_matrix(tracked_points(pm))
@@ -231,7 +231,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         q = np.zeros(body.n)
         gap0 = zone.gap0
         face_shift = 0.0
-        intrusion = RimIntrusion(pm, basis, zone)
+        intrusion = RimIntrusion(pm, basis, zone, physics.indentor_edge_radius_mm)
         outputs["rim_intrusion_mm"] = []
         if physics.body_force is not None:
             # Preload: the weight in its own ramp, before the indentor touches.
@@ -265,7 +265,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             model_version=model_version_of(physics.phantom), effect_outputs=outputs,
         )
         try:
-            note = strain_note(material, body.expand(q).reshape(-1, DIM), pm, steps[-1].indentation_mm)
+            note = strain_note(material, body.expand(q).reshape(-1, DIM), pm, steps[-1].indentation_mm, physics.indentor_edge_radius_mm)
         except Exception as extra:  # noqa: BLE001 - the note must never hide the solver's own error
             logger.debug("large deformation: no strain note (%s)", extra)
         else:
@@ -296,17 +296,21 @@ class RimIntrusion:
     above the face; ``depth`` is the largest (0 when none intrudes). Reported per load step as
     ``rim_intrusion_mm``: the model's own measure of where its contact stops being valid."""
 
-    def __init__(self, pm, basis, zone) -> None:  # noqa: ANN001
+    def __init__(self, pm, basis, zone, edge_radius_mm: float = 0.0) -> None:  # noqa: ANN001
         surface = np.unique(basis.get_dofs(pm.surface_facets).all())
         self.outside = np.setdiff1d(surface, zone.dofs)
         self.x0 = basis.doflocs[:, self.outside].T
         self.g = pm.geometry
+        self.edge_radius_mm = edge_radius_mm
 
     def depths(self, u: np.ndarray, face_at: float) -> np.ndarray:
         """Each outside node's intrusion (negative: outside the indentor) for the displacement field ``u``
         (n_scalar, 3), the face at ``face_at`` mm along the axis from the first-contact point."""
+        from fem.effects.indentor_edge import edge_setback
+
         x = self.x0 + np.asarray(u)[self.outside]
-        return np.minimum(self.g.indentor_radius_mm - self.g.radial_distance(x), face_at - self.g.initial_gap(x))
+        r, R = self.g.radial_distance(x), self.g.indentor_radius_mm
+        return np.minimum(R - r, face_at - edge_setback(r, R, self.edge_radius_mm) - self.g.initial_gap(x))
 
     def depth(self, u: np.ndarray, face_at: float) -> float:
         """The largest intrusion (0 when no node intrudes)."""
@@ -317,7 +321,7 @@ RIM_BAND = (0.7, 1.3)
 """Distances from the indentor's axis, in indentor radii, that count as beside its rim."""
 
 
-def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float) -> str:  # noqa: ANN001 - a PhantomMesh
+def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float, edge_radius_mm: float = 0.0) -> str:  # noqa: ANN001 - a PhantomMesh
     """Where the last converged state strained most, for a failure's message, with each place's distance from the
     indentor's axis in indentor radii; when the largest stretch lies beside the rim, the hint that goes with it."""
     from fem.mesh import MATERIALS
@@ -335,9 +339,11 @@ def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float) -> str:  
     text = (f"At the last converged step ({depth:g} mm) the principal stretches span {x['stretch_min'][0]:.2f} (at "
             f"{where('stretch_min')}) to {x['stretch_max'][0]:.2f} (at {where('stretch_max')}); J down to {x['j_min'][0]:.2f}")
     if RIM_BAND[0] <= radii(x["stretch_max"][1]) <= RIM_BAND[1] and x["stretch_max"][0] > 1.5:
-        text += (". The largest stretch lies beside the indentor's rim, where its sharp edge concentrates strain: a mesh "
-                 "finer there may carry the run further, and a real skin may tear there (the rupture effect is not "
-                 "combined with large deformation)")
+        edge = ("its sharp edge concentrates strain: a rounded edge (effect indentor_edge) or a mesh finer there may carry "
+                "the run further" if edge_radius_mm <= 0.0 else
+                f"its edge (rounded, radius {edge_radius_mm:g} mm) concentrates strain: a mesh finer there may carry the run further")
+        text += (f". The largest stretch lies beside the indentor's rim, where {edge}, and a real skin may tear there (the "
+                 "rupture effect is not combined with large deformation)")
     return text
 
 
