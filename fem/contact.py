@@ -1,7 +1,7 @@
 """Unilateral frictional contact between a rigid flat-ended indentor and the skin, on the condensed system.
 
 The indentor is an analytic rigid body: a flat face normal to its axis ``a``, of radius ``R``, advancing by
-``delta`` along ``a``. Candidate nodes are the outer-surface nodes within ``R`` of the axis; node ``j``
+``delta`` along ``a`` (a rounded rim, ``fem.effects.indentor_edge``, enters only through the initial gaps). Candidate nodes are the outer-surface nodes within ``R`` of the axis; node ``j``
 starts ``g0_j`` behind the face's first-contact plane. With ``w = C f`` the nodes' displacement under the
 contact forces ``f`` (``C`` the compliance condensed onto the candidates, exact for the linear body), each
 load step solves, in the local frame (normal ``n = a``, tangents ``t1, t2``):

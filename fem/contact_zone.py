@@ -63,8 +63,16 @@ def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: floa
     x = mesh.p[:, verts].reshape(3, -1).T
     inside = (g.radial_distance(x) <= g.indentor_radius_mm * (1.0 + RIM_TOLERANCE) + 1e-9).reshape(verts.shape)
 
+    def setback(points: np.ndarray) -> np.ndarray:
+        return edge_setback(g.radial_distance(points), g.indentor_radius_mm, edge_radius_mm)
+
+    # The indentation's zero is where the face first touches: with a rounded rim, where the skin comes nearest to
+    # it, no longer the sharp rim's first point (the hemisphere's face meets its curved skin at the rim first).
+    shift = float((g.initial_gap(x) + setback(x))[inside.ravel()].min(initial=np.inf)) if edge_radius_mm > 0 else 0.0
+    shift = shift if np.isfinite(shift) and shift > 0 else 0.0
+
     def gap_of(points: np.ndarray) -> np.ndarray:
-        return g.initial_gap(points) + edge_setback(g.radial_distance(points), g.indentor_radius_mm, edge_radius_mm)
+        return g.initial_gap(points) + setback(points) - shift
 
     gap = gap_of(x).reshape(verts.shape)
     keep = inside.all(axis=0) & (gap >= -1e-9).all(axis=0) & (gap.min(axis=0) < indentation_mm)

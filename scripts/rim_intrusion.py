@@ -23,6 +23,7 @@ import numpy as np
 import fem.contact_zone
 from fem.cases import paper_cases
 from fem.contact_zone import contact_zone
+from fem.effects import resolve_physics
 from fem.errors import FEError
 from fem.mesh import mesh_phantom
 from fem.effects.large_deformation import RimIntrusion
@@ -55,8 +56,9 @@ def main(case: str, depths: list[float], effects: list[str]) -> list[dict]:
             print(f"{case}, {depth:g} mm: failed{f' after {reached[-1].indentation_mm:g} mm' if reached else ''}: "
                   f"{str(exc).split('. ')[0]}", flush=True)
             continue
-        zone = contact_zone(sol.mesh, sol.basis, config.element_order, depth)
-        meter = RimIntrusion(sol.mesh, sol.basis, zone)
+        edge = resolve_physics(paper_cases()[case], config).indentor_edge_radius_mm
+        zone = contact_zone(sol.mesh, sol.basis, config.element_order, depth, edge)
+        meter = RimIntrusion(sol.mesh, sol.basis, zone, edge)
         d = meter.depths(sol.displacement.T, depth)
         g = sol.mesh.geometry
         r0 = g.radial_distance(meter.x0) / g.indentor_radius_mm

@@ -155,13 +155,15 @@ def test_rounded_rim_against_sneddons_axisymmetric_punch():
     E, nu, rho = 0.01, 0.3, 0.5
     p = PhantomParams(skin_modulus_mpa=E, target_modulus_mpa=E, gel_modulus_kpa=1e3 * E, poisson_ratio=nu)
     R = p.indentor_radius_mm
-    depth, force = sneddon_rounded_punch(0.9 * R, R, rho, E / (1 - nu**2))
-    edge = [{"name": "indentor_edge", "params": {"edge_radius_mm": rho}}]
-    r = final(p, edge, friction=0.0, load_steps=2, indentation_mm=depth, mesh_refinement=0.7071)
-    assert r.force_n == pytest.approx(force, rel=0.05)
-    assert r.force_n < 0.85 * 2 * R * E / (1 - nu**2) * depth  # the sharp punch's force at that depth
+    for radius, rel in ((0.5, 0.02), (0.25, 0.04)):  # measured: -0.5 % and -3.0 % (+2.1 % for 0.5 at refinement 1)
+        depth, force = sneddon_rounded_punch(0.9 * R, R, radius, E / (1 - nu**2))
+        edge = [{"name": "indentor_edge", "params": {"edge_radius_mm": radius}}]
+        r = final(p, edge, friction=0.0, load_steps=2, indentation_mm=depth, mesh_refinement=0.7071)
+        assert r.force_n == pytest.approx(force, rel=rel), radius
+    assert r.force_n < 0.93 * 2 * R * E / (1 - nu**2) * depth  # the sharp punch's force at that depth (Sneddon: 0.89)
     # the contact zone: past the flat part, short of the rim (Sneddon's a = 0.9 R; the mesh's vertices decide)
     assert math.pi * (R - rho) ** 2 < r.contact_area_mm2 < math.pi * R**2
+    rho = 0.5
     assert edge_setback(np.array([0.0, R - rho, R]), R, rho) == pytest.approx([0.0, 0.0, rho])
     assert edge_setback(np.array([0.3, R]), R, 0.0).tolist() == [0.0, 0.0]
     with pytest.raises(ValueError, match="'edge_radius_mm': got 1.5; allowed: at most the indentor's radius, 1 mm"):
@@ -397,6 +399,26 @@ def test_large_deformation_small_indentation_is_the_linear_model():
     nl = final(effects=[{"name": "large_deformation"}], indentation_mm=0.1, load_steps=2)
     assert nl.target_motion_mm == pytest.approx(lin.target_motion_mm, rel=5e-3)
     assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
+
+
+def test_the_rounded_face_first_touches_where_the_skin_comes_nearest():
+    """The indentation's zero: on the hemisphere the face meets the curved skin at the sharp rim first; rounded,
+    it touches later and the depth counts from there (the zone's weighted gaps from its nearest vertex)."""
+    from skfem import Basis, ElementTetP2
+
+    from fem.contact_zone import contact_zone
+    from fem.effects.indentor_edge import edge_setback
+    from fem.mesh import mesh_phantom
+
+    pm = mesh_phantom(PhantomParams(geometry="hemisphere"), COARSE)
+    basis = Basis(pm.mesh, ElementTetP2())
+    g, x = pm.geometry, pm.mesh.p.T
+    for rho in (0.25, 0.5):
+        zone = contact_zone(pm, basis, 2, 6.0, rho)
+        xv = x[zone.vertices]
+        gap = g.initial_gap(xv) + edge_setback(g.radial_distance(xv), g.indentor_radius_mm, rho)
+        assert gap.min() > 0.2  # the coarse zone's nearest vertex is a rim vertex, set back by the fillet
+        assert zone.gap0.min() < 0.25 * gap.min()  # counted from where the face first touches
 
 
 def test_large_deformation_meets_the_rounded_rim_as_the_linear_model_does():

@@ -4,9 +4,13 @@ The paper's indentor is a flat-ended cylinder of radius ``R``; a machined one ha
 is flat out to ``b = R - rho`` and then curves back along a quarter circle, so that at a distance ``r`` from
 the axis it stands ``h(r) = rho - sqrt(rho^2 - (r - b)^2)`` behind the flat face (``h = 0`` for ``r <= b``,
 ``h = rho`` at the rim). The contact zone's gap along the axis is the skin's plus ``h`` at the rest
-position (exact for small displacements, as the flat face's is; under large deformation the skin's lateral
-slide along the fillet is neglected), so the pressure falls to zero before the rim instead of peaking at
-it: in the small-strain solution (Sneddon 1965, a punch of any axisymmetric profile) the contact radius
+position, less the smallest such gap (the indentation's zero is where the rounded face first touches; on the
+hemisphere, whose skin the face meets at the rim first, 0.08 mm in from the sharp rim's first point with
+``rho = 0.25`` mm). That is the approximation of Sneddon's solution for a punch of any axisymmetric profile
+(Sneddon 1965): the fillet's slope times the skin's radial displacement is neglected, which is small where the
+slope is (the flat part and the fillet's start), not near the rim, where ``h'`` grows without bound; under
+large deformation the skin's slide along the fillet is neglected alike (``h`` at the rest radius). The
+pressure falls to zero before the rim instead of peaking at it: in Sneddon's solution the contact radius
 ``a`` grows with the depth towards ``R`` and reaches it only at infinite depth.
 
 The sharp corner is singular: the small-strain pressure grows as ``1 / sqrt(R - r)`` at the rim, and under
