@@ -19,6 +19,11 @@ batch is picked by one of three rules (``RULES``), each with its reduction over 
   al6, 3 designs, 5 training seeds, 128 runs) its median and p95 errors were below random points' in every
   design (ratios 0.93 and 0.90), its largest error not (1.09; the integrated score weighs a region by the
   volume it holds, so the box's corners get few runs) (runs/reports/active_learning*/);
+- ``mixed`` (:func:`pick_covering` with ``minimax_every=2``): every other pick the largest variance left after
+  the batch's earlier picks, aimed at that largest error. Measured (tag al7, 2 designs, 5 seeds, 128 runs:
+  runs/reports/active_learning/al7_mixed) it made the largest error worse, not better: 3.71 % against random
+  points' 1.81 % (covering, al6, on the same designs: 2.26 %), its p95 too (0.94 against 0.81 %); the
+  largest test errors are not where the ensemble disagrees most;
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points
