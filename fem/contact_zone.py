@@ -42,6 +42,9 @@ class ContactZone:
     vertex_areas: np.ndarray
     """(n_v,) tributary surface area of each vertex (a third of each facet around it): the contact area
     is the sum over the vertices in contact."""
+    depth_offset: float = 0.0
+    """How far along the axis the flat face's plane stands beyond the first-contact point when the indentation
+    is zero: a rounded rim first touches later (``gap0`` counts from there); 0 for the sharp punch."""
 
 
 RIM_TOLERANCE = 1e-9
@@ -110,7 +113,7 @@ def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: floa
     W = M / M.sum(axis=1, keepdims=True)
     gap_dofs = np.maximum(gap_of(basis.doflocs[:, dofs].T), 0.0)
     vertex_areas = np.bincount(facet_vertices.ravel(), weights=np.tile(areas / 3.0, 3), minlength=vertices.size)
-    return ContactZone(dofs, vertices, W, W @ gap_dofs, facets, vertex_areas)
+    return ContactZone(dofs, vertices, W, W @ gap_dofs, facets, vertex_areas, shift)
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ import fem.contact_zone
 from fem.cases import paper_cases
 from fem.contact_zone import contact_zone
 from fem.effects import resolve_physics
+from fem.effects.indentor_edge import edge_setback
 from fem.errors import FEError
 from fem.mesh import mesh_phantom
 from fem.effects.large_deformation import RimIntrusion
@@ -63,7 +64,8 @@ def main(case: str, depths: list[float], effects: list[str]) -> list[dict]:
         g = sol.mesh.geometry
         r0 = g.radial_distance(meter.x0) / g.indentor_radius_mm
         at_rest = r0 < 1.0  # under the face already in the reference state
-        held_not = at_rest & (g.initial_gap(meter.x0) < depth)  # under the face at rest, reachable, not in the zone
+        reach = g.initial_gap(meter.x0) + edge_setback(r0 * g.indentor_radius_mm, g.indentor_radius_mm, edge) - zone.depth_offset
+        held_not = at_rest & (reach < depth)  # under the face at rest, reachable, not in the zone
         row = {"case": case, "indentation_mm": depth, "effects": effects, "target_motion_mm": sol.result.final.target_motion_mm,
                "force_n": sol.result.final.force_n, "unheld_under_face": int(held_not.sum())}
         for key, pick in (("under_face_at_rest", at_rest), ("drawn_in", ~at_rest)):

@@ -600,3 +600,11 @@ def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():
     assert meter.depth(u, 0.02) == pytest.approx(min(expected, 0.02), rel=1e-9)  # the face's term decides
     assert meter.depth(u, 0.0) == 0.0
     assert meter.depth(np.zeros_like(u), 0.2) == 0.0
+    # A rounded rim stands back by its setback at the ring's new radius: less of the ring is inside it.
+    from fem.effects.indentor_edge import edge_setback
+
+    rounded = RimIntrusion(pm, body.basis, contact_zone(pm, body.basis, config.element_order, config.indentation_mm, 0.5), 0.5)
+    R, r1 = g.indentor_radius_mm, r0 * (1 - c)
+    expected_rounded = float(np.max(np.minimum(R - r1, 0.3 - edge_setback(r1, R, 0.5))))
+    assert rounded.depth(u, 0.3) == pytest.approx(expected_rounded, rel=1e-9)
+    assert 0 < expected_rounded < meter.depth(u, 0.3)

@@ -302,15 +302,18 @@ class RimIntrusion:
         self.x0 = basis.doflocs[:, self.outside].T
         self.g = pm.geometry
         self.edge_radius_mm = edge_radius_mm
+        self.depth_offset = zone.depth_offset
 
     def depths(self, u: np.ndarray, face_at: float) -> np.ndarray:
         """Each outside node's intrusion (negative: outside the indentor) for the displacement field ``u``
-        (n_scalar, 3), the face at ``face_at`` mm along the axis from the first-contact point."""
+        (n_scalar, 3), the indentation ``face_at`` mm counted from where the face first touches (the sharp rim's
+        first-contact point, or later for a rounded rim: ``zone.depth_offset``)."""
         from fem.effects.indentor_edge import edge_setback
 
         x = self.x0 + np.asarray(u)[self.outside]
         r, R = self.g.radial_distance(x), self.g.indentor_radius_mm
-        return np.minimum(R - r, face_at - edge_setback(r, R, self.edge_radius_mm) - self.g.initial_gap(x))
+        face = face_at + self.depth_offset - edge_setback(r, R, self.edge_radius_mm)  # the face's surface at r
+        return np.minimum(R - r, face - self.g.initial_gap(x))
 
     def depth(self, u: np.ndarray, face_at: float) -> float:
         """The largest intrusion (0 when no node intrudes)."""
