@@ -160,7 +160,7 @@ def test_rounded_rim_against_sneddons_axisymmetric_punch():
         edge = [{"name": "indentor_edge", "params": {"edge_radius_mm": radius}}]
         r = final(p, edge, friction=0.0, load_steps=2, indentation_mm=depth, mesh_refinement=0.7071)
         assert r.force_n == pytest.approx(force, rel=rel), radius
-    assert r.force_n < 0.93 * 2 * R * E / (1 - nu**2) * depth  # the sharp punch's force at that depth (Sneddon: 0.89)
+    assert r.force_n < 0.93 * 2 * R * E / (1 - nu**2) * depth  # the sharp punch's force at that depth (Sneddon: 0.85)
     # the contact zone: past the flat part, short of the rim (Sneddon's a = 0.9 R; the mesh's vertices decide)
     assert math.pi * (R - rho) ** 2 < r.contact_area_mm2 < math.pi * R**2
     rho = 0.5
