@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/active_learning.py [--replicates 3] [--base 64] [--batch 32] [--rounds 2]
                                                 [--seeds 0 1 2 3 4] [--rule covering|mixed|peak] [--tag al6]
-                                                [--cases cube_full [hemisphere ...]] [--out DIR]
+                                                [--cases cube_full [hemisphere ...]] [--bagged] [--out DIR]
 
 Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
 21, for ``b = 0``; ``al_base_b<b>``, seed ``21 + 100 b``, used by these studies only) and three arms add ``--batch``
@@ -20,6 +20,10 @@ the uniform arm's campaigns are ``al_uniform...`` and its models ``al..._random_
   process): the points where the current model's ensemble disagrees most; it runs them and retrains;
 - random: independent uniform points (design ``random``), what "the same number of random points" means;
 - lhs: a maximin Latin hypercube of the same size, a space-filling design and the stronger baseline.
+
+With ``--bagged`` the committee that scores the pool (the base's model of round 1, and each refinement's
+retraining, which keeps its configuration) has bootstrap members (``TrainConfig.bootstrap``); every arm's evaluated
+models are trained as without it, so the arms still differ by their runs only.
 
 A replicate samples the design's variance (its base, the active arm's pool and picks, the baselines' draws);
 every dataset of every arm is then trained with each of ``--seeds`` (the initialisation's variance) and
@@ -133,8 +137,9 @@ def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: Train
     when there are several."""
     record = out / "al_fit.json"
     fit_only = campaigns[n_base:]
+    config = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "bootstrap" or v}  # keys from before the option hold
     key = json.loads(json.dumps({"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0],
-                                 "config": dataclasses.asdict(cfg), "fit_only": fit_only}))  # as it reads back (tuples become lists)
+                                 "config": config, "fit_only": fit_only}))  # as it reads back (tuples become lists)
     if record.exists():
         done = json.loads(record.read_text())
         if {k: done.get(k) for k in key} == key:
@@ -156,8 +161,12 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
     for c in base:
         campaign(c, "sobol", per_case[0])
     arms = {arm: [[c.name for c in base]] for arm in ARMS}
-    model = rep.model("base_s0")  # the first round's model: the base's training with seed 0 (read back if done)
-    fit(arms["active"][0], args.tests, 0, model, cfg, rep.b, len(base))
+    if args.bagged:  # the committee: the base's training with bootstrap members (refine retrains it alike)
+        model = rep.model("active_committee")
+        fit(arms["active"][0], args.tests, 0, model, dataclasses.replace(cfg, bootstrap=True), rep.b, len(base))
+    else:  # the first round's model: the base's training with seed 0 (read back if done)
+        model = rep.model("base_s0")
+        fit(arms["active"][0], args.tests, 0, model, cfg, rep.b, len(base))
     for k in range(1, args.rounds + 1):
         name = rep.refinement(k)
         refined = rep.model(f"active_r{k}")
@@ -234,12 +243,12 @@ def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
            f"the mean over {len(args.seeds)} training seeds; bars: range over the designs")
     command = (f"`.venv/bin/python scripts/active_learning.py --cases {' '.join(args.cases)} --replicates {args.replicates} "
                f"--base {args.base} --batch {args.batch} --rounds {args.rounds} --rule {args.rule} --tag {args.tag} "
-               f"--seeds {' '.join(map(str, args.seeds))} --out {out}`")
+               f"--seeds {' '.join(map(str, args.seeds))}{' --bagged' * args.bagged} --out {out}`")
     short = df[df["runs"] != df["planned"]]
     failed = ([f"Some FE runs failed: {len(short)} trainings have fewer runs than planned (`results.csv`, `runs` against "
                "`planned`); the tables compare by the planned count.", ""] if len(short) else [])
     text = ["# Active learning against random sampling", "",
-            f"Rule {args.rule!r}; cases {', '.join(args.cases)} (test campaigns {', '.join(args.tests)}); "
+            f"Rule {args.rule!r}{' with a bagged committee' * args.bagged}; cases {', '.join(args.cases)} (test campaigns {', '.join(args.tests)}); "
             f"{args.replicates} design{'s' * (args.replicates != 1)} (replicates), each dataset trained with seeds {args.seeds}; a base of {args.base} Sobol' runs, then "
             f"{args.rounds} rounds of {args.batch}. Command: {command}.", "", *failed]
     pairs = []
@@ -275,11 +284,13 @@ def main() -> int:
     ap.add_argument("--rule", choices=("covering", "mixed", "peak"), default="covering", help="refine's batch rule")
     ap.add_argument("--cases", nargs="+", choices=tuple(CASES), default=["cube_full"],
                     help="the cases the fresh campaigns sample (the base and each baseline batch split evenly between them)")
+    ap.add_argument("--bagged", action="store_true", help="the committee that scores the pool trained with bootstrap members "
+                    "(TrainConfig.bootstrap); every arm's evaluated models are trained as without it")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
     ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
                     "scored by its root mean square over depth, the current rule; al6 = al5's rule with fit-only added runs "
-                    "and one split per replicate; al7 = rule mixed, as al6 otherwise). A tag names campaigns, not a score: "
+                    "and one split per replicate; al7 = rule mixed, as al6 otherwise; al8 = al6 with --bagged). A tag names campaigns, not a score: "
                     "a campaign picked anew is scored by the current rule (surrogate.active.SCORES, in its manifest)")
     args = ap.parse_args()
     if len(set(args.cases)) != len(args.cases):

@@ -23,7 +23,12 @@ batch is picked by one of three rules (``RULES``), each with its reduction over 
   the batch's earlier picks, aimed at that largest error. Measured (tag al7, 2 designs, 5 seeds, 128 runs:
   runs/reports/active_learning/al7_mixed) it made the largest error worse, not better: 3.71 % against random
   points' 1.81 % (covering, al6, on the same designs: 2.26 %), its p95 too (0.94 against 0.81 %); the
-  largest test errors are not where the ensemble disagrees most;
+  largest test errors are not where the ensemble disagrees most. Nor did a committee of bootstrap members
+  (``TrainConfig.bootstrap``, whose spread also says where runs are thin) find them: with it the covering rule
+  did worse than with the plain ensemble (tag al8, 3 designs: at 128 runs median and p95 below random points'
+  in 2 of 3 designs, ratios 0.93 and 0.95; the largest error 1.33x theirs: runs/reports/active_learning/al8_bagged);
+  the largest error of design 0 is one test run's, at low skin modulus, thick skin and a shallow target (a corner
+  of the box), where every committee tried is confidently wrong (``scripts/worst_test_runs.py``);
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points

@@ -38,7 +38,8 @@ def _train(args: argparse.Namespace) -> int:
     train_tables = load_tables(args.campaign or list(TRAIN), root, required=bool(args.campaign))
     test_tables = load_tables(args.test_campaign or list(TEST), root, required=bool(args.test_campaign))
     cfg = TrainConfig(members=args.members, width=args.width, depth=args.depth, max_epochs=args.epochs, seed=args.seed,
-                      patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch, split_seed=args.split_seed)
+                      patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch, split_seed=args.split_seed,
+                      bootstrap=args.bootstrap)
     r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote,
                            fit_only=fit_only_of(list(train_tables), root, args.fit_only or ()))
     m, history, info = r["metrics"], r["history"], r["mlflow"]
@@ -87,6 +88,8 @@ def register(subparsers: Any) -> None:
     tr.add_argument("--fit-only", action="append", metavar="CAMPAIGN",
                     help="a training campaign whose runs are only fitted, never validate or calibrate (repeatable; "
                          "refinements, picked by a model, always are)")
+    tr.add_argument("--bootstrap", action="store_true", help="each member fits its own bootstrap resample of the training runs "
+                    "(bagging: the spread then also says where runs are thin; a committee for campaign refine, which retrains alike)")
     tr.add_argument("--threads", type=int, default=0)
     tr.add_argument("--no-mlflow", action="store_true")
     tr.add_argument("--no-promote", action="store_true", help="register the model but never move the champion alias")

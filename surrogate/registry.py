@@ -49,6 +49,7 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
             "campaigns": ",".join(model.meta["campaigns"]), "features": ",".join(model.features),
             "fit_only_campaigns": ",".join(model.meta.get("fit_only_campaigns", [])),
             "split_seed": split_seed(net) if net else seed, "epochs": history["epochs"],
+            "bootstrap": bool(net.get("bootstrap", False)),
         })
         from mlflow.entities import Metric
         import time as _t

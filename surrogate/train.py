@@ -55,6 +55,11 @@ class TrainConfig:
     split_seed: int | None = None
     """Seed of the split by run (None: ``seed``); fixed, it keeps the validation and calibration runs while the
     initialisation's seed varies."""
+    bootstrap: bool = False
+    """Each member fits its own bootstrap resample of the training runs (bagging, Breiman 1996: a run drawn ``m``
+    times weighs ``m`` times in that member's loss, one not drawn is left out of it), so that the members' spread
+    also says where the data are thin, not only how the initialisation scatters; the committee of active learning
+    (``scripts/active_learning.py --bagged``). Validation and calibration runs are the same as without it."""
 
     def __post_init__(self) -> None:
         if not (0.5 <= self.level < 1.0):
@@ -82,6 +87,15 @@ def conformal_quantile(scores: np.ndarray, level: float) -> np.ndarray:
     n = scores.shape[0]
     k = min(n, math.ceil((n + 1) * level))
     return np.sort(scores, axis=0)[k - 1]
+
+
+def bootstrap_weights(runs: np.ndarray, members: int, seed: int) -> torch.Tensor:
+    """(members, rows): for each member, how many times the run of each row was drawn in a resample of the runs
+    with replacement (rows of one run move together: its depths are one FE run's)."""
+    names, inverse = np.unique(runs, return_inverse=True)
+    rng = np.random.default_rng([seed, 0xBA6])
+    counts = np.stack([np.bincount(rng.integers(0, names.size, names.size), minlength=names.size) for _ in range(members)])
+    return torch.tensor(counts[:, inverse], dtype=torch.float32)
 
 
 def train(data: Dataset, cfg: TrainConfig = TrainConfig(), on_epoch: Callable[[int, float, float], None] | None = None) -> tuple[Surrogate, dict]:
@@ -113,6 +127,7 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=cfg.patience // 4, min_lr=cfg.lr * 1e-3)
     gen = torch.Generator().manual_seed(cfg.seed)
     n, E = xt.shape[0], cfg.members
+    weights = bootstrap_weights(data.run[tr], E, cfg.seed) if cfg.bootstrap else None
     best, best_state, since, history = math.inf, None, 0, {"train_loss": [], "val_loss": []}
     tic = time.perf_counter()
     for epoch in range(cfg.max_epochs):
@@ -121,7 +136,8 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
         total = 0.0
         for start in range(0, n, cfg.batch):
             idx = perms[:, start : start + cfg.batch]
-            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
+            err2 = (net(xt[idx]) - yt[idx]) ** 2
+            loss = torch.mean(err2 if weights is None else weights.gather(1, idx)[..., None] * err2)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -110,7 +110,7 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
               "--members", "3", "--width", "32", "--depth", "2", "--threads", "1", "--json"]
     assert main([*common, "--epochs", "300", "--out", str(tmp_path / "good")]) == 0
     good = json.loads(capsys.readouterr().out)
-    assert main([*common, "--epochs", "2", "--patience", "1", "--out", str(tmp_path / "bad")]) == 0
+    assert main([*common, "--epochs", "2", "--patience", "1", "--bootstrap", "--out", str(tmp_path / "bad")]) == 0
     bad = json.loads(capsys.readouterr().out)
     assert good["mlflow"]["promoted"] and not bad["mlflow"]["promoted"]
 
@@ -119,6 +119,8 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
     assert champion.version == good["mlflow"]["version"]
     run = client.get_run(good["mlflow"]["run_id"])
     assert run.data.params["campaigns"] == "syn_train" and run.data.params["seed"] == "0"
+    assert run.data.params["bootstrap"] == "False" and client.get_run(bad["mlflow"]["run_id"]).data.params["bootstrap"] == "True"
+    assert Surrogate.load(tmp_path / "bad" / "model").meta["train_config"]["bootstrap"] is True
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == good["epochs"]
     assert run.data.metrics["test_p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"])
     figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}
@@ -253,3 +255,29 @@ def test_fit_only_campaigns_only_train_and_leave_the_split_of_the_others_alone(t
         assert again.meta["conformal_q"] == model.meta["conformal_q"]
         splits.append((set(rebuilt.run[va]), set(rebuilt.run[ca])))
     assert splits[0] == splits[1]  # one split seed: the same validation and calibration runs whatever the seed
+
+
+def test_bootstrap_members_resample_runs_and_spread_wider_where_data_are_thin():
+    """Bagging: each member weighs each run by how often its resample drew it (a run's rows alike), and the
+    members, seeing different runs, disagree more than members that differ by their initialisation only."""
+    from surrogate.train import bootstrap_weights
+
+    runs = np.repeat(np.array(["a", "b", "c", "d", "e", "f"]), 4)  # 6 runs of 4 depths
+    w = bootstrap_weights(runs, 5, seed=3).numpy()
+    assert w.shape == (5, 24)
+    for member in w:
+        per_run = member.reshape(6, 4)
+        assert (per_run == per_run[:, :1]).all()  # a run's depths move together
+        assert per_run[:, 0].sum() == 6  # a resample of 6 runs
+    assert len({tuple(m) for m in w}) > 1 and (w == 0).any()  # members differ; some runs are left out
+    assert np.array_equal(w, bootstrap_weights(runs, 5, seed=3).numpy())
+
+    data = from_tables([synthetic_table(120, 1)], ["synthetic"])
+    test = from_tables([synthetic_table(40, 2)], ["t"])
+    spreads = {}
+    for bagged in (False, True):
+        model, _ = train(data, TrainConfig(members=4, width=64, depth=2, max_epochs=300, patience=60, threads=1, bootstrap=bagged))
+        assert model.meta["train_config"]["bootstrap"] is bagged
+        spreads[bagged] = np.median(model.mean_and_spread(test.X)[1], axis=0)
+    # Measured: 1.5-1.9x wider per output.
+    assert np.mean(spreads[True] / spreads[False]) > 1.25
