@@ -33,8 +33,24 @@ REPRESENTATIVE = {
     "viscoelastic": {"g1": 0.5, "tau1_s": 1.0, "speed_mm_s": 2.0, "hold_s": 0.0},
     "interface_slip": {"shear_stiffness": 1e-5},
     "gravity": {"density_kg_m3": 1000.0},
+    "indentor_edge": {"edge_radius_mm": 0.25},
 }
 """One value per effect, chosen inside its bounds and away from its baseline."""
+COMBINED = {"large_deformation + indentor_edge": ("large_deformation", "indentor_edge")}
+"""Effects together, at their representative values: the large deformation meets a rounded rim (a sharp one
+is a strain singularity that the finite-strain solve cannot follow on the hemisphere)."""
+
+
+def _effects(label: str) -> list[dict]:
+    names = COMBINED.get(label, (label,))
+    return [{"name": name, "params": REPRESENTATIVE[name]} for name in names]
+
+
+def _value(label: str) -> str:
+    if label == "baseline":
+        return "—"
+    parts = [", ".join(f"{k}={v}" for k, v in e["params"].items()) or "on" for e in _effects(label)]
+    return " + ".join(parts)
 CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
@@ -42,7 +58,7 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
     rows, cost, failures, intrusions = [], {}, {}, {}
     simulate(PhantomParams(), ModelConfig(mesh_refinement=refinement))  # warm-up: imports, gmsh, MKL (not timed)
     for case, params in CASES.items():
-        runs = {"baseline": None, **{name: [{"name": name, "params": values}] for name, values in REPRESENTATIVE.items()}}
+        runs = {"baseline": None, **{label: _effects(label) for label in (*REPRESENTATIVE, *COMBINED)}}
         base_wall = None
         for label, effects in runs.items():
             config = ModelConfig(mesh_refinement=refinement, effects=effects or ())
@@ -69,7 +85,7 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 intrusions[(case, label)] = (len(inside), len(depths), inside[0][0], max(inside, key=lambda dv: dv[1]))
             for d in DEPTHS_MM:
                 rows.append({
-                    "case": case, "effect": label, "params": json.dumps(REPRESENTATIVE.get(label, {})), "indentation_mm": d,
+                    "case": case, "effect": label, "params": json.dumps({e["name"]: e["params"] for e in runs[label] or ()}), "indentation_mm": d,
                     "target_motion_mm": r.value_at(d), "force_n": r.value_at(d, "force_n"),
                 })
             print(f"{case:<20} {label:<20} {r.target_motion_mm:8.4f} mm {r.force_n:8.4f} N  {wall:7.2f} s "
@@ -92,7 +108,7 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                   "|---|---|" + "---|" * (2 * len(DEPTHS_MM) + 1)]
         notes = []
         for label in runs:
-            value = ", ".join(f"{k}={v}" for k, v in REPRESENTATIVE.get(label, {}).items()) or ("—" if label == "baseline" else "on")
+            value = _value(label)
             sub = table[(table.case == case) & (table.effect == label)].set_index("indentation_mm")
             if sub.empty:
                 lines.append(f"| {label} | {value} | failed (note {len(notes) + 1})" + " |" * (2 * len(DEPTHS_MM) + 1))
