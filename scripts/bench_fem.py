@@ -12,8 +12,9 @@ pipeline's per-run time is also given for ``load_steps`` solves (the measured si
 marked as extrapolated). Times are machine- and load-dependent; the ratios are what to compare.
 
 ``--effects-cost``: each nonlinear effect's run (``large_deformation``: Newton in every one of the 20 load
-steps) against the linear run of the same mesh, load steps and indentation, both timed here (median of
-``--repeats``); ``--indentation`` sets the depth (default the paper's 6 mm).
+steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its default radius), against the
+linear run of the same mesh, load steps and indentation, all timed here (median of ``--repeats``);
+``--indentation`` sets the depth (default the paper's 6 mm).
 """
 
 from __future__ import annotations
@@ -73,9 +74,11 @@ def effects_cost(case: str, repeats: int, indentation_mm: float) -> dict:
     _, linear = _ours(params, config, repeats)
     out = {"case": case, "indentation_mm": indentation_mm, "load_steps": config.load_steps, "linear_s": linear["total"]}
     for name in sorted(n for n, e in REGISTRY.items() if e.nonlinear):
-        result, t = _ours(params, config.replaced(effects=({"name": name},)), repeats)
-        out[name] = {"total_s": t["total"], "ratio_to_linear": t["total"] / linear["total"],
-                     **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
+        # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
+        for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
+            result, t = _ours(params, config.replaced(effects=effects), repeats)
+            out[label] = {"total_s": t["total"], "ratio_to_linear": t["total"] / linear["total"],
+                          **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
     return out
 
 
