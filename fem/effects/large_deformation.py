@@ -104,6 +104,10 @@ class NeoHookean:
     def __post_init__(self) -> None:
         b = self.basis
         self.grads = np.stack([np.asarray(phi[0].grad) for phi in b.basis], axis=0).transpose(2, 3, 0, 1)  # (ne, nq, nloc, 3)
+        ne, nq, nloc, _ = self.grads.shape
+        # The gradients with the quadrature point and the direction side by side, (ne, nloc, nq * 3): F and the
+        # element forces are then one batched matrix product each (several times faster than einsum's path).
+        self._grads_by_node = np.ascontiguousarray(self.grads.transpose(0, 2, 1, 3).reshape(ne, nloc, nq * DIM))
         self.dx = np.asarray(b.dx)
         self.dofs = b.element_dofs.T  # (ne, nloc)
         self.pattern = BlockPattern.of(b)
@@ -113,7 +117,9 @@ class NeoHookean:
     def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
         """(ne, nq, 3, 3) for ``u`` of shape (n_scalar, 3)."""
         ue = u[self.dofs]  # (ne, nloc, 3)
-        return np.eye(DIM) + np.einsum("eai,eqaj->eqij", ue, self.grads, optimize=True)
+        ne, nq = self.grads.shape[:2]
+        grad_u = (ue.transpose(0, 2, 1) @ self._grads_by_node).reshape(ne, DIM, nq, DIM).transpose(0, 2, 1, 3)
+        return np.eye(DIM) + grad_u
 
     def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` (raises if an element inverts)."""
@@ -130,7 +136,7 @@ class NeoHookean:
         FinvT = Finv.swapaxes(-1, -2)
         lnJ = np.log(J)
         lam, mu = self.lam[:, None, None, None], self.mu[:, None, None, None]
-        P = mu * (F - FinvT) + lam * lnJ[..., None, None] * FinvT
+        P = mu * F + (lam * lnJ[..., None, None] - mu) * FinvT  # mu (F - F^-T) + lam ln J F^-T
         return P, Finv, lnJ
 
     def extremes(self, u: np.ndarray) -> dict[str, tuple[float, np.ndarray, int]]:
@@ -149,7 +155,13 @@ class NeoHookean:
     def internal_force(self, u: np.ndarray) -> np.ndarray:
         """(n_scalar * 3,) interleaved."""
         P, _, _ = self.stress(self.deformation_gradient(u))
-        return self._assemble(np.einsum("eq,eqij,eqaj->eai", self.dx, P, self.grads, optimize=True))
+        return self._assemble(self._element_forces(P))
+
+    def _element_forces(self, P: np.ndarray) -> np.ndarray:
+        """(ne, nloc, 3): ``sum_q dx P_ij grad_j`` of each element node."""
+        ne, nq = P.shape[:2]
+        weighted = (self.dx[..., None, None] * P).transpose(0, 1, 3, 2).reshape(ne, nq * DIM, DIM)
+        return self._grads_by_node @ weighted
 
     def _assemble(self, fe: np.ndarray) -> np.ndarray:
         """Sum element vectors (ne, nloc, 3) into the interleaved global vector."""
@@ -165,7 +177,7 @@ class NeoHookean:
         F = self.deformation_gradient(u)
         P, Finv, lnJ = self.stress(F)
         g, dx = self.grads, self.dx
-        f_int = self._assemble(np.einsum("eq,eqij,eqaj->eai", dx, P, g, optimize=True))
+        f_int = self._assemble(self._element_forces(P))
         # A_iJkL = mu d_ik d_JL + (mu - lam lnJ) Finv_Li Finv_Jk + lam Finv_Ji Finv_Lk; with the spatial
         # gradients h_ai = Finv_Ji g_aJ, the block of nodes (a, b) at (i, k) is
         #   sum_q  w3 h_ai h_bk + w2 h_ak h_bi + w1 (g_a . g_b) d_ik.
