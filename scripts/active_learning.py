@@ -53,6 +53,7 @@ from matplotlib.figure import Figure
 
 from fem.io import atomic_write_text
 from planner.cli import main as cli
+from sampling.store import ResultStore
 from surrogate.pipeline import load_tables, train_evaluate_log
 from surrogate.train import TrainConfig
 
@@ -173,6 +174,10 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
         bases = [x for c in arms["active"][-1] for x in ("--campaign", c)]
         tests = [x for t in args.tests for x in ("--test-campaign", t)]
         retrained = (refined / "model" / "surrogate.json").exists()  # a rerun only resumes the FE runs
+        picked_by = (ResultStore(ROOT / name).manifest() or {}).get("model")
+        if picked_by is not None and picked_by != str(model / "model"):  # refine would resume another committee's picks
+            raise SystemExit(f"--tag {args.tag}: refinement {name} was picked by the model {picked_by}, not {model / 'model'} "
+                             "(another committee: --bagged or not); give this study a new --tag")
         rc = cli(["campaign", "refine", "--model", str(model / "model"), "--n", str(args.batch), "--name", name,
                   *bases, *tests, "--rule", args.rule, "--no-promote", "--out", str(refined), "--json",
                   *(["--no-retrain", "--no-mlflow"] if retrained else [])])

@@ -4,7 +4,7 @@ cost as a ratio to the baseline's linear run on the same mesh, timed in this pro
 
     .venv/bin/python scripts/effect_signatures.py [--refinement 1.0] [--out runs/reports/effects]
 
-Writes ``signatures.csv`` (one row per case, effect and depth), ``signatures.md`` (the table) and
+Writes ``signatures.csv`` (one row per case, effect and depth; ``params``: each effect's settings by its name), ``signatures.md`` (the table) and
 ``cost.json``. Production mesh by default; run it on an idle machine (the cost ratios are timings).
 """
 
@@ -37,8 +37,9 @@ REPRESENTATIVE = {
 }
 """One value per effect, chosen inside its bounds and away from its baseline."""
 COMBINED = {"large_deformation + indentor_edge": ("large_deformation", "indentor_edge")}
-"""Effects together, at their representative values: the large deformation meets a rounded rim (a sharp one
-is a strain singularity that the finite-strain solve cannot follow on the hemisphere)."""
+"""Effects together, at their representative values: the large deformation meets a rounded rim (a sharp one is
+a strain singularity; on the hemisphere the finite-strain solve follows the rounded one further, not to 6 mm)."""
+CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
 def _effects(label: str) -> list[dict]:
@@ -51,7 +52,6 @@ def _value(label: str) -> str:
         return "—"
     parts = [", ".join(f"{k}={v}" for k, v in e["params"].items()) or "on" for e in _effects(label)]
     return " + ".join(parts)
-CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
 def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> pd.DataFrame:

@@ -28,7 +28,8 @@ batch is picked by one of three rules (``RULES``), each with its reduction over 
   did worse than with the plain ensemble (tag al8, 3 designs: at 128 runs median and p95 below random points'
   in 2 of 3 designs, ratios 0.93 and 0.95; the largest error 1.33x theirs: runs/reports/active_learning/al8_bagged);
   the largest error of design 0 is one test run's, at low skin modulus, thick skin and a shallow target (a corner
-  of the box), where every committee tried is confidently wrong (``scripts/worst_test_runs.py``);
+  of the box), where every committee tried is confidently wrong (``scripts/worst_test_runs.py``:
+  runs/reports/active_learning/al8_bagged/worst_test_runs.txt);
 - ``peak`` (:func:`pick_batch`): the largest spreads, each pick damping the scores of candidates near it and
   the training runs damping theirs from the start (``score * (1 - exp(-(r / r0)^2))`` with ``r`` the
   unit-cube distance to the nearest pick or run). Measured against random points

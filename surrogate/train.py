@@ -59,7 +59,9 @@ class TrainConfig:
     """Each member fits its own bootstrap resample of the training runs (bagging, Breiman 1996: a run drawn ``m``
     times weighs ``m`` times in that member's loss, one not drawn is left out of it), so that the members' spread
     also says where the data are thin, not only how the initialisation scatters; the committee of active learning
-    (``scripts/active_learning.py --bagged``). Validation and calibration runs are the same as without it."""
+    (``scripts/active_learning.py --bagged``). Validation and calibration runs are the same as without it. The
+    loss stays the mean over a batch's rows, left-out ones counting zero (a weight's expectation is 1, so the loss
+    has the unbagged scale on average; a batch's own weight sum varies)."""
 
     def __post_init__(self) -> None:
         if not (0.5 <= self.level < 1.0):

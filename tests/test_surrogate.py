@@ -257,7 +257,7 @@ def test_fit_only_campaigns_only_train_and_leave_the_split_of_the_others_alone(t
     assert splits[0] == splits[1]  # one split seed: the same validation and calibration runs whatever the seed
 
 
-def test_bootstrap_members_resample_runs_and_spread_wider_where_data_are_thin():
+def test_bootstrap_members_resample_runs_and_disagree_more_than_initialisations_alone():
     """Bagging: each member weighs each run by how often its resample drew it (a run's rows alike), and the
     members, seeing different runs, disagree more than members that differ by their initialisation only."""
     from surrogate.train import bootstrap_weights
