@@ -131,6 +131,14 @@ def campaign(c: Campaign, design: str, n: int) -> None:
                    check=True, stdout=subprocess.DEVNULL)
 
 
+def fit_key(campaigns: list[str], tests: list[str], seed: int, cfg: TrainConfig, fit_only: list[str]) -> dict:
+    """What identifies a finished training in its ``al_fit.json``, as it reads back (tuples become lists). A
+    configuration option added later enters the key only when set, so that older records still match."""
+    config = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "bootstrap" or v}
+    return json.loads(json.dumps({"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0],
+                                  "config": config, "fit_only": fit_only}))
+
+
 def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: TrainConfig, replicate: int, n_base: int) -> dict:
     """Train and evaluate once, the campaigns after the first ``n_base`` (the base) fit-only; a training already
     done on the same campaigns with the same seed, configuration and tests is read back (campaigns only grow by
@@ -138,9 +146,7 @@ def fit(campaigns: list[str], tests: list[str], seed: int, out: Path, cfg: Train
     when there are several."""
     record = out / "al_fit.json"
     fit_only = campaigns[n_base:]
-    config = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "bootstrap" or v}  # keys from before the option hold
-    key = json.loads(json.dumps({"datasets": campaigns, "seed": seed, "test": tests if len(tests) > 1 else tests[0],
-                                 "config": config, "fit_only": fit_only}))  # as it reads back (tuples become lists)
+    key = fit_key(campaigns, tests, seed, cfg, fit_only)
     if record.exists():
         done = json.loads(record.read_text())
         if {k: done.get(k) for k in key} == key:

@@ -169,3 +169,24 @@ def test_pick_covering_refuses_a_degenerate_spread():
     for bad in (np.zeros(50), np.full(50, np.nan)):
         with pytest.raises(ValueError, match="spread"):
             pick_covering(unit, bad, 3, 0.2)
+
+
+def test_study_records_from_before_the_bootstrap_option_still_match():
+    """scripts/active_learning.py reads a finished training back by its key: a record written before
+    ``TrainConfig.bootstrap`` existed matches an unbagged training, never a bagged one."""
+    import dataclasses
+    import sys
+    from pathlib import Path
+
+    from surrogate.train import TrainConfig
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from active_learning import fit_key
+
+    cfg = TrainConfig(members=5, width=64, depth=3, threads=2, split_seed=0)
+    old = dataclasses.asdict(cfg)
+    del old["bootstrap"]
+    record = json.loads(json.dumps({"datasets": ["a", "b"], "seed": 1, "test": "t", "config": old, "fit_only": ["b"]}))
+    assert fit_key(["a", "b"], ["t"], 1, cfg, ["b"]) == record
+    assert fit_key(["a", "b"], ["t"], 1, dataclasses.replace(cfg, bootstrap=True), ["b"]) != record
+    assert fit_key(["a", "b"], ["t", "u"], 1, cfg, ["b"])["test"] == ["t", "u"]
