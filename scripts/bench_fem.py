@@ -1,7 +1,7 @@
 """Benchmark of one FE run on the production mesh, against the naive pipeline on the same mesh.
 
     .venv/bin/python scripts/bench_fem.py [--case cube_full|cube_partial|hemisphere] [--repeats 3] [--skip-naive]
-                                          [--effects-cost [--indentation MM]]
+                                          [--effects-cost [--indentation MM]] [--kernels]
 
 Prints the wall time per run split into meshing, assembly, factorisation (with the Schur complement on the
 contact DOFs), tracking, contact and total (median of ``--repeats`` runs), the cost of a moduli-only change
@@ -15,6 +15,10 @@ marked as extrapolated). Times are machine- and load-dependent; the ratios are w
 steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its default radius), against the
 linear run of the same mesh, load steps and indentation, all timed here (median of ``--repeats``);
 ``--indentation`` sets the depth (default the paper's 6 mm).
+
+``--kernels``: the large deformation's internal force (``NeoHookean.internal_force``: deformation gradient,
+stress, element forces, sum) on the production mesh, against the same computed with ``numpy.einsum`` (the
+reference formulation), both timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
 """
 
 from __future__ import annotations
@@ -82,6 +86,43 @@ def effects_cost(case: str, repeats: int, indentation_mm: float) -> dict:
     return out
 
 
+def _einsum_internal_force(material, u: np.ndarray) -> np.ndarray:  # noqa: ANN001 - a NeoHookean
+    """The reference: ``F = I + u_a (x) grad N_a`` and ``f_a = sum_q dx P grad N_a`` by ``numpy.einsum``."""
+    F = np.eye(3) + np.einsum("eai,eqaj->eqij", u[material.dofs], material.grads, optimize=True)
+    P, _, _ = material.stress(F)
+    return material._assemble(np.einsum("eq,eqij,eqaj->eai", material.dx, P, material.grads, optimize=True))
+
+
+def kernels(case: str, repeats: int) -> dict:
+    from fem.body import build_body
+    from fem.effects import resolve_physics
+    from fem.effects.large_deformation import NeoHookean, element_lame
+
+    params, config = paper_cases()[case], ModelConfig(effects=({"name": "large_deformation"},))
+    physics = resolve_physics(params, config)
+    pm = mesh_phantom(params, config.mesh_refinement)
+    body = build_body(pm, physics, config.element_order)
+    material = NeoHookean(body.basis, *element_lame(pm, physics))
+    u = np.random.default_rng(0).normal(scale=0.01, size=(body.basis.N, 3))  # a smooth field is not needed: same cost
+
+    def per_call(fn) -> float:  # noqa: ANN001
+        fn()
+        sets = []
+        for _ in range(repeats):
+            tic = time.perf_counter()
+            for _ in range(10):
+                fn()
+            sets.append((time.perf_counter() - tic) / 10)
+        return statistics.median(sets)
+
+    ours, ref = material.internal_force(u), _einsum_internal_force(material, u)
+    t_ours = per_call(lambda: material.internal_force(u))
+    t_ref = per_call(lambda: _einsum_internal_force(material, u))
+    return {"case": case, "elements": int(pm.mesh.t.shape[1]), "nodes_per_element": int(material.grads.shape[2]),
+            "internal_force_s": t_ours, "einsum_reference_s": t_ref, "speedup": t_ref / t_ours,
+            "max_rel_difference": float(np.abs(ours - ref).max() / np.abs(ref).max())}
+
+
 def main(case="cube_full", repeats=3, skip_naive=False) -> dict:
     params = paper_cases()[case]
     config = ModelConfig()
@@ -122,7 +163,15 @@ if __name__ == "__main__":
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--effects-cost", action="store_true", help="each nonlinear effect's cost over the linear run")
     ap.add_argument("--indentation", type=float, default=6.0, help="with --effects-cost: the depth (mm)")
+    ap.add_argument("--kernels", action="store_true", help="the large deformation's internal force against its einsum reference")
     a = ap.parse_args()
+    if a.kernels:
+        r = kernels(a.case, a.repeats)
+        print(f"large deformation's internal force, {r['elements']:,} elements of {r['nodes_per_element']} nodes: "
+              f"{1e3 * r['internal_force_s']:.1f} ms against einsum's {1e3 * r['einsum_reference_s']:.1f} ms = "
+              f"{r['speedup']:.2f} x (results equal to {r['max_rel_difference']:.0e})")
+        print(json.dumps(r))
+        raise SystemExit(0)
     if a.effects_cost:
         r = effects_cost(a.case, a.repeats, a.indentation)
         for name, v in r.items():

@@ -106,7 +106,8 @@ class NeoHookean:
         self.grads = np.stack([np.asarray(phi[0].grad) for phi in b.basis], axis=0).transpose(2, 3, 0, 1)  # (ne, nq, nloc, 3)
         ne, nq, nloc, _ = self.grads.shape
         # The gradients with the quadrature point and the direction side by side, (ne, nloc, nq * 3): F and the
-        # element forces are then one batched matrix product each (several times faster than einsum's path).
+        # element forces are then one batched matrix product each (the internal force 1.66x faster than by einsum:
+        # scripts/bench_fem.py --kernels).
         self._grads_by_node = np.ascontiguousarray(self.grads.transpose(0, 2, 1, 3).reshape(ne, nloc, nq * DIM))
         self.dx = np.asarray(b.dx)
         self.dofs = b.element_dofs.T  # (ne, nloc)
