@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis
 
-from fem.assembly import BlockPattern, elastic_operator, lame_parameters
+from fem.assembly import BlockPattern, elastic_operator, lame_parameters, scalar_element
 from fem.contact_zone import ContactZone
 from fem.effects import Physics
 from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
@@ -33,8 +33,8 @@ GEL = MATERIALS.index("gel")
 class Body:
     pm: PhantomMesh
     basis: Basis
-    K: sp.csr_matrix
-    """Reduced stiffness (SPD)."""
+    K: sp.csr_matrix | None
+    """Reduced stiffness (SPD); ``None`` for a body built without it (``build_body(stiffness=False)``)."""
     K_gel: sp.csr_matrix | None
     """The gel's part of ``K`` (reduced), for the viscoelastic integrator (``None`` without it)."""
     free: np.ndarray
@@ -44,7 +44,7 @@ class Body:
 
     @property
     def n(self) -> int:
-        return self.K.shape[0]
+        return self.free.size if self.tie is None else self.tie.T.shape[1]
 
     def reduce(self, f: np.ndarray) -> np.ndarray:
         """Full-space loads (n_full,) or (n_full, k) to the reduced unknowns."""
@@ -130,27 +130,36 @@ def moduli(p: PhantomParams) -> np.ndarray:
     return np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
 
 
-def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
-    """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``."""
+def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = True) -> Body:
+    """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``; with
+    ``stiffness=False`` only the basis, the support's reduction and the foundation's springs (what a solver
+    that assembles its own tangent needs: ``fem.effects.large_deformation``), ``K`` left ``None``."""
     p = physics.phantom
     gel_side = copy = None
     if math.isfinite(physics.interface_shear_stiffness):
         pm, gel_side, copy = split_target(pm)
-    op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)
-    basis = op.basis
-    E = moduli(p)
-    lam0, mu0 = lame_parameters(E, np.full(3, p.poisson_ratio))
-    lam, mu = lam0, mu0
-    if physics.gel_poisson_ratio is not None:
-        # Shear at the new ratio (same E); the bulk stiffness beyond lambda_0 acts on the element means.
-        nu = np.full(3, p.poisson_ratio)
-        nu[[GEL] if physics.incompressible_scope == "gel" else slice(None)] = physics.gel_poisson_ratio
-        lam, mu = lame_parameters(E, nu)
-    K = op.stiffness(lam0, mu)
-    extra = (lam - lam0)[pm.material]
-    if extra.any():
-        elements = np.flatnonzero(extra != 0.0)
-        K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
+    if not stiffness:
+        if gel_side is not None or physics.prony or physics.gel_poisson_ratio is not None:
+            raise ValueError("build_body: a body without its stiffness cannot carry an interface tie, a Prony "
+                             "series or a near-incompressible gel (they live in the linear stiffness)")
+        basis = Basis(pm.mesh, scalar_element(order), intorder=2 * (order - 1))  # elastic_operator's basis
+        K = None
+    else:
+        op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)
+        basis = op.basis
+        E = moduli(p)
+        lam0, mu0 = lame_parameters(E, np.full(3, p.poisson_ratio))
+        lam, mu = lam0, mu0
+        if physics.gel_poisson_ratio is not None:
+            # Shear at the new ratio (same E); the bulk stiffness beyond lambda_0 acts on the element means.
+            nu = np.full(3, p.poisson_ratio)
+            nu[[GEL] if physics.incompressible_scope == "gel" else slice(None)] = physics.gel_poisson_ratio
+            lam, mu = lame_parameters(E, nu)
+        K = op.stiffness(lam0, mu)
+        extra = (lam - lam0)[pm.material]
+        if extra.any():
+            elements = np.flatnonzero(extra != 0.0)
+            K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
     ns = basis.N
     if physics.support_mode == "bonded":
         fixed_s = basis.get_dofs(pm.support_facets).all()
@@ -161,7 +170,7 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
     else:  # foundation
         fixed = np.zeros(0, dtype=np.int64)
         foundation = foundation_matrix(pm.mesh, basis.elem, pm.support_facets, physics.foundation_stiffness)
-        K = (K + foundation).tocsr()
+        K = None if K is None else (K + foundation).tocsr()
     free = np.setdiff1d(np.arange(DIM * ns), fixed)
     springs = sp.csr_matrix((free.size, free.size))
     if physics.support_mode == "foundation":
@@ -169,7 +178,7 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int) -> Body:
     tie = None
     if gel_side is not None:
         tie = interface_tie(basis, pm, gel_side, copy, free, pm.geometry.target_center, physics.interface_shear_stiffness)
-    K_red = _reduce_matrix(K, free, tie)
+    K_red = None if K is None else _reduce_matrix(K, free, tie)
     K_gel = None
     if physics.prony:
         gel = (np.arange(3) == GEL).astype(float)

@@ -572,6 +572,31 @@ def test_block_reduction_is_the_reduced_matrix_with_the_springs(support):
         dataclasses.replace(body, springs=(body.springs + far).tocsr()).block_reduction(material.pattern)
 
 
+@pytest.mark.parametrize("support", [{"mode": "bonded"}, {"mode": "foundation", "stiffness": 0.02}])
+def test_a_body_without_its_stiffness_reduces_as_the_full_one(support):
+    """The large deformation's body skips the linear stiffness it never uses; its basis, reduction, springs
+    and probes are the full body's, and what needs the linear stiffness is refused."""
+    from fem.body import build_body
+    from fem.mesh import mesh_phantom
+    from fem.model import tracked_points
+
+    config = ModelConfig(effects=[{"name": "large_deformation"}, {"name": "support_condition", "params": support}], **SOFT)
+    physics = resolve_physics(PhantomParams(), config)
+    pm = mesh_phantom(physics.phantom, config.mesh_refinement)
+    full = build_body(pm, physics, config.element_order)
+    bare = build_body(pm, physics, config.element_order, stiffness=False)
+    assert bare.K is None and full.K is not None
+    assert bare.n == full.n == full.K.shape[0]
+    assert bare.basis.N == full.basis.N and np.array_equal(bare.free, full.free)
+    assert np.allclose(bare.basis.dx, full.basis.dx, rtol=1e-14, atol=0.0)
+    assert (bare.springs != full.springs).nnz == 0 and (support["mode"] == "foundation") == bool(bare.springs.nnz)
+    points = tracked_points(pm)
+    assert abs(bare.probe_matrix(points) - full.probe_matrix(points)).max() == 0.0
+    visco = resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "viscoelastic", "params": {"g1": 0.5}}], **SOFT))
+    with pytest.raises(ValueError, match="a body without its stiffness cannot carry .* a Prony series"):
+        build_body(pm, visco, config.element_order, stiffness=False)
+
+
 def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():
     """A radial contraction by a fraction ``c`` towards the indentor's axis brings the ring of surface nodes
     beside the rim inside the indentor's radius; with the face ``h`` below the flat top they are inside the

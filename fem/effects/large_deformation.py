@@ -81,15 +81,26 @@ class LargeDeformation(Effect):
         return physics.set(cls.name, large_deformation=True)
 
 
+def det_cof(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Determinant and cofactor matrix ``J F^-T`` of a stack of 3 x 3 matrices given as their nine components
+    (row-major), each a contiguous row of ``f`` (9, n): elementwise products of contiguous arrays, several
+    times faster than LAPACK's batched ``inv`` on small matrices and twice ``numpy.cross`` on the columns."""
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = f
+    cof = np.empty_like(f)
+    for out, (a, b, c, d) in zip(cof, ((f11, f22, f12, f21), (f12, f20, f10, f22), (f10, f21, f11, f20),
+                                       (f21, f02, f22, f01), (f22, f00, f20, f02), (f20, f01, f21, f00),
+                                       (f01, f12, f02, f11), (f02, f10, f00, f12), (f00, f11, f01, f10))):
+        np.multiply(a, b, out=out)
+        out -= c * d
+    return f00 * cof[0] + f01 * cof[1] + f02 * cof[2], cof
+
+
 def det_inv(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Determinant and inverse of a stack of 3 x 3 matrices in closed form (the rows of ``F^-1`` are the cross
-    products of ``F``'s columns over ``det F``): several times faster than LAPACK's batched ``inv`` on small
-    matrices. The inverse is only meaningful where the determinant is not zero."""
-    c0, c1, c2 = F[..., :, 0], F[..., :, 1], F[..., :, 2]
-    rows = np.stack([np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)], axis=-2)
-    J = np.einsum("...i,...i->...", c0, rows[..., 0, :])
+    """Determinant and inverse of a stack (..., 3, 3) in closed form (``det_cof``); the inverse is only
+    meaningful where the determinant is not zero."""
+    J, cof = det_cof(F.reshape(-1, DIM * DIM).T.copy())
     with np.errstate(divide="ignore", invalid="ignore"):
-        return J, rows / J[..., None, None]
+        return J.reshape(F.shape[:-2]), (cof / J).T.reshape(F.shape).swapaxes(-1, -2)
 
 
 @dataclass
@@ -114,31 +125,56 @@ class NeoHookean:
         self.pattern = BlockPattern.of(b)
         self.scatter = self.pattern.scatter()
         self._vector_index = (DIM * self.dofs[:, :, None] + np.arange(DIM)).ravel()  # (ne * nloc * 3,) interleaved
+        # The materials and weights at each quadrature point, element-major like the components of F.
+        self._lam_q, self._mu_q = np.repeat(self.lam, nq), np.repeat(self.mu, nq)
+        self._dx_q = self.dx.ravel()
+
+    def components(self, u: np.ndarray) -> np.ndarray:
+        """The deformation gradient's nine components (row-major ``F_iJ``), each a contiguous row over the
+        quadrature points (element-major): (9, ne * nq), for ``u`` of shape (n_scalar, 3)."""
+        ue = u[self.dofs]  # (ne, nloc, 3)
+        ne, nq = self.grads.shape[:2]
+        grad_u = (ue.transpose(0, 2, 1) @ self._grads_by_node).reshape(ne, DIM, nq, DIM)  # (e, i, q, J)
+        f = grad_u.transpose(1, 3, 0, 2).reshape(DIM * DIM, ne * nq)  # a copy, contiguous by component
+        f[::DIM + 1] += 1.0
+        return f
 
     def deformation_gradient(self, u: np.ndarray) -> np.ndarray:
         """(ne, nq, 3, 3) for ``u`` of shape (n_scalar, 3)."""
-        ue = u[self.dofs]  # (ne, nloc, 3)
+        return self._stacked(self.components(u))
+
+    def _stacked(self, c: np.ndarray) -> np.ndarray:
+        """Components (9, ne * nq) as a (ne, nq, 3, 3) view."""
         ne, nq = self.grads.shape[:2]
-        grad_u = (ue.transpose(0, 2, 1) @ self._grads_by_node).reshape(ne, DIM, nq, DIM).transpose(0, 2, 1, 3)
-        return np.eye(DIM) + grad_u
+        return c.reshape(DIM, DIM, ne, nq).transpose(2, 3, 0, 1)
 
     def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` (raises if an element inverts)."""
-        J, Finv = det_inv(F)
+        """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` of ``F`` (ne, nq, 3, 3) (raises if an element
+        inverts)."""
+        P, cof, J, lnJ = self._stress(F.reshape(-1, DIM * DIM).T.copy())
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self._stacked(P), self._stacked(cof / J).swapaxes(-1, -2), lnJ.reshape(F.shape[:2])
+
+    def _stress(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``P``, the cofactors ``J F^-T`` (both as components, 9 x (ne nq)), ``J`` and ``ln J`` from ``F``'s
+        components ``f``."""
+        J, cof = det_cof(f)
         if not (J > 0).all():  # a NaN too: an iterate gone astray is reported where it went
-            bad = np.flatnonzero(~(J > 0).all(axis=1))
+            ne, nq = self.grads.shape[:2]
+            bad_q = ~(J > 0).reshape(ne, nq)
+            bad = np.flatnonzero(bad_q.any(axis=1))
             m = self.basis.mesh
             where = m.p[:, m.t[:, bad]].mean(axis=(1, 2))
             raise SolverError(
-                f"large deformation: {int((~(J > 0)).sum())} quadrature points in {bad.size} elements inverted (det F <= 0), "
+                f"large deformation: {int(bad_q.sum())} quadrature points in {bad.size} elements inverted (det F <= 0), "
                 f"around ({where[0]:.2f}, {where[1]:.2f}, {where[2]:.2f}) mm in the reference configuration; the mesh "
                 "cannot follow the deformation there (possibly at the rigid indentor's sharp rim, a strain singularity)"
             )
-        FinvT = Finv.swapaxes(-1, -2)
         lnJ = np.log(J)
-        lam, mu = self.lam[:, None, None, None], self.mu[:, None, None, None]
-        P = mu * F + (lam * lnJ[..., None, None] - mu) * FinvT  # mu (F - F^-T) + lam ln J F^-T
-        return P, Finv, lnJ
+        # P = mu (F - F^-T) + lam ln J F^-T, with F^-T = cof / J
+        P = self._mu_q * f
+        P += (self._lam_q * lnJ - self._mu_q) / J * cof
+        return P, cof, J, lnJ
 
     def extremes(self, u: np.ndarray) -> dict[str, tuple[float, np.ndarray, int]]:
         """The smallest and largest principal stretch and the smallest ``J`` over the quadrature points, each as
@@ -155,13 +191,13 @@ class NeoHookean:
 
     def internal_force(self, u: np.ndarray) -> np.ndarray:
         """(n_scalar * 3,) interleaved."""
-        P, _, _ = self.stress(self.deformation_gradient(u))
+        P = self._stress(self.components(u))[0]
         return self._assemble(self._element_forces(P))
 
     def _element_forces(self, P: np.ndarray) -> np.ndarray:
-        """(ne, nloc, 3): ``sum_q dx P_ij grad_j`` of each element node."""
-        ne, nq = P.shape[:2]
-        weighted = (self.dx[..., None, None] * P).transpose(0, 1, 3, 2).reshape(ne, nq * DIM, DIM)
+        """(ne, nloc, 3): ``sum_q dx P_ij grad_j`` of each element node, for ``P``'s components (9, ne nq)."""
+        ne, nq = self.grads.shape[:2]
+        weighted = (P * self._dx_q).reshape(DIM, DIM, ne, nq).transpose(2, 3, 1, 0).reshape(ne, nq * DIM, DIM)
         return self._grads_by_node @ weighted
 
     def _assemble(self, fe: np.ndarray) -> np.ndarray:
@@ -175,15 +211,16 @@ class NeoHookean:
 
     def tangent_blocks(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tangent as the summed (n_blocks, 3, 3) blocks of ``self.pattern``, and the internal force."""
-        F = self.deformation_gradient(u)
-        P, Finv, lnJ = self.stress(F)
+        P, cof, J, lnJ = self._stress(self.components(u))
         g, dx = self.grads, self.dx
         f_int = self._assemble(self._element_forces(P))
+        FinvT = self._stacked(cof / J)  # (e, q, i, J)
+        lnJ = lnJ.reshape(dx.shape)
         # A_iJkL = mu d_ik d_JL + (mu - lam lnJ) Finv_Li Finv_Jk + lam Finv_Ji Finv_Lk; with the spatial
         # gradients h_ai = Finv_Ji g_aJ, the block of nodes (a, b) at (i, k) is
         #   sum_q  w3 h_ai h_bk + w2 h_ak h_bi + w1 (g_a . g_b) d_ik.
         lam, mu = self.lam[:, None], self.mu[:, None]
-        h = np.einsum("eqJi,eqaJ->eqai", Finv, g, optimize=True)
+        h = np.einsum("eqiJ,eqaJ->eqai", FinvT, g, optimize=True)
         ne, nq, nloc = g.shape[:3]
         H = h.reshape(ne, nq, nloc * DIM)
         Ht = H.transpose(0, 2, 1)
@@ -224,7 +261,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     timings["mesh"] = time.perf_counter() - tic
 
     tic = time.perf_counter()
-    body = build_body(pm, physics, config.element_order)  # the linear body: support, springs, reduction
+    body = build_body(pm, physics, config.element_order, stiffness=False)  # support, springs, reduction
     basis = body.basis
     ns = basis.N
     material = NeoHookean(basis, *element_lame(pm, physics))
@@ -381,6 +418,8 @@ class Newton:
         self.factorizations = 0
         self.indefinite_tangents = 0
         self.cuts = 0
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        """The last state's internal force: a load step starts where the previous one converged."""
 
     def close(self) -> None:
         if self.factor is not None:
@@ -392,7 +431,11 @@ class Newton:
         if tangent:
             blocks, f_int = self.material.tangent_blocks(u)
             return self.body.reduce(f_int) + self.body.springs @ q, self.reduction.matrix(blocks)
-        return self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q, None
+        if self._last is not None and np.array_equal(self._last[0], q):
+            return self._last[1], None
+        r = self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q
+        self._last = (q.copy(), r)
+        return r, None
 
     def _refactor(self, K: sp.csr_matrix) -> None:
         """Factorise the tangent: Cholesky while it is positive definite, else symmetric indefinite LDL^T; a
