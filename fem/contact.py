@@ -80,12 +80,16 @@ class ContactProblem:
         self.n = n
 
     def solve_step(
-        self, delta: float, previous: ContactStep | None, guess: np.ndarray | None = None, offset: np.ndarray | None = None
+        self, delta: float, previous: ContactStep | None, guess: np.ndarray | None = None, offset: np.ndarray | None = None,
+        accept: float | None = None,
     ) -> ContactStep:
         """Contact forces at indentation ``delta`` given the previous converged step (for the slip).
 
         ``offset`` (n_c, 3), local: displacement of the nodes that does not come from the contact forces
         (a viscoelastic history, a Newton iterate's out-of-balance load), so that ``w = C f + offset``.
+        ``accept``: when the semi-smooth Newton does not reach ``TOLERANCE`` (it can cycle between two sets when
+        ``C`` is indefinite, a finite-strain tangent past a loss of stability), its best iterate is returned if its
+        residual is below ``accept`` (same measure); without it, or above it, a ``SolverError``.
         """
         n, C, r = self.n, self.C, self.r
         w0 = np.zeros(3 * n) if offset is None else np.asarray(offset, dtype=float).ravel()
@@ -99,10 +103,13 @@ class ContactProblem:
         scale = r * max(abs(delta), 1e-12)
         history: list[float] = []
         sets_before = None
+        best = (math.inf, f, None, 0)
         for it in range(1, MAX_ITERATIONS + 1):
             F, J, sets = self._residual(f, delta, w_prev_t, w0, jacobian=True)
             norm = float(np.max(np.abs(F))) / scale
             history.append(norm)
+            if norm < best[0]:
+                best = (norm, f, sets, it)
             # Converged when the sets have settled, or when two successive iterates both solve the equations
             # (a node exactly on the contact boundary can flip sets without changing anything).
             if norm < TOLERANCE and (sets == sets_before or (len(history) > 1 and history[-2] < TOLERANCE)):
@@ -114,15 +121,23 @@ class ContactProblem:
                 raise SolverError(f"contact Newton: singular Jacobian at delta={delta:g} mm ({exc})") from exc
             f = self._line_search(f, step, delta, w_prev_t, w0, norm * scale)
         else:
+            if accept is not None and best[0] < accept:
+                logger.debug("contact Newton at %g mm: %d iterations without reaching %.0e; its best iterate (%.1e, "
+                             "iteration %d) accepted", delta, MAX_ITERATIONS, TOLERANCE, best[0], best[3])
+                _, f, sets, it = best
+                return self._step(f, w0, sets, it)
             raise SolverError(
                 f"contact Newton did not converge at indentation {delta:g} mm in {MAX_ITERATIONS} iterations; "
                 f"residual history {', '.join(f'{h:.1e}' for h in history[-8:])}. "
                 "Hint: more load steps make each step's contact change smaller."
             )
-        f3 = f.reshape(n, 3)
-        w = (C @ f + w0).reshape(n, 3)
+        return self._step(f, w0, sets, it)
+
+    def _step(self, f: np.ndarray, w0: np.ndarray, sets: tuple, iterations: int) -> ContactStep:
+        n = self.n
+        w = (self.C @ f + w0).reshape(n, 3)
         active, stick = sets
-        return ContactStep(f3.copy(), w, np.array(active), np.array(stick), it)
+        return ContactStep(f.reshape(n, 3).copy(), w, np.array(active), np.array(stick), iterations)
 
     def _line_search(self, f: np.ndarray, step: np.ndarray, delta: float, w_prev_t: np.ndarray, w0: np.ndarray, norm0: float) -> np.ndarray:
         t = 1.0

@@ -118,3 +118,27 @@ def test_non_convergence_reports_the_step(condensed, monkeypatch):
     monkeypatch.setattr(fem.contact, "MAX_ITERATIONS", 1)
     with pytest.raises(SolverError, match=r"indentation 0.5 mm .* residual history"):
         ContactProblem(C, gap0, 0.3).solve_step(0.5, None)
+
+
+def test_a_cycle_on_an_indefinite_tangent_is_accepted_near_its_solution():
+    """A contact solve captured from the large-deformation hemisphere at 3.9 mm (sharp rim, Coulomb 0.1): the
+    condensed tangent is indefinite and the semi-smooth Newton cycles between two sets, one of them within
+    5e-7 of the solution. Without ``accept`` it fails; with 1e-5 the best iterate comes back, and the contact
+    conditions hold to that accuracy."""
+    from pathlib import Path
+
+    from fem.contact import ContactStep
+
+    d = np.load(Path(__file__).parent / "data" / "contact_cycle_hemisphere.npz")
+    assert np.linalg.eigvalsh(d["C"]).min() < 0  # the loss of stability the cycle comes from
+    previous = ContactStep(d["prev_force"], d["prev_displacement"], d["prev_active"], d["prev_stick"], 1)
+    problem = ContactProblem(d["C"], d["gap0"], float(d["mu"]))
+    args = (float(d["delta"]), previous, d["guess"], d["offset"])
+    with pytest.raises(SolverError, match=r"did not converge .* residual history"):
+        problem.solve_step(*args)
+    with pytest.raises(SolverError):
+        problem.solve_step(*args, accept=1e-8)
+    step = problem.solve_step(*args, accept=1e-5)
+    # The returned state is the displacement its forces give, and satisfies the conditions to 1e-5.
+    assert np.allclose(step.displacement.ravel(), d["C"] @ step.force.ravel() + d["offset"].ravel(), rtol=0, atol=1e-12)
+    _check_kkt(problem, step, float(d["delta"]), previous, tol=1e-5)

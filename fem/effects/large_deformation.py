@@ -47,6 +47,11 @@ DIM = 3
 TOLERANCE = 1e-6
 """Newton converges when the out-of-balance force is below this fraction of the load scale (the displacement
 error it leaves is of that relative order, far below the mesh's discretisation error of about 5e-4)."""
+CONTACT_ACCEPT = 1e-5
+"""A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
+1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
+indentation: gaps and slips right to 1e-5 of the indentation, 60 nm at 6 mm, against the mesh's discretisation
+error of about 5e-4); the cycles come from the condensed tangent turning indefinite past a loss of stability."""
 MAX_ITERATIONS = 60
 STALL_ITERATIONS = 8
 """A step fails when this many iterations in a row do not lower the residual below its best before them."""
@@ -533,7 +538,7 @@ class Newton:
             def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, guess=force) -> np.ndarray:  # noqa: ANN001
                 nonlocal contact
                 offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
-                contact = problem.solve_step(delta, previous, guess, offset)
+                contact = problem.solve_step(delta, previous, guess, offset, accept=CONTACT_ACCEPT)
                 return self.zmap.dof_load(contact.force)
 
             q_next = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
