@@ -36,15 +36,19 @@ REPRESENTATIVE = {
     "indentor_edge": {"edge_radius_mm": 0.25},
 }
 """One value per effect, chosen inside its bounds and away from its baseline."""
-COMBINED = {"large_deformation + indentor_edge": ("large_deformation", "indentor_edge")}
-"""Effects together, at their representative values: the large deformation meets a rounded rim (a sharp one is
-a strain singularity; on the hemisphere the finite-strain solve follows the rounded one further, not to 6 mm)."""
+COMBINED = {
+    "large_deformation + indentor_edge": (("large_deformation", None), ("indentor_edge", None)),
+    "large_deformation + blunt tip": (("large_deformation", None), ("indentor_edge", {"edge_radius_mm": 1.0})),
+}
+"""Effects together, each at its representative value unless given: the large deformation meets a rounded rim
+(a sharp one is a strain singularity), and a blunt tip, the rim rounded with the indentor's own radius (the
+paper's 2-mm indentor: a hemispherical end), which the finite-strain solve follows to 6 mm on the hemisphere."""
 CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
 def _effects(label: str) -> list[dict]:
-    names = COMBINED.get(label, (label,))
-    return [{"name": name, "params": REPRESENTATIVE[name]} for name in names]
+    parts = COMBINED.get(label, ((label, None),))
+    return [{"name": name, "params": REPRESENTATIVE[name] if params is None else params} for name, params in parts]
 
 
 def _value(label: str) -> str:

@@ -401,6 +401,23 @@ def test_large_deformation_small_indentation_is_the_linear_model():
     assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
 
 
+def test_newton_tolerance_leaves_an_error_far_below_the_discretisation(monkeypatch):
+    """The large deformation's convergence test (``TOLERANCE``) against a solve a thousand times tighter: at
+    every load step to 6 mm (rounded rim) motion and force agree to 2e-5, far below the mesh's 5e-4."""
+    import fem.effects.large_deformation as ld
+
+    effects = [{"name": "large_deformation"}, {"name": "indentor_edge"}]
+    runs = {}
+    for tol in (ld.TOLERANCE, 1e-3 * ld.TOLERANCE):
+        monkeypatch.setattr(ld, "TOLERANCE", tol)
+        runs[tol] = run(effects=effects, indentation_mm=6.0, load_steps=10).result
+    loose, tight = runs.values()
+    assert tight.effect_outputs["newton_iterations"] > loose.effect_outputs["newton_iterations"]  # tighter costs
+    for a, b in zip(loose.steps, tight.steps, strict=True):
+        assert a.target_motion_mm == pytest.approx(b.target_motion_mm, rel=2e-5)
+        assert a.force_n == pytest.approx(b.force_n, rel=2e-5)
+
+
 def test_the_rounded_face_first_touches_where_the_skin_comes_nearest():
     """The indentation's zero: on the hemisphere the face meets the curved skin at the sharp rim first; rounded,
     it touches later and the depth counts from there (the zone's weighted gaps from its nearest vertex)."""

@@ -44,9 +44,12 @@ from fem.errors import SolverError
 logger = logging.getLogger(__name__)
 
 DIM = 3
-TOLERANCE = 1e-6
-"""Newton converges when the out-of-balance force is below this fraction of the load scale (the displacement
-error it leaves is of that relative order, far below the mesh's discretisation error of about 5e-4)."""
+TOLERANCE = 1e-5
+"""Newton converges when the out-of-balance force is below this fraction of the load scale (the largest nodal
+force over the largest load, the contact's or the body's). The motion and force it leaves agree with a solve a
+thousand times tighter to 2e-5 at every step (``tests/test_effects.py::test_newton_tolerance_leaves_an_error_far_below_the_discretisation``;
+measured 2e-6 and 7e-6 there), far below the mesh's discretisation error of about 5e-4; Abaqus's default force
+criterion is 5e-3 of the average force. 1e-6 (until 2026-12) cost the production cube 11 % more iterations."""
 CONTACT_ACCEPT = 1e-5
 """A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
 1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
