@@ -435,12 +435,12 @@ class Newton:
             self.factor = None
 
     def _residual_tangent(self, q: np.ndarray, tangent: bool):  # noqa: ANN202
+        if not tangent and self._last is not None and np.array_equal(self._last[0], q):
+            return self._last[1], None
         u = self.body.expand(q).reshape(-1, DIM)
         if tangent:
             blocks, f_int = self.material.tangent_blocks(u)
             return self.body.reduce(f_int) + self.body.springs @ q, self.reduction.matrix(blocks)
-        if self._last is not None and np.array_equal(self._last[0], q):
-            return self._last[1], None
         r = self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q
         self._last = (q.copy(), r)
         return r, None
