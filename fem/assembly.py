@@ -41,6 +41,12 @@ def scalar_element(order: int):  # noqa: ANN201 - a scikit-fem element
     raise ValueError(f"element_order: got {order!r}; allowed: 1 or 2")
 
 
+def scalar_basis(mesh: MeshTet, order: int) -> Basis:
+    """The scalar basis of every stiffness and tangent: elements of ``order``, quadrature exact for the
+    linear stiffness (degree ``2 (order - 1)``)."""
+    return Basis(mesh, scalar_element(order), intorder=2 * (order - 1))
+
+
 @dataclass(frozen=True)
 class ElasticOperator:
     """Material-split stiffness of one mesh: ``K = sum_m lambda_m A[m] + mu_m B[m]``."""
@@ -117,7 +123,7 @@ def elastic_operator(mesh: MeshTet, material: np.ndarray, n_materials: int, orde
     material = np.asarray(material)
     if material.shape != (mesh.t.shape[1],):
         raise ValueError(f"material: expected one index per element ({mesh.t.shape[1]}), got shape {material.shape}")
-    sbasis = Basis(mesh, scalar_element(order), intorder=2 * (order - 1))
+    sbasis = scalar_basis(mesh, order)
     # Gradients of the scalar shape functions at the quadrature points: (n_elements, n_points, n_local, 3).
     grads = np.stack([np.asarray(phi[0].grad) for phi in sbasis.basis], axis=0)  # (nloc, 3, ne, nq)
     grads = grads.transpose(2, 3, 0, 1)

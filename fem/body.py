@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis
 
-from fem.assembly import BlockPattern, elastic_operator, lame_parameters, scalar_element
+from fem.assembly import BlockPattern, elastic_operator, lame_parameters, scalar_basis
 from fem.contact_zone import ContactZone
 from fem.effects import Physics
 from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
@@ -135,14 +135,19 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = 
     ``stiffness=False`` only the basis, the support's reduction and the foundation's springs (what a solver
     that assembles its own tangent needs: ``fem.effects.large_deformation``), ``K`` left ``None``."""
     p = physics.phantom
+    if not stiffness:
+        linear = {"interface_shear_stiffness": physics.interface_shear_stiffness if math.isfinite(physics.interface_shear_stiffness) else None,
+                  "prony": physics.prony or None, "gel_poisson_ratio": physics.gel_poisson_ratio}
+        given = {k: v for k, v in linear.items() if v is not None}
+        if given:
+            raise ValueError(f"build_body(stiffness=False): physics has {', '.join(f'{k}={v!r}' for k, v in given.items())}; "
+                             "allowed: none of interface_shear_stiffness (finite), prony, gel_poisson_ratio, which live in "
+                             "the linear stiffness (build it with stiffness=True)")
     gel_side = copy = None
     if math.isfinite(physics.interface_shear_stiffness):
         pm, gel_side, copy = split_target(pm)
     if not stiffness:
-        if gel_side is not None or physics.prony or physics.gel_poisson_ratio is not None:
-            raise ValueError("build_body: a body without its stiffness cannot carry an interface tie, a Prony "
-                             "series or a near-incompressible gel (they live in the linear stiffness)")
-        basis = Basis(pm.mesh, scalar_element(order), intorder=2 * (order - 1))  # elastic_operator's basis
+        basis = scalar_basis(pm.mesh, order)
         K = None
     else:
         op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -57,6 +57,9 @@ class ContactStep:
     iterations: int
     face_position: float = math.nan
     """Where the indentor face stands when the step was solved at a given force instead (rupture)."""
+    accepted: float = math.nan
+    """The residual of a solve that stopped short of ``TOLERANCE`` and was accepted (``solve_step(accept=)``);
+    NaN for a converged one."""
 
     @property
     def normal_force(self) -> float:
@@ -87,10 +90,14 @@ class ContactProblem:
 
         ``offset`` (n_c, 3), local: displacement of the nodes that does not come from the contact forces
         (a viscoelastic history, a Newton iterate's out-of-balance load), so that ``w = C f + offset``.
-        ``accept``: when the semi-smooth Newton does not reach ``TOLERANCE`` (it can cycle between two sets when
-        ``C`` is indefinite, a finite-strain tangent past a loss of stability), its best iterate is returned if its
-        residual is below ``accept`` (same measure); without it, or above it, a ``SolverError``.
+        ``accept``: when the semi-smooth Newton does not reach ``TOLERANCE`` in ``MAX_ITERATIONS`` (it can cycle
+        between two sets when ``C`` is indefinite, a finite-strain tangent past a loss of stability), its best iterate
+        is returned if its residual is below ``accept`` (same measure), marked with that residual (``accepted``)
+        and the iterations spent; without it, or above it, a ``SolverError``.
         """
+        if accept is not None and not TOLERANCE < accept < 1.0:
+            raise ValueError(f"accept: got {accept!r}; allowed: None or a number in ({TOLERANCE:g}, 1), the residual "
+                             "(relative to the stiffness scale times the indentation) at which a solve that cycles is taken")
         n, C, r = self.n, self.C, self.r
         w0 = np.zeros(3 * n) if offset is None else np.asarray(offset, dtype=float).ravel()
         w_prev_t = previous.displacement[:, 1:] if previous is not None else np.zeros((n, 2))
@@ -124,10 +131,11 @@ class ContactProblem:
             if accept is not None and best[0] < accept:
                 logger.debug("contact Newton at %g mm: %d iterations without reaching %.0e; its best iterate (%.1e, "
                              "iteration %d) accepted", delta, MAX_ITERATIONS, TOLERANCE, best[0], best[3])
-                _, f, sets, it = best
-                return self._step(f, w0, sets, it)
+                _, f, sets, _ = best
+                return replace(self._step(f, w0, sets, MAX_ITERATIONS), accepted=best[0])
+            missed = f" (its best {best[0]:.1e}, accepted below {accept:.0e})" if accept is not None else ""
             raise SolverError(
-                f"contact Newton did not converge at indentation {delta:g} mm in {MAX_ITERATIONS} iterations; "
+                f"contact Newton did not converge at indentation {delta:g} mm in {MAX_ITERATIONS} iterations{missed}; "
                 f"residual history {', '.join(f'{h:.1e}' for h in history[-8:])}. "
                 "Hint: more load steps make each step's contact change smaller."
             )

@@ -17,8 +17,9 @@ linear run of the same mesh, load steps and indentation, all timed here (median 
 ``--indentation`` sets the depth (default the paper's 6 mm).
 
 ``--kernels``: the large deformation's internal force (``NeoHookean.internal_force``: deformation gradient,
-stress, element forces, sum) on the production mesh, against the same computed with ``numpy.einsum`` (the
-reference formulation), both timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
+stress from F's components, element forces, sum) on the production mesh, against the same computed the textbook
+way (``numpy.einsum`` for F and the element forces, LAPACK's batched ``det`` and ``inv`` for the stress), both
+timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
 """
 
 from __future__ import annotations
@@ -87,9 +88,13 @@ def effects_cost(case: str, repeats: int, indentation_mm: float) -> dict:
 
 
 def _einsum_internal_force(material, u: np.ndarray) -> np.ndarray:  # noqa: ANN001 - a NeoHookean
-    """The reference: ``F = I + u_a (x) grad N_a`` and ``f_a = sum_q dx P grad N_a`` by ``numpy.einsum``."""
+    """The reference, sharing no code with ``NeoHookean.internal_force`` but the final sum: ``F = I + u_a (x)
+    grad N_a``, ``P = mu (F - F^-T) + lam ln J F^-T`` with LAPACK's ``det`` and ``inv``, and ``f_a = sum_q dx P
+    grad N_a``, by ``numpy.einsum``."""
     F = np.eye(3) + np.einsum("eai,eqaj->eqij", u[material.dofs], material.grads, optimize=True)
-    P, _, _ = material.stress(F)
+    J, FinvT = np.linalg.det(F), np.linalg.inv(F).swapaxes(-1, -2)
+    lam, mu = material.lam[:, None, None, None], material.mu[:, None, None, None]
+    P = mu * (F - FinvT) + lam * np.log(J)[..., None, None] * FinvT
     return material._assemble(np.einsum("eq,eqij,eqaj->eai", material.dx, P, material.grads, optimize=True))
 
 
@@ -168,7 +173,7 @@ if __name__ == "__main__":
     if a.kernels:
         r = kernels(a.case, a.repeats)
         print(f"large deformation's internal force, {r['elements']:,} elements of {r['nodes_per_element']} nodes: "
-              f"{1e3 * r['internal_force_s']:.1f} ms against einsum's {1e3 * r['einsum_reference_s']:.1f} ms = "
+              f"{1e3 * r['internal_force_s']:.1f} ms against the einsum and LAPACK reference's {1e3 * r['einsum_reference_s']:.1f} ms = "
               f"{r['speedup']:.2f} x (results equal to {r['max_rel_difference']:.0e})")
         print(json.dumps(r))
         raise SystemExit(0)

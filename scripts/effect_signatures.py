@@ -1,6 +1,6 @@
 """The signature of each physical effect: target motion and force at 2, 4 and 6 mm with the effect on at a
 representative value, beside the baseline, for the cube (full support) and the hemisphere; and each effect's
-cost as a ratio to the baseline's linear run on the same mesh, timed in this process.
+cost as a ratio to the baseline's linear run on the same mesh (the median of three), timed in this process.
 
     .venv/bin/python scripts/effect_signatures.py [--refinement 1.0] [--out runs/reports/effects]
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import time
 from pathlib import Path
 
@@ -38,11 +39,13 @@ REPRESENTATIVE = {
 """One value per effect, chosen inside its bounds and away from its baseline."""
 COMBINED = {
     "large_deformation + indentor_edge": (("large_deformation", None), ("indentor_edge", None)),
+    "blunt tip": (("indentor_edge", {"edge_radius_mm": 1.0}),),
     "large_deformation + blunt tip": (("large_deformation", None), ("indentor_edge", {"edge_radius_mm": 1.0})),
 }
 """Effects together, each at its representative value unless given: the large deformation meets a rounded rim
 (a sharp one is a strain singularity), and a blunt tip, the rim rounded with the indentor's own radius (the
-paper's 2-mm indentor: a hemispherical end), which the finite-strain solve follows to 6 mm on the hemisphere."""
+paper's 2-mm indentor: a hemispherical end), alone (the linear model: what the tip's shape does) and with the
+large deformation."""
 CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
@@ -81,7 +84,8 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 cost[case][label]["reached_mm"] = r.steps[-1].indentation_mm
             if (case, label) not in failures:
                 wall = r.wall_s
-                base_wall = wall if label == "baseline" else base_wall
+                if label == "baseline":  # every ratio divides by it: the median of three runs
+                    wall = base_wall = statistics.median([wall, *(simulate(params, config).wall_s for _ in range(2))])
                 cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall}
             depths = [s.indentation_mm for s in r.steps]
             inside = [(d, v) for d, v in zip(depths, r.effect_outputs.get("rim_intrusion_mm", ())) if v > 0]

@@ -120,25 +120,35 @@ def test_non_convergence_reports_the_step(condensed, monkeypatch):
         ContactProblem(C, gap0, 0.3).solve_step(0.5, None)
 
 
-def test_a_cycle_on_an_indefinite_tangent_is_accepted_near_its_solution():
+def test_a_cycle_on_an_indefinite_tangent_is_accepted_at_its_best_iterate(condensed):
     """A contact solve captured from the large-deformation hemisphere at 3.9 mm (sharp rim, Coulomb 0.1): the
-    condensed tangent is indefinite and the semi-smooth Newton cycles between two sets, one of them within
-    5e-7 of the solution. Without ``accept`` it fails; with 1e-5 the best iterate comes back, and the contact
-    conditions hold to that accuracy."""
+    condensed tangent is indefinite and the semi-smooth Newton cycles between two sets, one iterate's residual
+    4.3e-7. Without ``accept`` it fails, and the error names the best residual when ``accept`` was missed; with
+    1e-5 the best iterate comes back, marked, its sets those of its forces, and the contact conditions hold to
+    1e-5."""
     from pathlib import Path
 
+    import fem.contact
     from fem.contact import ContactStep
 
     d = np.load(Path(__file__).parent / "data" / "contact_cycle_hemisphere.npz")
     assert np.linalg.eigvalsh(d["C"]).min() < 0  # the loss of stability the cycle comes from
     previous = ContactStep(d["prev_force"], d["prev_displacement"], d["prev_active"], d["prev_stick"], 1)
     problem = ContactProblem(d["C"], d["gap0"], float(d["mu"]))
-    args = (float(d["delta"]), previous, d["guess"], d["offset"])
-    with pytest.raises(SolverError, match=r"did not converge .* residual history"):
+    delta = float(d["delta"])
+    args = (delta, previous, d["guess"], d["offset"])
+    with pytest.raises(SolverError, match=r"did not converge at indentation 3.9 mm in 60 iterations; residual history"):
         problem.solve_step(*args)
-    with pytest.raises(SolverError):
+    with pytest.raises(SolverError, match=r"its best 4.3e-07, accepted below 1e-08"):
         problem.solve_step(*args, accept=1e-8)
     step = problem.solve_step(*args, accept=1e-5)
-    # The returned state is the displacement its forces give, and satisfies the conditions to 1e-5.
-    assert np.allclose(step.displacement.ravel(), d["C"] @ step.force.ravel() + d["offset"].ravel(), rtol=0, atol=1e-12)
-    _check_kkt(problem, step, float(d["delta"]), previous, tol=1e-5)
+    assert 1e-10 < step.accepted < 1e-6 and step.iterations == fem.contact.MAX_ITERATIONS
+    F, _, sets = problem._residual(step.force.ravel(), delta, previous.displacement[:, 1:], d["offset"].ravel(), jacobian=False)
+    assert np.abs(F).max() / (problem.r * delta) == pytest.approx(step.accepted, rel=1e-12)
+    assert np.array_equal(step.active, sets[0]) and np.array_equal(step.stick, sets[1])
+    _check_kkt(problem, step, delta, previous, tol=1e-5)
+    converged = ContactProblem(*condensed, 0.3).solve_step(0.5, None, accept=1e-5)
+    assert math.isnan(converged.accepted)  # a converged solve is not marked
+    for bad in (0.0, 1e-12, 1.0, math.nan):
+        with pytest.raises(ValueError, match=r"accept: got .*; allowed: None or a number in \(1e-10, 1\)"):
+            problem.solve_step(*args, accept=bad)

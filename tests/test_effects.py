@@ -401,9 +401,11 @@ def test_large_deformation_small_indentation_is_the_linear_model():
     assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
 
 
-def test_newton_tolerance_leaves_an_error_far_below_the_discretisation(monkeypatch):
-    """The large deformation's convergence test (``TOLERANCE``) against a solve a thousand times tighter: at
-    every load step to 6 mm (rounded rim) motion and force agree to 2e-5, far below the mesh's 5e-4."""
+def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
+    """The large deformation's convergence test (``TOLERANCE``) against a solve a thousand times tighter, on the
+    coarse cube with the rounded rim, 10 steps to 6 mm: motion and force agree to 2e-5 at every step (a quarter
+    of the production mesh's discretisation error, 5e-4, would be 1.25e-4), with no contact solve accepted short
+    of its own tolerance in either."""
     import fem.effects.large_deformation as ld
 
     effects = [{"name": "large_deformation"}, {"name": "indentor_edge"}]
@@ -412,6 +414,7 @@ def test_newton_tolerance_leaves_an_error_far_below_the_discretisation(monkeypat
         monkeypatch.setattr(ld, "TOLERANCE", tol)
         runs[tol] = run(effects=effects, indentation_mm=6.0, load_steps=10).result
     loose, tight = runs.values()
+    assert loose.effect_outputs["contact_accepts"] == tight.effect_outputs["contact_accepts"] == 0
     assert tight.effect_outputs["newton_iterations"] > loose.effect_outputs["newton_iterations"]  # tighter costs
     for a, b in zip(loose.steps, tight.steps, strict=True):
         assert a.target_motion_mm == pytest.approx(b.target_motion_mm, rel=2e-5)
@@ -609,9 +612,12 @@ def test_a_body_without_its_stiffness_reduces_as_the_full_one(support):
     assert (bare.springs != full.springs).nnz == 0 and (support["mode"] == "foundation") == bool(bare.springs.nnz)
     points = tracked_points(pm)
     assert abs(bare.probe_matrix(points) - full.probe_matrix(points)).max() == 0.0
-    visco = resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "viscoelastic", "params": {"g1": 0.5}}], **SOFT))
-    with pytest.raises(ValueError, match="a body without its stiffness cannot carry .* a Prony series"):
-        build_body(pm, visco, config.element_order, stiffness=False)
+    for effect, field in (({"name": "viscoelastic", "params": {"g1": 0.5}}, "prony"),
+                          ({"name": "interface_slip", "params": {"shear_stiffness": 1e-5}}, "interface_shear_stiffness"),
+                          ({"name": "near_incompressible", "params": {"poisson_ratio": 0.49}}, "gel_poisson_ratio")):
+        linear = resolve_physics(PhantomParams(), ModelConfig(effects=[effect], **SOFT))
+        with pytest.raises(ValueError, match=rf"stiffness=False\): physics has {field}=.*allowed: none of"):
+            build_body(pm, linear, config.element_order, stiffness=False)
 
 
 def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():

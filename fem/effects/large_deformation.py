@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -46,10 +47,11 @@ logger = logging.getLogger(__name__)
 DIM = 3
 TOLERANCE = 1e-5
 """Newton converges when the out-of-balance force is below this fraction of the load scale (the largest nodal
-force over the largest load, the contact's or the body's). The motion and force it leaves agree with a solve a
-thousand times tighter to 2e-5 at every step (``tests/test_effects.py::test_newton_tolerance_leaves_an_error_far_below_the_discretisation``;
-measured 2e-6 and 7e-6 there), far below the mesh's discretisation error of about 5e-4; Abaqus's default force
-criterion is 5e-3 of the average force. 1e-6 (until 2026-12) cost the production cube 11 % more iterations."""
+force over the largest load, the contact's or the body's). On the coarse cube with the rounded rim the motion
+and force it leaves agree with a solve a thousand times tighter to 2e-5 at every step to 6 mm
+(``tests/test_effects.py::test_newton_tolerance_moves_motion_and_force_by_less_than_2e5``), well below the
+production mesh's discretisation error of about 5e-4; Abaqus's default force criterion is 5e-3 of the average
+force. (Until 2026-12 it was 1e-6.)"""
 CONTACT_ACCEPT = 1e-5
 """A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
 1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
@@ -125,8 +127,7 @@ class NeoHookean:
         self.grads = np.stack([np.asarray(phi[0].grad) for phi in b.basis], axis=0).transpose(2, 3, 0, 1)  # (ne, nq, nloc, 3)
         ne, nq, nloc, _ = self.grads.shape
         # The gradients with the quadrature point and the direction side by side, (ne, nloc, nq * 3): F and the
-        # element forces are then one batched matrix product each (the internal force 1.66x faster than by einsum:
-        # scripts/bench_fem.py --kernels).
+        # element forces are then one batched matrix product each (scripts/bench_fem.py --kernels).
         self._grads_by_node = np.ascontiguousarray(self.grads.transpose(0, 2, 1, 3).reshape(ne, nloc, nq * DIM))
         self.dx = np.asarray(b.dx)
         self.dofs = b.element_dofs.T  # (ne, nloc)
@@ -336,6 +337,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     outputs["tangent_factorizations"] = newton.factorizations
     outputs["indefinite_tangents"] = newton.indefinite_tangents
     outputs["step_cuts"] = newton.cuts
+    outputs["contact_accepts"] = newton.contact_accepts
     timings["total"] = time.perf_counter() - t_start
     result = FEResult(
         params=params, config=config, steps=tuple(steps), dofs=DIM * ns, elements=pm.mesh.t.shape[1], timings_s=timings,
@@ -426,8 +428,11 @@ class Newton:
         self.factorizations = 0
         self.indefinite_tangents = 0
         self.cuts = 0
+        self.contact_accepts = 0
+        """Contact solves taken at their best iterate short of their tolerance (``CONTACT_ACCEPT``)."""
         self._last: tuple[np.ndarray, np.ndarray] | None = None
-        """The last state's internal force: a load step starts where the previous one converged."""
+        """The last state and its residual (reduced internal force plus springs), read-only: a load step starts
+        where the previous one converged."""
 
     def close(self) -> None:
         if self.factor is not None:
@@ -442,6 +447,7 @@ class Newton:
             blocks, f_int = self.material.tangent_blocks(u)
             return self.body.reduce(f_int) + self.body.springs @ q, self.reduction.matrix(blocks)
         r = self.body.reduce(self.material.internal_force(u)) + self.body.springs @ q
+        r.flags.writeable = False  # shared with the cache
         self._last = (q.copy(), r)
         return r, None
 
@@ -542,6 +548,7 @@ class Newton:
                 nonlocal contact
                 offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
                 contact = problem.solve_step(delta, previous, guess, offset, accept=CONTACT_ACCEPT)
+                self.contact_accepts += math.isfinite(contact.accepted)
                 return self.zmap.dof_load(contact.force)
 
             q_next = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
