@@ -106,7 +106,7 @@ def kernels(case: str, repeats: int) -> dict:
     params, config = paper_cases()[case], ModelConfig(effects=({"name": "large_deformation"},))
     physics = resolve_physics(params, config)
     pm = mesh_phantom(params, config.mesh_refinement)
-    body = build_body(pm, physics, config.element_order)
+    body = build_body(pm, physics, config.element_order, stiffness=False)
     material = NeoHookean(body.basis, *element_lame(pm, physics))
     u = np.random.default_rng(0).normal(scale=0.01, size=(body.basis.N, 3))  # a smooth field is not needed: same cost
 

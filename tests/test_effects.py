@@ -555,10 +555,11 @@ def test_gravity_matters_with_large_deformation():
 
 
 def test_closed_form_determinant_and_inverse_are_lapacks():
-    from fem.effects.large_deformation import det_inv
+    from fem.effects.large_deformation import det_cof
 
     F = np.eye(3) + 0.4 * np.random.default_rng(5).standard_normal((50, 4, 3, 3))
-    J, Finv = det_inv(F)
+    J, cof = det_cof(F.reshape(-1, 9).T.copy())  # the components, each a contiguous row
+    J, Finv = J.reshape(50, 4), (cof / J).T.reshape(F.shape).swapaxes(-1, -2)  # cof = J F^-T
     assert np.allclose(J, np.linalg.det(F), rtol=1e-12, atol=1e-14)
     assert np.allclose(Finv, np.linalg.inv(F), rtol=1e-9, atol=1e-12)
 

@@ -93,8 +93,9 @@ class LargeDeformation(Effect):
 
 def det_cof(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Determinant and cofactor matrix ``J F^-T`` of a stack of 3 x 3 matrices given as their nine components
-    (row-major), each a contiguous row of ``f`` (9, n): elementwise products of contiguous arrays, several
-    times faster than LAPACK's batched ``inv`` on small matrices and twice ``numpy.cross`` on the columns."""
+    (row-major), each a contiguous row of ``f`` (9, n): elementwise products of contiguous arrays, where
+    LAPACK's batched ``det`` and ``inv`` pay per small matrix (their form is the reference of
+    ``scripts/bench_fem.py --kernels``)."""
     f00, f01, f02, f10, f11, f12, f20, f21, f22 = f
     cof = np.empty_like(f)
     for out, (a, b, c, d) in zip(cof, ((f11, f22, f12, f21), (f12, f20, f10, f22), (f10, f21, f11, f20),
@@ -103,14 +104,6 @@ def det_cof(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         np.multiply(a, b, out=out)
         out -= c * d
     return f00 * cof[0] + f01 * cof[1] + f02 * cof[2], cof
-
-
-def det_inv(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Determinant and inverse of a stack (..., 3, 3) in closed form (``det_cof``); the inverse is only
-    meaningful where the determinant is not zero."""
-    J, cof = det_cof(F.reshape(-1, DIM * DIM).T.copy())
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return J.reshape(F.shape[:-2]), (cof / J).T.reshape(F.shape).swapaxes(-1, -2)
 
 
 @dataclass
@@ -156,13 +149,6 @@ class NeoHookean:
         """Components (9, ne * nq) as a (ne, nq, 3, 3) view."""
         ne, nq = self.grads.shape[:2]
         return c.reshape(DIM, DIM, ne, nq).transpose(2, 3, 0, 1)
-
-    def stress(self, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """First Piola-Kirchhoff stress, ``F^-1`` and ``ln J`` of ``F`` (ne, nq, 3, 3) (raises if an element
-        inverts)."""
-        P, cof, J, lnJ = self._stress(F.reshape(-1, DIM * DIM).T.copy())
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return self._stacked(P), self._stacked(cof / J).swapaxes(-1, -2), lnJ.reshape(F.shape[:2])
 
     def _stress(self, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``P``, the cofactors ``J F^-T`` (both as components, 9 x (ne nq)), ``J`` and ``ln J`` from ``F``'s
