@@ -2,7 +2,8 @@
 
     .venv/bin/python scripts/active_learning.py [--replicates 3] [--base 64] [--batch 32] [--rounds 2]
                                                 [--seeds 0 1 2 3 4] [--rule covering|mixed|peak] [--tag al6]
-                                                [--cases cube_full [hemisphere ...]] [--bagged] [--out DIR]
+                                                [--cases cube_full [hemisphere ...]] [--bagged]
+                                                [--baselines random [lhs]] [--out DIR]
 
 Each replicate ``b`` starts from its own fresh scrambled-Sobol' campaign of the baseline cube (``al_base``, seed
 21, for ``b = 0``; ``al_base_b<b>``, seed ``21 + 100 b``, used by these studies only) and three arms add ``--batch``
@@ -20,6 +21,9 @@ the uniform arm's campaigns are ``al_uniform...`` and its models ``al..._random_
   process): the points where the current model's ensemble disagrees most; it runs them and retrains;
 - random: independent uniform points (design ``random``), what "the same number of random points" means;
 - lhs: a maximin Latin hypercube of the same size, a space-filling design and the stronger baseline.
+
+``--baselines`` names the arms the active one is compared with (default both; ``--baselines random`` spends no FE
+runs or trainings on the LHS arm, for more replicates in the same time).
 
 With ``--bagged`` the committee that scores the pool (the base's model of round 1, and each refinement's
 retraining, which keeps its configuration) has bootstrap members (``TrainConfig.bootstrap``); every arm's evaluated
@@ -167,7 +171,7 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
     base = rep.base()
     for c in base:
         campaign(c, "sobol", per_case[0])
-    arms = {arm: [[c.name for c in base]] for arm in ARMS}
+    arms = {arm: [[c.name for c in base]] for arm in ("active", *args.baselines)}
     if args.bagged:  # the committee: the base's training with bootstrap members (refine retrains it alike)
         model = rep.model("active_committee")
         fit(arms["active"][0], args.tests, 0, model, dataclasses.replace(cfg, bootstrap=True), rep.b, len(base))
@@ -191,7 +195,7 @@ def grow(rep: Replicate, args: argparse.Namespace, cfg: TrainConfig) -> dict[str
             raise SystemExit(f"campaign refine failed with exit code {rc}")
         arms["active"].append(arms["active"][-1] + [name])
         model = refined
-        for arm in ("random", "lhs"):
+        for arm in args.baselines:
             batch = rep.batch(arm, k)
             for c in batch:
                 campaign(c, arm, per_case[1])
@@ -215,7 +219,7 @@ def paired(df: pd.DataFrame, metrics: tuple[str, ...]) -> pd.DataFrame:
     rows = []
     for (b, runs), g in means.groupby(level=[0, 1]):
         g = g.droplevel([0, 1])
-        for other in ("random", "lhs"):
+        for other in [a for a in ARMS[1:] if a in g.index]:
             rows.append({"replicate": b, "planned": runs, "against": other,
                          **{m: float(g.loc["active", m] - g.loc[other, m]) for m in metrics},
                          **{f"{m} ratio": float(g.loc["active", m] / g.loc[other, m]) for m in metrics}})
@@ -232,7 +236,7 @@ def figure(df: pd.DataFrame, path: Path, title: str) -> None:
     for i, (scope, metrics) in enumerate(rows.items()):
         for j, metric in enumerate(metrics):
             ax = fig.add_subplot(len(rows), 3, 3 * i + j + 1)
-            for n, arm in enumerate(ARMS):
+            for n, arm in enumerate(a for a in ARMS if a in set(df["arm"])):
                 g = pd.concat([base, seed_means[seed_means["arm"] == arm]]).groupby("planned")[metric]
                 mean, lo, hi = 100 * g.mean(), 100 * g.min(), 100 * g.max()
                 ax.errorbar(mean.index + (n - 1) * 1.5, mean, yerr=[mean - lo, hi - mean], marker="o", capsize=3,
@@ -247,14 +251,40 @@ def figure(df: pd.DataFrame, path: Path, title: str) -> None:
     fig.savefig(path, dpi=120)
 
 
+def paired_figure(pairs: pd.DataFrame, path: Path, title: str) -> None:
+    """Each design's ratio of the active arm's error to each baseline's (seed-means), one panel per metric and a
+    row per scope: below 1 the active arm did better on that design."""
+    scopes_ = list(dict.fromkeys(pairs["scope"]))
+    fig = Figure(figsize=(11, 3.4 * len(scopes_)))
+    for i, scope in enumerate(scopes_):
+        g = pairs[pairs["scope"] == scope]
+        ratios = [c for c in g.columns if c.endswith(" ratio") and g[c].notna().any()]
+        for j, column in enumerate(ratios):
+            ax = fig.add_subplot(len(scopes_), len(ratios), len(ratios) * i + j + 1)
+            for n, (other, h) in enumerate(g.groupby("against", sort=False)):
+                for b, hb in h.groupby("replicate"):
+                    ax.plot(hb["planned"] + (n - 0.5) * 2.0, hb[column], marker="o", color=COLOURS[other], alpha=0.7,
+                            label=f"against {other}" if b == h["replicate"].min() else None)
+            ax.axhline(1.0, color="k", lw=0.8)
+            ax.set_xlabel("FE runs in the training set")
+            ax.set_ylabel(f"{column.split(' ')[-2].replace('_rel_error', '')} error: active / baseline")
+            ax.set_title(scope, fontsize="small")
+            ax.grid(True, alpha=0.3)
+    fig.axes[0].legend(frameon=False, fontsize="small")
+    fig.suptitle(title, fontsize="medium")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
 def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
-    """``results.csv``, ``paired.csv``, the figure and ``summary.md`` (returned)."""
+    """``results.csv``, ``paired.csv``, the figures and ``summary.md`` (returned)."""
     atomic_write_text(out / "results.csv", df.to_csv(index=False))
     figure(df, out / "active_learning.png", f"Test error on {' + '.join(args.tests)}: mean over {args.replicates} designs of "
            f"the mean over {len(args.seeds)} training seeds; bars: range over the designs")
     command = (f"`.venv/bin/python scripts/active_learning.py --cases {' '.join(args.cases)} --replicates {args.replicates} "
                f"--base {args.base} --batch {args.batch} --rounds {args.rounds} --rule {args.rule} --tag {args.tag} "
-               f"--seeds {' '.join(map(str, args.seeds))}{' --bagged' * args.bagged} --out {out}`")
+               f"--seeds {' '.join(map(str, args.seeds))}{' --bagged' * args.bagged}"
+               f"{'' if list(args.baselines) == list(ARMS[1:]) else ' --baselines ' + ' '.join(args.baselines)} --out {out}`")
     short = df[df["runs"] != df["planned"]]
     failed = ([f"Some FE runs failed: {len(short)} trainings have fewer runs than planned (`results.csv`, `runs` against "
                "`planned`); the tables compare by the planned count.", ""] if len(short) else [])
@@ -281,6 +311,8 @@ def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
                  "`ratio` is active / baseline, the mean over the designs.", "", wins.round(3).to_markdown(), "",
                  "Per design (seed-mean, %):", "", per_rep.to_markdown(), ""]
     atomic_write_text(out / "paired.csv", pd.concat(pairs).to_csv(index=False))
+    paired_figure(pd.concat(pairs), out / "paired.png", f"Per design (line: one design's rounds), the active arm's test error over "
+                  f"the baseline's on the same base, each the mean over {len(args.seeds)} training seeds")
     atomic_write_text(out / "summary.md", "\n".join(text))
     return "\n".join(text)
 
@@ -297,6 +329,8 @@ def main() -> int:
                     help="the cases the fresh campaigns sample (the base and each baseline batch split evenly between them)")
     ap.add_argument("--bagged", action="store_true", help="the committee that scores the pool trained with bootstrap members "
                     "(TrainConfig.bootstrap); every arm's evaluated models are trained as without it")
+    ap.add_argument("--baselines", nargs="+", choices=ARMS[1:], default=list(ARMS[1:]),
+                    help="the arms the active one is compared with (each costs its FE runs and trainings)")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
     ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "

@@ -190,3 +190,29 @@ def test_study_records_from_before_the_bootstrap_option_still_match():
     assert fit_key(["a", "b"], ["t"], 1, cfg, ["b"]) == record
     assert fit_key(["a", "b"], ["t"], 1, dataclasses.replace(cfg, bootstrap=True), ["b"]) != record
     assert fit_key(["a", "b"], ["t", "u"], 1, cfg, ["b"])["test"] == ["t", "u"]
+
+
+def test_study_pairs_the_active_arm_with_the_baselines_it_ran():
+    """``scripts/active_learning.py --baselines random`` runs no LHS arm: the paired table compares with
+    random points only, each replicate's seed-mean difference and ratio; with both arms, both."""
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from active_learning import METRICS, paired
+
+    rows = []
+    for b in range(2):
+        for arm, value in (("active", 1.0), ("random", 2.0), ("lhs", 4.0)):
+            for seed, jitter in ((0, 0.0), (1, 0.2)):
+                rows.append({"replicate": b, "arm": arm, "round": 1, "planned": 96, "seed": seed,
+                             **{m: (value + jitter) * (b + 1) for m in METRICS}})
+    both = pd.DataFrame(rows)
+    only_random = both[both["arm"] != "lhs"]
+    pair = paired(only_random, METRICS)
+    assert list(pair["against"]) == ["random", "random"]
+    assert pair["median_rel_error ratio"].tolist() == pytest.approx([1.1 / 2.1, 1.1 / 2.1])
+    assert pair["median_rel_error"].tolist() == pytest.approx([-1.0, -2.0])
+    assert sorted(paired(both, METRICS)["against"]) == ["lhs", "lhs", "random", "random"]
