@@ -1,7 +1,7 @@
 """Benchmark of one FE run on the production mesh, against the naive pipeline on the same mesh.
 
     .venv/bin/python scripts/bench_fem.py [--case cube_full|cube_partial|hemisphere] [--repeats 3] [--skip-naive]
-                                          [--effects-cost [--indentation MM]] [--kernels]
+                                          [--effects-cost [--indentation MM] [--predictor-off]] [--kernels]
 
 Prints the wall time per run split into meshing, assembly, factorisation (with the Schur complement on the
 contact DOFs), tracking, contact and total (median of ``--repeats`` runs), the cost of a moduli-only change
@@ -14,7 +14,9 @@ marked as extrapolated). Times are machine- and load-dependent; the ratios are w
 ``--effects-cost``: each nonlinear effect's run (``large_deformation``: Newton in every one of the 20 load
 steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its default radius), against the
 linear run of the same mesh, load steps and indentation, all timed here (median of ``--repeats``);
-``--indentation`` sets the depth (default the paper's 6 mm).
+``--indentation`` sets the depth (default the paper's 6 mm); ``--predictor-off`` times each large-deformation run
+again without its load-step predictor, in the same process (the predictor's own gain, and that it leaves the
+motion and force as they were).
 
 ``--kernels``: the large deformation's internal force (``NeoHookean.internal_force``: deformation gradient,
 stress from F's components, element forces, sum) on the production mesh, against the same computed the textbook
@@ -70,7 +72,10 @@ def _naive(params, config):
     return t_asm, t_solve, K.shape[0]
 
 
-def effects_cost(case: str, repeats: int, indentation_mm: float) -> dict:
+def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: bool = False) -> dict:
+    """Each nonlinear effect's run, with the sharp rim and the rounded one, against the linear run; with
+    ``predictor_off`` each large-deformation run again without its load-step predictor, as a ratio to it."""
+    import fem.effects.large_deformation as ld
     from fem.effects import REGISTRY
 
     params = paper_cases()[case]
@@ -84,6 +89,19 @@ def effects_cost(case: str, repeats: int, indentation_mm: float) -> dict:
             result, t = _ours(params, config.replaced(effects=effects), repeats)
             out[label] = {"total_s": t["total"], "ratio_to_linear": t["total"] / linear["total"],
                           **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
+            if predictor_off and name == ld.LargeDeformation.name:
+                ld.PREDICTOR = False
+                try:
+                    plain, t_plain = _ours(params, config.replaced(effects=effects), repeats)
+                finally:
+                    ld.PREDICTOR = True
+                out[label]["without_predictor"] = {
+                    "total_s": t_plain["total"], "predictor_time_ratio": t["total"] / t_plain["total"],
+                    "newton_iterations": plain.effect_outputs["newton_iterations"],
+                    "tangent_factorizations": plain.effect_outputs["tangent_factorizations"],
+                    "max_rel_difference": max(max(abs(a.target_motion_mm - b.target_motion_mm) / abs(b.target_motion_mm),
+                                                  abs(a.force_n - b.force_n) / abs(b.force_n))
+                                              for a, b in zip(result.steps, plain.steps, strict=True))}
     return out
 
 
@@ -168,6 +186,8 @@ if __name__ == "__main__":
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--effects-cost", action="store_true", help="each nonlinear effect's cost over the linear run")
     ap.add_argument("--indentation", type=float, default=6.0, help="with --effects-cost: the depth (mm)")
+    ap.add_argument("--predictor-off", action="store_true", help="with --effects-cost: each large-deformation run again without "
+                    "its load-step predictor (fem.effects.large_deformation.PREDICTOR), as a ratio to it")
     ap.add_argument("--kernels", action="store_true", help="the large deformation's internal force against its einsum reference")
     a = ap.parse_args()
     if a.kernels:
@@ -178,11 +198,17 @@ if __name__ == "__main__":
         print(json.dumps(r))
         raise SystemExit(0)
     if a.effects_cost:
-        r = effects_cost(a.case, a.repeats, a.indentation)
+        r = effects_cost(a.case, a.repeats, a.indentation, a.predictor_off)
         for name, v in r.items():
             if isinstance(v, dict):
                 print(f"{name}: {v['total_s']:.2f} s over {r['load_steps']} load steps to {r['indentation_mm']:g} mm = "
                       f"{v['ratio_to_linear']:.2f} x the linear run ({r['linear_s']:.2f} s)")
+                if "without_predictor" in v:
+                    w = v["without_predictor"]
+                    print(f"  without the predictor: {w['total_s']:.2f} s, {w['newton_iterations']} iterations and "
+                          f"{w['tangent_factorizations']} factorisations against {v['newton_iterations']} and "
+                          f"{v['tangent_factorizations']}: the predictor's time ratio {w['predictor_time_ratio']:.3f}; motion and "
+                          f"force equal to {w['max_rel_difference']:.1e} at every step")
         print(json.dumps(r))
         raise SystemExit(0)
     r = main(a.case, a.repeats, a.skip_naive)

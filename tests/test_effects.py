@@ -421,6 +421,46 @@ def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
         assert a.force_n == pytest.approx(b.force_n, rel=2e-5)
 
 
+def test_the_predictor_saves_iterations_and_moves_motion_and_force_by_less_than_2e5(monkeypatch):
+    """Each load step started from the last increment's extrapolation (``PREDICTOR``) against started from the
+    converged state, on the coarse cube with the sharp rim, 20 steps to 6 mm: fewer Newton iterations and
+    factorisations, the same motion and force to 2e-5 at every step (the Newton tolerance's measured effect)."""
+    import fem.effects.large_deformation as ld
+
+    runs = {}
+    for predictor in (False, True):
+        monkeypatch.setattr(ld, "PREDICTOR", predictor)
+        runs[predictor] = run(effects=[{"name": "large_deformation"}], indentation_mm=6.0, load_steps=20).result
+    plain, predicted = runs.values()
+    assert predicted.effect_outputs["newton_iterations"] < plain.effect_outputs["newton_iterations"]
+    assert predicted.effect_outputs["tangent_factorizations"] <= plain.effect_outputs["tangent_factorizations"]
+    assert predicted.effect_outputs["predictor_rejections"] == 0
+    for a, b in zip(plain.steps, predicted.steps, strict=True):
+        assert a.target_motion_mm == pytest.approx(b.target_motion_mm, rel=2e-5)
+        assert a.force_n == pytest.approx(b.force_n, rel=2e-5)
+
+
+def test_a_predictor_that_inverts_an_element_is_dropped_for_the_converged_state(monkeypatch):
+    """A predicted start where an element is inverted (here every step's extrapolation stretched 200-fold) is
+    counted and the step starts from the converged state instead: the run is the one without the predictor."""
+    import fem.effects.large_deformation as ld
+
+    effects = [{"name": "large_deformation"}]
+    monkeypatch.setattr(ld, "PREDICTOR", False)
+    plain = run(effects=effects, indentation_mm=1.0, load_steps=4).result
+    monkeypatch.setattr(ld, "PREDICTOR", True)
+    step = ld.Newton.step
+
+    def far(self, q, *args, guess=None, **kwargs):  # noqa: ANN001, ANN202
+        return step(self, q, *args, guess=None if guess is None else q + 200.0 * (guess - q), **kwargs)
+
+    monkeypatch.setattr(ld.Newton, "step", far)
+    dropped = run(effects=effects, indentation_mm=1.0, load_steps=4).result
+    assert dropped.effect_outputs["predictor_rejections"] == 3  # every step but the first has a prediction
+    assert [s.target_motion_mm for s in dropped.steps] == [s.target_motion_mm for s in plain.steps]
+    assert [s.force_n for s in dropped.steps] == [s.force_n for s in plain.steps]
+
+
 def test_the_rounded_face_first_touches_where_the_skin_comes_nearest():
     """The indentation's zero: on the hemisphere the face meets the curved skin at the sharp rim first; rounded,
     it touches later and the depth counts from there (the zone's weighted gaps from its nearest vertex)."""

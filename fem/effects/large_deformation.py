@@ -9,7 +9,8 @@ Every load step of the 20-step ramp is solved by Newton's method with the contac
 factorised and condensed onto the contact DOFs (as the linear model does once), the out-of-balance force
 becomes a displacement offset of the contact solve, and the contact forces and the displacement increment
 come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
-the deformed configuration; the candidate nodes are those under the face in the reference one. A tangent
+the deformed configuration; the candidate nodes are those under the face in the reference one. Each load step starts from the last
+step's increment extrapolated (``PREDICTOR``; the converged state where that inverts an element). A tangent
 is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
 the kept tangent drifts mostly beside the rim, a few modes that the mixing removes); it is refactorised (in
 place, the ordering kept) when an iteration reduces the residual by less than ``REFACTOR_RATIO`` (not
@@ -52,6 +53,8 @@ and force it leaves agree with a solve a thousand times tighter to 2e-5 at every
 (``tests/test_effects.py::test_newton_tolerance_moves_motion_and_force_by_less_than_2e5``), well below the
 production mesh's discretisation error of about 5e-4; Abaqus's default force criterion is 5e-3 of the average
 force. (Until 2026-12 it was 1e-6.)"""
+PREDICTOR = True
+"""Start each load step's Newton iteration from the linear extrapolation of the last two converged states."""
 CONTACT_ACCEPT = 1e-5
 """A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
 1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
@@ -292,10 +295,15 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         w_ref = newton.zmap.displacement(q_pre)
         previous: ContactStep | None = None
         problem = lambda C: ContactProblem(C, gap0, physics.friction)  # noqa: E731
+        before: np.ndarray | None = None  # the converged state a step before ``q``
         for k in range(1, config.load_steps + 1):
             delta = config.indentation_mm * k / config.load_steps
             where = f"load step {k}/{config.load_steps} ({delta:g} mm)"
-            q, contact, its = newton.advance(q, f_body, problem, delta - config.indentation_mm / config.load_steps, delta, previous, where, w_ref)
+            # Predictor: the last step's increment again (equal steps), as Abaqus/Standard extrapolates by default.
+            guess = None if before is None or not PREDICTOR else 2.0 * q - before
+            before = q
+            q, contact, its = newton.advance(q, f_body, problem, delta - config.indentation_mm / config.load_steps, delta, previous, where,
+                                             w_ref, guess=guess)
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
             steps.append(step_record(d, contact, zone, delta))
             outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), delta + face_shift))
@@ -324,6 +332,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     outputs["indefinite_tangents"] = newton.indefinite_tangents
     outputs["step_cuts"] = newton.cuts
     outputs["contact_accepts"] = newton.contact_accepts
+    outputs["predictor_rejections"] = newton.predictor_rejections
     timings["total"] = time.perf_counter() - t_start
     result = FEResult(
         params=params, config=config, steps=tuple(steps), dofs=DIM * ns, elements=pm.mesh.t.shape[1], timings_s=timings,
@@ -416,6 +425,8 @@ class Newton:
         self.cuts = 0
         self.contact_accepts = 0
         """Contact solves taken at their best iterate short of their tolerance (``CONTACT_ACCEPT``)."""
+        self.predictor_rejections = 0
+        """Load steps whose predicted start inverted an element, started from the converged state instead."""
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         """The last state and its residual (reduced internal force plus springs), read-only: a load step starts
         where the previous one converged."""
@@ -467,11 +478,12 @@ class Newton:
         self.C_hat = self.zmap.compliance(factor.schur)
         self.factorizations += 1
 
-    def advance(self, q, f_ext, problem_of, start, delta, previous, where, w_ref, cuts=0):  # noqa: ANN001, ANN201
-        """Equilibrium at ``delta`` from the converged state at ``start``; a step whose Newton solve fails is
-        cut in two (from the same converged state, with a fresh tangent), at most ``MAX_CUTS`` times."""
+    def advance(self, q, f_ext, problem_of, start, delta, previous, where, w_ref, cuts=0, guess=None):  # noqa: ANN001, ANN201
+        """Equilibrium at ``delta`` from the converged state ``q`` at ``start``, its Newton iteration started from
+        ``guess`` when given (``step``); a step whose Newton solve fails is cut in two (from the same converged
+        state, with a fresh tangent and no guess), at most ``MAX_CUTS`` times."""
         try:
-            return self.step(q, f_ext, problem_of, delta, previous, where, w_ref, fresh=cuts > 0)
+            return self.step(q, f_ext, problem_of, delta, previous, where, w_ref, fresh=cuts > 0, guess=guess)
         except SolverError as exc:
             if cuts >= MAX_CUTS:
                 raise SolverError(f"{exc} (after {cuts} step cut{'s' * (cuts != 1)}, to a step of {delta - start:.3g} mm)") from exc
@@ -482,14 +494,22 @@ class Newton:
         q, contact, more = self.advance(q, f_ext, problem_of, mid, delta, contact, where, w_ref, cuts + 1)
         return q, contact, its + more
 
-    def step(self, q, f_ext, problem_of, delta, previous, where, w_ref=None, fresh=False):  # noqa: ANN001, ANN201
+    def step(self, q, f_ext, problem_of, delta, previous, where, w_ref=None, fresh=False, guess=None):  # noqa: ANN001, ANN201
         """Equilibrium at ``delta`` (contact if ``problem_of`` is given): ``(q, contact step, iterations)``.
+
+        ``guess``: where the iteration starts instead of ``q`` (a predictor), unless an element is inverted there.
 
         Raises ``SolverError`` after ``MAX_ITERATIONS``, or sooner when ``STALL_ITERATIONS`` iterations in a
         row bring the residual no lower than before them (a stalled or cycling solve)."""
         history: list[float] = []
         contact = previous
         force = np.zeros((self.zmap.weights.shape[0], DIM)) if previous is None else previous.force
+        if guess is not None:
+            try:
+                self._residual_tangent(guess, tangent=False)
+                q = guess
+            except SolverError:  # the predictor inverted an element: start from the converged state
+                self.predictor_rejections += 1
         # A retried (cut) step is solved by full Newton from a fresh tangent, the robust path; the rest by the
         # kept tangent with Anderson mixing, which refactorises only when the mixed iteration slows down.
         mixing = Anderson(0 if fresh else ANDERSON_DEPTH)
