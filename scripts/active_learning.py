@@ -276,6 +276,48 @@ def paired_figure(pairs: pd.DataFrame, path: Path, title: str) -> None:
     fig.savefig(path, dpi=120)
 
 
+def from_mlflow(df: pd.DataFrame) -> pd.DataFrame:
+    """The study's trainings read back through the MLflow client (the tracking URI of ``sampling.tracking``): for
+    each row of ``df``, of the unbagged runs tagged ``purpose=active-learning`` with its replicate, datasets and
+    seed (a later study that retrains a shared dataset logs another), the one whose logged test metrics are
+    nearest the row's, with those metrics in place of the row's and their largest difference (``deviation``);
+    rows without such a run are left out."""
+    from mlflow.tracking import MlflowClient
+
+    from sampling.tracking import tracking_uri
+
+    client = MlflowClient(tracking_uri())
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    runs: dict[tuple[str, str, str], list[dict[str, float]]] = {}
+    for run in client.search_runs(experiments, "tags.purpose = 'active-learning'", max_results=50000):
+        if run.data.params.get("bootstrap") == "True":
+            continue  # a bagged committee (--bagged) shares a base's datasets and seed; no evaluated model is bagged
+        key = (run.data.tags.get("replicate"), run.data.tags.get("datasets"), run.data.params.get("seed"))
+        runs.setdefault(key, []).append({m: run.data.metrics[f"test_{m}"] for m in METRICS})
+    rows = []
+    for row in df.to_dict("records"):
+        found = runs.get((str(row["replicate"]), row["datasets"].replace("+", ","), str(row["seed"])), [])
+        if found:
+            logged = min(found, key=lambda m: max(abs(m[k] - row[k]) for k in METRICS))
+            rows.append({**row, **logged, "deviation": max(abs(logged[k] - row[k]) for k in METRICS)})
+    return pd.DataFrame(rows)
+
+
+def mlflow_lines(df: pd.DataFrame) -> list[str]:
+    """The summary's MLflow section: how many trainings are runs in the tracking store with the table's metrics,
+    and the paired counts recomputed from the logged metrics."""
+    tracked = from_mlflow(df)
+    if tracked.empty:
+        return ["## MLflow", "", "None of these trainings is in this tracking store (they were trained elsewhere).", ""]
+    wins = paired(tracked, METRICS).groupby(["planned", "against"]).agg(
+        **{f"{m.replace('_rel_error', '')} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}") for m in METRICS})
+    return ["## MLflow", "",
+            f"{len(tracked)} of the {len(df)} trainings read back through the MLflow client (unbagged runs tagged "
+            f"`purpose=active-learning` with the row's replicate, datasets and seed); {int((tracked['deviation'] <= 1e-9).sum())} "
+            f"of them log the table's test metrics to 1e-9 (largest difference {tracked['deviation'].max():.1e}). The paired "
+            "counts from the logged metrics:", "", wins.to_markdown(), ""]
+
+
 def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
     """``results.csv``, ``paired.csv``, the figures and ``summary.md`` (returned)."""
     atomic_write_text(out / "results.csv", df.to_csv(index=False))
@@ -310,6 +352,7 @@ def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
                  "Paired, on the same base: `active lower` counts the designs where the active arm's error is the lower; "
                  "`ratio` is active / baseline, the mean over the designs.", "", wins.round(3).to_markdown(), "",
                  "Per design (seed-mean, %):", "", per_rep.to_markdown(), ""]
+    text += mlflow_lines(df)
     atomic_write_text(out / "paired.csv", pd.concat(pairs).to_csv(index=False))
     paired_figure(pd.concat(pairs), out / "paired.png", f"Per design (line: one design's rounds), the active arm's test error over "
                   f"the baseline's on the same base, each the mean over {len(args.seeds)} training seeds")
@@ -332,6 +375,8 @@ def main() -> int:
     ap.add_argument("--baselines", nargs="+", choices=ARMS[1:], default=list(ARMS[1:]),
                     help="the arms the active one is compared with (each costs its FE runs and trainings)")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
+    ap.add_argument("--report-only", action="store_true", help="regenerate the report (figures, tables, the MLflow read-back) "
+                    "from the study's results.csv in --out, without running or reading back any training")
     ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
                     "scored by its root mean square over depth, the current rule; al6 = al5's rule with fit-only added runs "
@@ -346,6 +391,11 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING)
     cfg = TrainConfig(members=5, width=64, depth=3, threads=2, split_seed=SPLIT_SEED)
 
+    study = Replicate(0, args.tag, tuple(args.cases)).study
+    out = Path(args.out) if args.out else Path("runs") / "reports" / f"active_learning{study}"
+    if args.report_only:
+        print(report(pd.read_csv(out / "results.csv"), args, out))
+        return 0
     rows = []
     for b in range(args.replicates):
         rep = Replicate(b, args.tag, tuple(args.cases))
@@ -361,8 +411,6 @@ def main() -> int:
                                  "planned": args.base + k * args.batch,
                                  "datasets": "+".join(names), **m})
                     print(json.dumps(rows[-1]), flush=True)
-    study = Replicate(0, args.tag, tuple(args.cases)).study
-    out = Path(args.out) if args.out else Path("runs") / "reports" / f"active_learning{study}"
     print(report(pd.DataFrame(rows), args, out))
     return 0
 

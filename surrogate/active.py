@@ -16,9 +16,10 @@ batch is picked by one of three rules (``RULES``), each with its reduction over 
   score did not cure that: 51 of 64 picks still went to the hemisphere, whose error fell a little faster than
   with random points while the cube's rose well above random sampling's (tag al5); on the cube alone the two
   scores did about as well as each other. On the cube with the refinements fit-only (``surrogate.train``; tag
-  al6, 3 designs, 5 training seeds, 128 runs) its median and p95 errors were below random points' in every
-  design (ratios 0.93 and 0.90), its largest error not (1.09; the integrated score weighs a region by the
-  volume it holds, so the box's corners get few runs) (runs/reports/active_learning*/);
+  al6, 5 designs, 5 training seeds, 128 runs) its median and p95 errors were below random points' in every
+  design (ratios 0.885 and 0.867), its largest error in 3 of 5 (0.97; the integrated score weighs a region by the
+  volume it holds, so the box's corners get few runs) (runs/reports/active_learning/al6_five_designs; the first 3
+  designs against a maximin LHS too: runs/reports/active_learning/);
 - ``mixed`` (:func:`pick_covering` with ``minimax_every=2``): every other pick the largest variance left after
   the batch's earlier picks, aimed at that largest error. Measured (tag al7, 2 designs, 5 seeds, 128 runs:
   runs/reports/active_learning/al7_mixed) it made the largest error worse, not better: 3.71 % against random

@@ -216,3 +216,43 @@ def test_study_pairs_the_active_arm_with_the_baselines_it_ran():
     assert pair["median_rel_error ratio"].tolist() == pytest.approx([1.1 / 2.1, 1.1 / 2.1])
     assert pair["median_rel_error"].tolist() == pytest.approx([-1.0, -2.0])
     assert sorted(paired(both, METRICS)["against"]) == ["lhs", "lhs", "random", "random"]
+
+
+def test_study_trainings_are_read_back_from_mlflow(tmp_path, monkeypatch):
+    """The study's MLflow section: each row is matched to the unbagged run with its replicate, datasets and seed
+    whose logged test metrics are nearest (a retraining logs a second run; a bagged committee shares the key and is
+    never taken), read back through the client from a real SQLite store; a row with no run is left out."""
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+    from mlflow.tracking import MlflowClient
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from active_learning import METRICS, from_mlflow
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    client = MlflowClient(uri)
+    exp = client.create_experiment("surrogate")
+
+    def log(datasets, seed, value, bootstrap="False", purpose="active-learning"):
+        run = client.create_run(exp, tags={"purpose": purpose, "replicate": "0", "datasets": datasets})
+        client.log_param(run.info.run_id, "seed", str(seed))
+        client.log_param(run.info.run_id, "bootstrap", bootstrap)
+        for m in METRICS:
+            client.log_metric(run.info.run_id, f"test_{m}", value)
+        client.set_terminated(run.info.run_id)
+
+    log("a", 0, 0.010)
+    log("a", 0, 0.030)  # the same training redone later, by another study
+    log("a", 0, 0.011, bootstrap="True")  # a bagged committee on the same base: never matched
+    log("a,b", 1, 0.005)
+    log("a,b", 2, 0.004, purpose="training")  # not a study's run
+    table = pd.DataFrame([{"replicate": 0, "arm": "base", "round": 0, "seed": 0, "datasets": "a", **{m: 0.0101 for m in METRICS}},
+                          {"replicate": 0, "arm": "active", "round": 1, "seed": 1, "datasets": "a+b", **{m: 0.005 for m in METRICS}},
+                          {"replicate": 0, "arm": "active", "round": 1, "seed": 2, "datasets": "a+b", **{m: 0.004 for m in METRICS}}])
+    back = from_mlflow(table)
+    assert back["seed"].tolist() == [0, 1]
+    assert back["median_rel_error"].tolist() == pytest.approx([0.010, 0.005])
+    assert back["deviation"].tolist() == pytest.approx([1e-4, 0.0], abs=1e-12)
