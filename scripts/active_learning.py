@@ -286,12 +286,17 @@ def from_mlflow(df: pd.DataFrame) -> pd.DataFrame:
 
     from sampling.tracking import tracking_uri
 
-    client = MlflowClient(tracking_uri())
+    uri = tracking_uri()
+    if uri.startswith("sqlite:///") and not Path(uri.removeprefix("sqlite:///")).exists():
+        return pd.DataFrame()  # no store here (a fresh checkout): never build one just to read it
+    client = MlflowClient(uri)
     experiments = [e.experiment_id for e in client.search_experiments()]
     runs: dict[tuple[str, str, str], list[dict[str, float]]] = {}
     for run in client.search_runs(experiments, "tags.purpose = 'active-learning'", max_results=50000):
         if run.data.params.get("bootstrap") == "True":
             continue  # a bagged committee (--bagged) shares a base's datasets and seed; no evaluated model is bagged
+        if any(f"test_{m}" not in run.data.metrics for m in METRICS):
+            continue  # a training killed before its evaluation was logged
         key = (run.data.tags.get("replicate"), run.data.tags.get("datasets"), run.data.params.get("seed"))
         runs.setdefault(key, []).append({m: run.data.metrics[f"test_{m}"] for m in METRICS})
     rows = []
@@ -303,19 +308,29 @@ def from_mlflow(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def wins(pair: pd.DataFrame, metrics: tuple[str, ...], ratios: bool = True) -> pd.DataFrame:
+    """Per round and baseline, in how many designs the active arm's error is the lower, and the mean ratio."""
+    short = {m: m.split(" ")[-1].replace("_rel_error", "") for m in metrics}
+    return pair.groupby(["planned", "against"]).agg(
+        **{f"{short[m]} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}") for m in metrics},
+        **({f"{short[m]} ratio mean": (f"{m} ratio", "mean") for m in metrics} if ratios else {}))
+
+
 def mlflow_lines(df: pd.DataFrame) -> list[str]:
-    """The summary's MLflow section: how many trainings are runs in the tracking store with the table's metrics,
-    and the paired counts recomputed from the logged metrics."""
-    tracked = from_mlflow(df)
+    """The summary's MLflow section: how many of the table's trainings are runs in the tracking store that logged
+    the table's test metrics, and the paired counts from the logged metrics."""
+    try:
+        tracked = from_mlflow(df)
+    except Exception as exc:  # noqa: BLE001 - the report must not be lost to the store
+        return ["## MLflow", "", f"The tracking store could not be read ({type(exc).__name__}: {exc}).", ""]
     if tracked.empty:
         return ["## MLflow", "", "None of these trainings is in this tracking store (they were trained elsewhere).", ""]
-    wins = paired(tracked, METRICS).groupby(["planned", "against"]).agg(
-        **{f"{m.replace('_rel_error', '')} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}") for m in METRICS})
     return ["## MLflow", "",
-            f"{len(tracked)} of the {len(df)} trainings read back through the MLflow client (unbagged runs tagged "
-            f"`purpose=active-learning` with the row's replicate, datasets and seed); {int((tracked['deviation'] <= 1e-9).sum())} "
-            f"of them log the table's test metrics to 1e-9 (largest difference {tracked['deviation'].max():.1e}). The paired "
-            "counts from the logged metrics:", "", wins.to_markdown(), ""]
+            f"{len(tracked)} of the {len(df)} trainings are runs in the tracking store, read back through the MLflow client "
+            f"(unbagged, tagged `purpose=active-learning`, with the row's replicate, datasets and seed; of several, the one "
+            f"nearest the row's metrics); {int((tracked['deviation'] <= 1e-9).sum())} of them logged the table's test metrics "
+            f"to 1e-9 (largest difference {tracked['deviation'].max():.1e}). The paired counts from the logged metrics:", "",
+            wins(paired(tracked, METRICS), METRICS, ratios=False).to_markdown(), ""]
 
 
 def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
@@ -340,17 +355,13 @@ def report(df: pd.DataFrame, args: argparse.Namespace, out: Path) -> str:
         summary = seed_means.groupby(level=[0, 1]).agg(["mean", "min", "max"])
         summary.columns = [f"{m.split(' ')[-1]} {a} (%)" for m, a in summary.columns]
         pair = paired(df, metrics)
-        wins = pair.groupby(["planned", "against"]).agg(
-            **{f"{m.split(' ')[-1].replace('_rel_error', '')} active lower": (m, lambda d: f"{int((d < 0).sum())}/{d.size}")
-               for m in metrics},
-            **{f"{m.split(' ')[-1].replace('_rel_error', '')} ratio mean": (f"{m} ratio", "mean") for m in metrics})
         per_rep = (100 * seed_means).round(3).unstack("replicate")
         per_rep.columns = [f"{m.split(' ')[-1].replace('_rel_error', '')} b{r}" for m, r in per_rep.columns]
         pairs.append(pair.assign(scope=scope))
         text += [f"## {scope}", "", "Each arm: the seed-mean per design, then its mean and range over the designs.", "",
                  (100 * summary).round(3).to_markdown(), "",
                  "Paired, on the same base: `active lower` counts the designs where the active arm's error is the lower; "
-                 "`ratio` is active / baseline, the mean over the designs.", "", wins.round(3).to_markdown(), "",
+                 "`ratio` is active / baseline, the mean over the designs.", "", wins(pair, metrics).round(3).to_markdown(), "",
                  "Per design (seed-mean, %):", "", per_rep.to_markdown(), ""]
     text += mlflow_lines(df)
     atomic_write_text(out / "paired.csv", pd.concat(pairs).to_csv(index=False))
@@ -375,14 +386,17 @@ def main() -> int:
     ap.add_argument("--baselines", nargs="+", choices=ARMS[1:], default=list(ARMS[1:]),
                     help="the arms the active one is compared with (each costs its FE runs and trainings)")
     ap.add_argument("--out", help="default runs/reports/active_learning[_<cases>] (the baseline cube alone: no suffix)")
-    ap.add_argument("--report-only", action="store_true", help="regenerate the report (figures, tables, the MLflow read-back) "
-                    "from the study's results.csv in --out, without running or reading back any training")
+    ap.add_argument("--report-only", action="store_true", help="regenerate the report (figures, tables, the MLflow section) "
+                    "from the study's results.csv in --out (its replicates, seeds and baselines taken from it), without running or "
+                    "retraining anything")
     ap.add_argument("--tag", default="al6", help="prefix of the refinement campaigns (a new selection rule gets a new tag; "
                     "committed: al2 = peak, al4 = covering scored by the largest spread over depth, al5 = covering "
                     "scored by its root mean square over depth, the current rule; al6 = al5's rule with fit-only added runs "
                     "and one split per replicate; al7 = rule mixed, as al6 otherwise; al8 = al6 with --bagged). A tag names campaigns, not a score: "
                     "a campaign picked anew is scored by the current rule (surrogate.active.SCORES, in its manifest)")
     args = ap.parse_args()
+    if len(set(args.baselines)) != len(args.baselines):
+        ap.error(f"--baselines: {' '.join(args.baselines)} names an arm twice")
     if len(set(args.cases)) != len(args.cases):
         ap.error(f"--cases: {' '.join(args.cases)} names a case twice")
     if args.base % len(args.cases) or args.batch % len(args.cases):
@@ -394,7 +408,12 @@ def main() -> int:
     study = Replicate(0, args.tag, tuple(args.cases)).study
     out = Path(args.out) if args.out else Path("runs") / "reports" / f"active_learning{study}"
     if args.report_only:
-        print(report(pd.read_csv(out / "results.csv"), args, out))
+        if not (out / "results.csv").exists():
+            ap.error(f"--report-only: no results.csv in {out}; run the study first (without --report-only)")
+        df = pd.read_csv(out / "results.csv")
+        args.replicates, args.seeds = int(df["replicate"].nunique()), sorted(int(x) for x in df["seed"].unique())
+        args.baselines = [a for a in ARMS[1:] if a in set(df["arm"])]
+        print(report(df, args, out))
         return 0
     rows = []
     for b in range(args.replicates):

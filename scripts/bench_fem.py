@@ -72,6 +72,11 @@ def _naive(params, config):
     return t_asm, t_solve, K.shape[0]
 
 
+def _relative(a: float, b: float) -> float:
+    """``|a - b|`` relative to ``b`` (absolute where ``b`` is 0: a step without contact force)."""
+    return abs(a - b) / abs(b) if b else abs(a - b)
+
+
 def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: bool = False) -> dict:
     """Each nonlinear effect's run, with the sharp rim and the rounded one, against the linear run; with
     ``predictor_off`` each large-deformation run again without its load-step predictor, as a ratio to it."""
@@ -90,17 +95,15 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
             out[label] = {"total_s": t["total"], "ratio_to_linear": t["total"] / linear["total"],
                           **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
             if predictor_off and name == ld.LargeDeformation.name:
-                ld.PREDICTOR = False
+                was, ld.PREDICTOR = ld.PREDICTOR, False
                 try:
                     plain, t_plain = _ours(params, config.replaced(effects=effects), repeats)
                 finally:
-                    ld.PREDICTOR = True
+                    ld.PREDICTOR = was
                 out[label]["without_predictor"] = {
                     "total_s": t_plain["total"], "predictor_time_ratio": t["total"] / t_plain["total"],
-                    "newton_iterations": plain.effect_outputs["newton_iterations"],
-                    "tangent_factorizations": plain.effect_outputs["tangent_factorizations"],
-                    "max_rel_difference": max(max(abs(a.target_motion_mm - b.target_motion_mm) / abs(b.target_motion_mm),
-                                                  abs(a.force_n - b.force_n) / abs(b.force_n))
+                    **{k: plain.effect_outputs[k] for k in ("newton_iterations", "tangent_factorizations", "indefinite_tangents", "step_cuts")},
+                    "max_rel_difference": max(max(_relative(a.target_motion_mm, b.target_motion_mm), _relative(a.force_n, b.force_n))
                                               for a, b in zip(result.steps, plain.steps, strict=True))}
     return out
 
@@ -197,6 +200,8 @@ if __name__ == "__main__":
               f"{r['speedup']:.2f} x (results equal to {r['max_rel_difference']:.0e})")
         print(json.dumps(r))
         raise SystemExit(0)
+    if a.predictor_off and not a.effects_cost:
+        ap.error("--predictor-off: only with --effects-cost")
     if a.effects_cost:
         r = effects_cost(a.case, a.repeats, a.indentation, a.predictor_off)
         for name, v in r.items():

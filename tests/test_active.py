@@ -171,17 +171,26 @@ def test_pick_covering_refuses_a_degenerate_spread():
             pick_covering(unit, bad, 3, 0.2)
 
 
+def study_script():
+    """``scripts/active_learning.py`` as a module (the study's script is not part of the package)."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    scripts = str(Path(__file__).resolve().parents[1] / "scripts")
+    if scripts not in sys.path:
+        sys.path.insert(0, scripts)
+    return importlib.import_module("active_learning")
+
+
 def test_study_records_from_before_the_bootstrap_option_still_match():
     """scripts/active_learning.py reads a finished training back by its key: a record written before
     ``TrainConfig.bootstrap`` existed matches an unbagged training, never a bagged one."""
     import dataclasses
-    import sys
-    from pathlib import Path
 
     from surrogate.train import TrainConfig
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from active_learning import fit_key
+    fit_key = study_script().fit_key
 
     cfg = TrainConfig(members=5, width=64, depth=3, threads=2, split_seed=0)
     old = dataclasses.asdict(cfg)
@@ -195,13 +204,10 @@ def test_study_records_from_before_the_bootstrap_option_still_match():
 def test_study_pairs_the_active_arm_with_the_baselines_it_ran():
     """``scripts/active_learning.py --baselines random`` runs no LHS arm: the paired table compares with
     random points only, each replicate's seed-mean difference and ratio; with both arms, both."""
-    import sys
-    from pathlib import Path
 
     import pandas as pd
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from active_learning import METRICS, paired
+    METRICS, paired = study_script().METRICS, study_script().paired  # noqa: N806
 
     rows = []
     for b in range(2):
@@ -222,14 +228,11 @@ def test_study_trainings_are_read_back_from_mlflow(tmp_path, monkeypatch):
     """The study's MLflow section: each row is matched to the unbagged run with its replicate, datasets and seed
     whose logged test metrics are nearest (a retraining logs a second run; a bagged committee shares the key and is
     never taken), read back through the client from a real SQLite store; a row with no run is left out."""
-    import sys
-    from pathlib import Path
 
     import pandas as pd
     from mlflow.tracking import MlflowClient
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-    from active_learning import METRICS, from_mlflow
+    METRICS, from_mlflow = study_script().METRICS, study_script().from_mlflow  # noqa: N806
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
@@ -246,7 +249,7 @@ def test_study_trainings_are_read_back_from_mlflow(tmp_path, monkeypatch):
 
     log("a", 0, 0.010)
     log("a", 0, 0.030)  # the same training redone later, by another study
-    log("a", 0, 0.011, bootstrap="True")  # a bagged committee on the same base: never matched
+    log("a", 0, 0.0101, bootstrap="True")  # a bagged committee on the same base, the row's metrics: never matched
     log("a,b", 1, 0.005)
     log("a,b", 2, 0.004, purpose="training")  # not a study's run
     table = pd.DataFrame([{"replicate": 0, "arm": "base", "round": 0, "seed": 0, "datasets": "a", **{m: 0.0101 for m in METRICS}},

@@ -423,8 +423,9 @@ def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
 
 def test_the_predictor_saves_iterations_and_moves_motion_and_force_by_less_than_2e5(monkeypatch):
     """Each load step started from the last increment's extrapolation (``PREDICTOR``) against started from the
-    converged state, on the coarse cube with the sharp rim, 20 steps to 6 mm: fewer Newton iterations and
-    factorisations, the same motion and force to 2e-5 at every step (the Newton tolerance's measured effect)."""
+    converged state, on the coarse cube with the sharp rim, 20 steps to 6 mm: fewer Newton iterations and no more
+    factorisations (here; on the production mesh the sharp rim's run takes two more: runs/reports/bench_fem_effects.txt),
+    the same motion and force to 2e-5 at every step (the Newton tolerance's measured effect)."""
     import fem.effects.large_deformation as ld
 
     runs = {}

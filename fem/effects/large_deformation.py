@@ -10,7 +10,8 @@ factorised and condensed onto the contact DOFs (as the linear model does once), 
 becomes a displacement offset of the contact solve, and the contact forces and the displacement increment
 come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
 the deformed configuration; the candidate nodes are those under the face in the reference one. Each load step starts from the last
-step's increment extrapolated (``PREDICTOR``; the converged state where that inverts an element). A tangent
+step's increment extrapolated (``PREDICTOR``; the converged state where that inverts an element; a predicted step that
+fails is cut like any other, its halves started from the converged state). A tangent
 is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
 the kept tangent drifts mostly beside the rim, a few modes that the mixing removes); it is refactorised (in
 place, the ordering kept) when an iteration reduces the residual by less than ``REFACTOR_RATIO`` (not
