@@ -9,10 +9,10 @@ Every load step of the 20-step ramp is solved by Newton's method with the contac
 factorised and condensed onto the contact DOFs (as the linear model does once), the out-of-balance force
 becomes a displacement offset of the contact solve, and the contact forces and the displacement increment
 come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
-the deformed configuration; the candidate nodes are those under the face in the reference one. Each load step starts from the last
-step's increment extrapolated (``PREDICTOR``; the converged state where that inverts an element; a predicted step that
-fails is cut like any other, its halves started from the converged state). A tangent
-is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
+the deformed configuration; the candidate nodes are those under the face in the reference one. Each load
+step starts from the last step's increment extrapolated (``PREDICTOR``; the converged state where that inverts
+an element; a predicted step that fails is cut like any other, its halves started from the converged state).
+A tangent is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
 the kept tangent drifts mostly beside the rim, a few modes that the mixing removes); it is refactorised (in
 place, the ordering kept) when an iteration reduces the residual by less than ``REFACTOR_RATIO`` (not
 counting a step's first, which meets the new indentation), and factorised as symmetric indefinite where it
