@@ -213,7 +213,7 @@ if __name__ == "__main__":
                     print(f"  without the predictor: {w['total_s']:.2f} s, {w['newton_iterations']} iterations and "
                           f"{w['tangent_factorizations']} factorisations against {v['newton_iterations']} and "
                           f"{v['tangent_factorizations']}: the predictor's time ratio {w['predictor_time_ratio']:.3f}; motion and "
-                          f"force equal to {w['max_rel_difference']:.1e} at every step")
+                          f"force within {w['max_rel_difference']:.1e} at every step")
         print(json.dumps(r))
         raise SystemExit(0)
     r = main(a.case, a.repeats, a.skip_naive)

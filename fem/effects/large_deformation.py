@@ -551,10 +551,10 @@ class Newton:
             # by x_s, which is the contact problem's offset; its forces are added before the back substitution.
             problem, q_zone = problem_of(self.C_hat), q[self.zmap.dofs]
 
-            def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, guess=force) -> np.ndarray:  # noqa: ANN001
+            def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, forces=force) -> np.ndarray:  # noqa: ANN001
                 nonlocal contact
                 offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
-                contact = problem.solve_step(delta, previous, guess, offset, accept=CONTACT_ACCEPT)
+                contact = problem.solve_step(delta, previous, forces, offset, accept=CONTACT_ACCEPT)
                 self.contact_accepts += math.isfinite(contact.accepted)
                 return self.zmap.dof_load(contact.force)
 
