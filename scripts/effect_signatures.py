@@ -41,11 +41,13 @@ COMBINED = {
     "large_deformation + indentor_edge": (("large_deformation", None), ("indentor_edge", None)),
     "blunt tip": (("indentor_edge", {"edge_radius_mm": 1.0}),),
     "large_deformation + blunt tip": (("large_deformation", None), ("indentor_edge", {"edge_radius_mm": 1.0})),
+    "large_deformation + rupture": (("large_deformation", None), ("rupture", None)),
 }
 """Effects together, each at its representative value unless given: the large deformation meets a rounded rim
 (a sharp one is a strain singularity), and a blunt tip, the rim rounded with the indentor's own radius (the
 paper's 2-mm indentor: a hemispherical end), alone (the linear model: what the tip's shape does) and with the
-large deformation."""
+large deformation; and the large deformation with the skin's rupture (the paper's hemisphere, where the skin
+probably ruptured between 4 and 6 mm)."""
 CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 

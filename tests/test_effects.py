@@ -491,6 +491,38 @@ def test_large_deformation_meets_the_rounded_rim_as_the_linear_model_does():
     assert nl.target_motion_mm == pytest.approx(lin.target_motion_mm, rel=5e-3)
 
 
+LD_FRICTIONLESS = [{"name": "large_deformation"}, {"name": "contact_friction", "params": {"law": "frictionless"}}]
+
+
+def test_large_deformation_with_rupture_releases_to_its_own_state_at_the_cutting_force():
+    """Under large deformation the skin ruptures at the threshold and the surface relaxes to the face position
+    where the tissue carries the cutting force. Frictionless, the body's state depends on the face position alone
+    (hyperelastic, no friction history), so the released state is a large-deformation run to that position."""
+    threshold, fraction = 0.35, 0.5
+    cfg = dict(load_steps=10)
+    r = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": threshold, "residual_fraction": fraction}}],
+            **cfg).result
+    at = r.effect_outputs["rupture_indentation_mm"]
+    before = [s for s in r.steps if s.indentation_mm < at]
+    after = [s for s in r.steps if s.indentation_mm > at]
+    assert before and after
+    assert max(s.force_n for s in before) <= threshold
+    assert all(s.force_n == pytest.approx(fraction * threshold, rel=1e-4) for s in after)
+    assert after[0].target_motion_mm < before[-1].target_motion_mm  # the motion falls at the puncture
+    assert np.ptp([s.target_motion_mm for s in after]) == 0.0  # and then stays: the indentor cuts in
+    face = {round(s.indentation_mm - s.penetration_mm, 12) for s in after}
+    assert len(face) == 1 and 0.0 < face.pop() < before[-1].indentation_mm
+    assert [s.penetration_mm for s in before] == [0.0] * len(before)
+    # The known answer: a large-deformation run to the face position the release found.
+    released = after[-1]
+    alone = final(effects=LD_FRICTIONLESS, indentation_mm=released.indentation_mm - released.penetration_mm, load_steps=5)
+    assert released.force_n == pytest.approx(alone.force_n, rel=2e-5)
+    assert released.target_motion_mm == pytest.approx(alone.target_motion_mm, rel=2e-5)
+    # At the threshold's baseline value (infinite) the run is large deformation's alone.
+    same_steps(run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf}}], load_steps=3).result,
+               run(effects=LD_FRICTIONLESS, load_steps=3).result, rel=0)
+
+
 def test_large_deformation_newton_failure_is_reported(monkeypatch):
     import fem.effects.large_deformation as ld
     from fem.errors import SolverError

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.optimize import brentq
 from skfem import Basis
 
 from fem.anderson import Anderson
@@ -83,7 +84,6 @@ class LargeDeformation(Effect):
         "viscoelastic": "finite-strain viscoelasticity is not implemented (the Prony integrator is linear)",
         "near_incompressible": "the mean-dilatation formulation is linear; a finite-strain mixed element is not implemented",
         "interface_slip": "the interface tie is linearised about the reference configuration",
-        "rupture": "the force-release model is solved on the linear body only",
     }
 
     @classmethod
@@ -297,17 +297,29 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         previous: ContactStep | None = None
         problem = lambda C: ContactProblem(C, gap0, physics.friction)  # noqa: E731
         before: np.ndarray | None = None  # the converged state a step before ``q``
+        face = 0.0  # where the indentor's face stands: the indentation, until the skin ruptures
+        threshold, ruptured = physics.rupture_threshold_n, False
         for k in range(1, config.load_steps + 1):
             delta = config.indentation_mm * k / config.load_steps
             where = f"load step {k}/{config.load_steps} ({delta:g} mm)"
-            # Predictor: the last step's increment again (equal steps), as Abaqus/Standard extrapolates by default.
-            guess = None if before is None or not PREDICTOR else 2.0 * q - before
-            before = q
-            q, contact, its = newton.advance(q, f_body, problem, delta - config.indentation_mm / config.load_steps, delta, previous, where,
-                                             w_ref, guess=guess)
+            its = 0
+            if not ruptured:
+                # Predictor: the last step's increment again (equal steps), as Abaqus/Standard extrapolates by default.
+                guess = None if before is None or not PREDICTOR else 2.0 * q - before
+                q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
+                if contact.normal_force > threshold:
+                    release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where)
+                    q, contact, face = release(q, previous, face, delta, steps)
+                    its += release.iterations
+                    outputs["rupture_indentation_mm"] = release.rupture_mm
+                    ruptured = True
+                else:
+                    before, q, face = q, q_new, delta
+            # Past the rupture the tissue carries the cutting force at the same face position, in the same state
+            # (no rate effect in the large deformation): the rest of the indentor's travel is penetration.
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
-            steps.append(step_record(d, contact, zone, delta))
-            outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), delta + face_shift))
+            steps.append(step_record(d, contact, zone, delta, penetration_mm=delta - face if ruptured else 0.0))
+            outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), face + face_shift))
             iterations.append(its)
             previous = contact
     except SolverError as exc:
@@ -340,6 +352,51 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         contact_iterations=tuple(iterations), model_version=model_version_of(physics.phantom), effect_outputs=outputs,
     )
     return Solution(result, pm, basis, body.expand(q).reshape(ns, DIM).T if keep_field else None)
+
+
+class Release:
+    """The skin's rupture under large deformation (``fem.effects.rupture``'s force-release model): the face
+    position in the step at which the force reaches the threshold, then the relaxed state where the tissue
+    carries the cutting force (``residual_fraction`` of it), each found by Brent's method on the face position,
+    every trial a Newton solve from the last converged state (the one before the step, then the ruptured one)."""
+
+    XTOL_MM = 1e-5
+
+    def __init__(self, newton: Newton, f_ext: np.ndarray, problem_of, w_ref, threshold_n: float, residual_fraction: float,  # noqa: ANN001
+                 where: str) -> None:
+        self.newton, self.f_ext, self.problem_of, self.w_ref = newton, f_ext, problem_of, w_ref
+        self.threshold, self.residual = threshold_n, threshold_n * residual_fraction
+        self.where = where
+        self.iterations = 0
+        self.rupture_mm = math.nan
+
+    def _at_force(self, q, contact, face, force, lo, hi, what):  # noqa: ANN001, ANN202
+        """``(q, contact step, face)`` where the force is ``force``, the face between ``lo`` and ``hi``, solved
+        from the converged state ``(q, contact)`` at ``face``."""
+        solved: dict[float, tuple[np.ndarray, Any]] = {}
+
+        def excess(d: float) -> float:
+            if d not in solved:
+                q_d, c_d, its = self.newton.advance(q, self.f_ext, self.problem_of, face, d, contact,
+                                                    f"{self.where}, {what} at {d:.6g} mm", self.w_ref)
+                self.iterations += its
+                solved[d] = (q_d, c_d)
+            return solved[d][1].normal_force - force
+
+        at = lo if excess(lo) >= 0.0 else brentq(excess, lo, hi, xtol=self.XTOL_MM)
+        excess(at)
+        return (*solved[at], at)
+
+    def __call__(self, q, contact, face, delta, steps):  # noqa: ANN001, ANN201
+        """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``) to ``delta``;
+        ``steps`` are the records so far (they bracket the relaxed face position)."""
+        q_r, c_r, self.rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture")
+        if self.residual >= c_r.normal_force:
+            return q_r, c_r, self.rupture_mm
+        # The force grows with the face position along the loading path, so the last record at or below the
+        # cutting force brackets it (zero force at zero indentation).
+        lo = max([s.indentation_mm for s in steps if s.force_n <= self.residual], default=0.0)
+        return self._at_force(q_r, c_r, self.rupture_mm, self.residual, lo, self.rupture_mm, "the release")
 
 
 class RimIntrusion:
@@ -401,8 +458,8 @@ def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float, edge_radi
         edge = ("its sharp edge concentrates strain: a rounded edge (effect indentor_edge) or a mesh finer there may carry "
                 "the run further" if edge_radius_mm <= 0.0 else
                 f"its edge (rounded, radius {edge_radius_mm:g} mm) concentrates strain: a mesh finer there may carry the run further")
-        text += (f". The largest stretch lies beside the indentor's rim, where {edge}, and a real skin may tear there (the "
-                 "rupture effect is not combined with large deformation)")
+        text += (f". The largest stretch lies beside the indentor's rim, where {edge}, and a real skin may tear there (effect "
+                 "rupture, which combines with large deformation)")
     return text
 
 

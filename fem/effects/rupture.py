@@ -9,6 +9,12 @@ penetration (``StepResult.penetration_mm``). The target motion stops growing (re
 falls (< 1), as the paper saw in the hemisphere between 4 and 6 mm. What it leaves out: the hole's loss of
 stiffness and the needle shaft's friction along the cut (the paper's preliminary needle model deleted
 elements; this is the release model of the same event).
+
+With ``large_deformation`` the model is the same (``fem.effects.large_deformation.Release``): the face position
+at which the force reaches the threshold within its load step, and the one to which the surface relaxes, are
+each found by Brent's method, every trial a Newton solve from the last converged state; the released state is
+then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation state at that
+face position (``tests/test_effects.py``); with friction the unloading's own friction history decides it.
 """
 
 from __future__ import annotations
