@@ -13,7 +13,8 @@ marked as extrapolated). Times are machine- and load-dependent; the ratios are w
 
 ``--effects-cost``: each nonlinear effect's run (``large_deformation``: Newton in every one of the 20 load
 steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its default radius), against the
-linear run of the same mesh, load steps and indentation, all timed here (median of ``--repeats``);
+linear run of the same mesh, load steps and indentation, all timed here: each of ``--repeats`` effect runs just
+after a linear one, the ratio the median of the pairs' (the machine's load drifts over the minutes this takes);
 ``--indentation`` sets the depth (default the paper's 6 mm); ``--predictor-off`` times each large-deformation run
 again without its load-step predictor, in the same process (the predictor's own gain, and that it leaves the
 motion and force as they were).
@@ -77,22 +78,36 @@ def _relative(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else abs(a - b)
 
 
+def _paired(params, config, effects, repeats):  # noqa: ANN001, ANN202
+    """``repeats`` pairs of a linear run and the run with ``effects``, each pair back to back: the effect run's
+    result, its median time and the median of the pairs' time ratios (the machine's load drifts over minutes,
+    and each ratio compares runs seconds apart), and the linear times."""
+    results, times, linear = [], [], []
+    for _ in range(repeats):
+        linear.append(solve(params, config, keep_field=False).result.timings_s["total"])
+        results.append(solve(params, config.replaced(effects=effects), keep_field=False).result)
+        times.append(results[-1].timings_s["total"])
+    return results[0], statistics.median(times), statistics.median(t / b for t, b in zip(times, linear)), linear
+
+
 def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: bool = False) -> dict:
-    """Each nonlinear effect's run, with the sharp rim and the rounded one, against the linear run; with
-    ``predictor_off`` each large-deformation run again without its load-step predictor, as a ratio to it."""
+    """Each nonlinear effect's run, with the sharp rim and the rounded one, against a linear run just before
+    each of its repeats (``_paired``); with ``predictor_off`` each large-deformation run again without its
+    load-step predictor, as a ratio to it."""
     import fem.effects.large_deformation as ld
     from fem.effects import REGISTRY
 
     params = paper_cases()[case]
     config = ModelConfig(indentation_mm=indentation_mm)
     solve(params, config.replaced(mesh_refinement=0.3), keep_field=False)  # warm-up (imports, gmsh, MKL)
-    _, linear = _ours(params, config, repeats)
-    out = {"case": case, "indentation_mm": indentation_mm, "load_steps": config.load_steps, "linear_s": linear["total"]}
+    out = {"case": case, "indentation_mm": indentation_mm, "load_steps": config.load_steps}
+    linear_all: list[float] = []
     for name in sorted(n for n, e in REGISTRY.items() if e.nonlinear):
         # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
         for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
-            result, t = _ours(params, config.replaced(effects=effects), repeats)
-            out[label] = {"total_s": t["total"], "ratio_to_linear": t["total"] / linear["total"],
+            result, t, ratio, linear = _paired(params, config, effects, repeats)
+            linear_all += linear
+            out[label] = {"total_s": t, "ratio_to_linear": ratio, "linear_s": statistics.median(linear),
                           **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
             if predictor_off and name == ld.LargeDeformation.name:
                 was, ld.PREDICTOR = ld.PREDICTOR, False
@@ -101,10 +116,11 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
                 finally:
                     ld.PREDICTOR = was
                 out[label]["without_predictor"] = {
-                    "total_s": t_plain["total"], "predictor_time_ratio": t["total"] / t_plain["total"],
+                    "total_s": t_plain["total"], "predictor_time_ratio": t / t_plain["total"],
                     **{k: plain.effect_outputs[k] for k in ("newton_iterations", "tangent_factorizations", "indefinite_tangents", "step_cuts")},
                     "max_rel_difference": max(max(_relative(a.target_motion_mm, b.target_motion_mm), _relative(a.force_n, b.force_n))
                                               for a, b in zip(result.steps, plain.steps, strict=True))}
+    out["linear_s"] = {"median": statistics.median(linear_all), "min": min(linear_all), "max": max(linear_all)}
     return out
 
 
@@ -206,14 +222,19 @@ if __name__ == "__main__":
         r = effects_cost(a.case, a.repeats, a.indentation, a.predictor_off)
         for name, v in r.items():
             if isinstance(v, dict):
+                if name == "linear_s":
+                    continue
                 print(f"{name}: {v['total_s']:.2f} s over {r['load_steps']} load steps to {r['indentation_mm']:g} mm = "
-                      f"{v['ratio_to_linear']:.2f} x the linear run ({r['linear_s']:.2f} s)")
+                      f"{v['ratio_to_linear']:.2f} x the linear run (the median ratio of {a.repeats} pairs run back to back; "
+                      f"linear {v['linear_s']:.2f} s)")
                 if "without_predictor" in v:
                     w = v["without_predictor"]
                     print(f"  without the predictor: {w['total_s']:.2f} s, {w['newton_iterations']} iterations and "
                           f"{w['tangent_factorizations']} factorisations against {v['newton_iterations']} and "
                           f"{v['tangent_factorizations']}: the predictor's time ratio {w['predictor_time_ratio']:.3f}; motion and "
                           f"force within {w['max_rel_difference']:.1e} at every step")
+        lin = r["linear_s"]
+        print(f"linear runs: median {lin['median']:.2f} s, {lin['min']:.2f} to {lin['max']:.2f} s")
         print(json.dumps(r))
         raise SystemExit(0)
     r = main(a.case, a.repeats, a.skip_naive)

@@ -67,8 +67,13 @@ STALL_ITERATIONS = 8
 """A step fails when this many iterations in a row do not lower the residual below its best before them."""
 MAX_CUTS = 4
 """A failed load step is halved at most this many times (down to 1/16 of it)."""
-REFACTOR_RATIO = 0.5
-"""Refactorise the tangent when one iteration reduces the residual by less than this factor."""
+REFACTOR_RATIO = 0.7
+"""Refactorise the tangent when one iteration reduces the residual by less than this factor. With the sharp rim a
+step's second iteration often reduces it by 0.5-0.6 only, where the contact set changes, and the kept tangent
+with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
+(0.85 s): on the production cube 20 factorisations against 30 at 0.5, 156 iterations against 121, 12.1x the
+linear run against 14.2-15.1x in the same process (a one-off comparison, 2026-12-17), the motion and force
+within 5e-6; with the 0.25-mm rim 5 against 7 factorisations."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
