@@ -314,7 +314,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
                 if contact.normal_force > threshold:
                     release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where)
-                    q, contact, face = release(q, previous, face, delta, steps)
+                    q, contact, face = release(q, previous, face, delta)
                     its += release.iterations
                     outputs["rupture_indentation_mm"] = release.rupture_mm
                     ruptured = True
@@ -361,9 +361,10 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
 
 class Release:
     """The skin's rupture under large deformation (``fem.effects.rupture``'s force-release model): the face
-    position in the step at which the force reaches the threshold, then the relaxed state where the tissue
-    carries the cutting force (``residual_fraction`` of it), each found by Brent's method on the face position,
-    every trial a Newton solve from the last converged state (the one before the step, then the ruptured one)."""
+    position in the step at which the force reaches the threshold, by Brent's method on the face position from
+    the converged state before the step; then the surface relaxes, the face drawn back in steps of the ramp's
+    size from there until the force falls to the cutting force (``residual_fraction`` of the threshold), which
+    Brent's method finds within the last of them. Every trial is a Newton solve from the last converged state."""
 
     XTOL_MM = 1e-5
 
@@ -375,10 +376,12 @@ class Release:
         self.iterations = 0
         self.rupture_mm = math.nan
 
-    def _at_force(self, q, contact, face, force, lo, hi, what):  # noqa: ANN001, ANN202
+    def _at_force(self, q, contact, face, force, lo, hi, what, known=None):  # noqa: ANN001, ANN202
         """``(q, contact step, face)`` where the force is ``force``, the face between ``lo`` and ``hi``, solved
-        from the converged state ``(q, contact)`` at ``face``."""
-        solved: dict[float, tuple[np.ndarray, Any]] = {}
+        from the converged state ``(q, contact)`` at ``face``; ``known``: states already solved, by face position."""
+        solved: dict[float, tuple[np.ndarray, Any]] = dict(known or {})
+        if contact is not None:
+            solved[face] = (q, contact)
 
         def excess(d: float) -> float:
             if d not in solved:
@@ -392,16 +395,19 @@ class Release:
         excess(at)
         return (*solved[at], at)
 
-    def __call__(self, q, contact, face, delta, steps):  # noqa: ANN001, ANN201
-        """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``) to ``delta``;
-        ``steps`` are the records so far (they bracket the relaxed face position)."""
-        q_r, c_r, self.rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture")
-        if self.residual >= c_r.normal_force:
-            return q_r, c_r, self.rupture_mm
-        # The force grows with the face position along the loading path, so the last record at or below the
-        # cutting force brackets it (zero force at zero indentation).
-        lo = max([s.indentation_mm for s in steps if s.force_n <= self.residual], default=0.0)
-        return self._at_force(q_r, c_r, self.rupture_mm, self.residual, lo, self.rupture_mm, "the release")
+    def __call__(self, q, contact, face, delta):  # noqa: ANN001, ANN201
+        """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``) to ``delta``."""
+        q, contact, self.rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture")
+        hi, step = self.rupture_mm, delta - face
+        while contact.normal_force > self.residual:
+            lo = max(hi - step, 0.0)
+            q_lo, c_lo, its = self.newton.advance(q, self.f_ext, self.problem_of, hi, lo, contact,
+                                                  f"{self.where}, the release to {lo:.6g} mm", self.w_ref)
+            self.iterations += its
+            if c_lo.normal_force <= self.residual or lo == 0.0:
+                return self._at_force(q, contact, hi, self.residual, lo, hi, "the release", {lo: (q_lo, c_lo)})
+            q, contact, hi = q_lo, c_lo, lo
+        return q, contact, hi
 
 
 class RimIntrusion:
