@@ -1,6 +1,7 @@
 """The signature of each physical effect: target motion and force at 2, 4 and 6 mm with the effect on at a
 representative value, beside the baseline, for the cube (full support) and the hemisphere; and each effect's
-cost as a ratio to the baseline's linear run on the same mesh (the median of three), timed in this process.
+cost as a ratio to a linear run of the baseline on the same mesh just before it (the machine's load drifts over
+the half hour this takes), timed in this process.
 
     .venv/bin/python scripts/effect_signatures.py [--refinement 1.0] [--out runs/reports/effects]
 
@@ -13,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import time
 from pathlib import Path
 
@@ -64,19 +64,20 @@ def _value(label: str) -> str:
 
 
 def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> pd.DataFrame:
-    rows, cost, failures, intrusions = [], {}, {}, {}
+    rows, cost, failures, intrusions, ruptures = [], {}, {}, {}, {}
     simulate(PhantomParams(), ModelConfig(mesh_refinement=refinement))  # warm-up: imports, gmsh, MKL (not timed)
     for case, params in CASES.items():
         runs = {"baseline": None, **{label: _effects(label) for label in (*REPRESENTATIVE, *COMBINED)}}
-        base_wall = None
         for label, effects in runs.items():
             config = ModelConfig(mesh_refinement=refinement, effects=effects or ())
+            base_wall = simulate(params, config.replaced(effects=())).wall_s  # the pair's linear run
             tic = time.perf_counter()
             try:
                 r = simulate(params, config)
             except FEError as exc:  # reported in the table, not hidden; the depths it reached are shown
                 wall = time.perf_counter() - tic
-                cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall, "failed": str(exc)}
+                cost.setdefault(case, {})[label] = {"wall_s": wall, "linear_s": base_wall, "ratio_to_linear": wall / base_wall,
+                                                    "failed": str(exc)}
                 failures[(case, label)] = str(exc)
                 print(f"{case:<20} {label:<20} FAILED after {wall:.1f} s: {exc}", flush=True)
                 partial = getattr(exc, "partial", None)
@@ -86,9 +87,9 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 cost[case][label]["reached_mm"] = r.steps[-1].indentation_mm
             if (case, label) not in failures:
                 wall = r.wall_s
-                if label == "baseline":  # every ratio divides by it: the median of three runs
-                    wall = base_wall = statistics.median([wall, *(simulate(params, config).wall_s for _ in range(2))])
-                cost.setdefault(case, {})[label] = {"wall_s": wall, "ratio_to_linear": wall / base_wall}
+                cost.setdefault(case, {})[label] = {"wall_s": wall, "linear_s": base_wall, "ratio_to_linear": wall / base_wall}
+            if "rupture_indentation_mm" in r.effect_outputs:
+                ruptures[(case, label)] = r.effect_outputs["rupture_indentation_mm"]
             depths = [s.indentation_mm for s in r.steps]
             inside = [(d, v) for d, v in zip(depths, r.effect_outputs.get("rim_intrusion_mm", ())) if v > 0]
             if inside:
@@ -111,7 +112,8 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
     atomic_write_text(out / "signatures.csv", table.to_csv(index=False))
     lines = ["# Effect signatures", "",
              f"`python scripts/effect_signatures.py --refinement {refinement:g}`; each effect on at the value shown, "
-             "target motion (mm) and force (N) at each indentation, with the change from the baseline.", ""]
+             "target motion (mm) and force (N) at each indentation, with the change from the baseline; cost: the run's time "
+             "over a linear baseline run just before it.", ""]
     for case in CASES:
         lines += [f"## {case}", "", "| effect | value | " + " | ".join(f"U at {d:g} mm" for d in DEPTHS_MM) + " | "
                   + " | ".join(f"F at {d:g} mm" for d in DEPTHS_MM) + " | cost x linear |",
@@ -130,6 +132,9 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 cells = [c if c else f"failed (note {len(notes) + 1})" for c in cells]
                 notes.append(f"{label}: converged to {cost[case][label]['reached_mm']:g} mm, then {failures[(case, label)]}")
                 ratio += f" (to {cost[case][label]['reached_mm']:g} mm)"
+            if (case, label) in ruptures:
+                ratio += f" (note {len(notes) + 1})"
+                notes.append(f"{label}: the skin ruptures at {ruptures[(case, label)]:.3f} mm (`rupture_indentation_mm`)")
             if (case, label) in intrusions:
                 k, n, d0, (d1, v1) = intrusions[(case, label)]
                 ratio += f" (note {len(notes) + 1})"
