@@ -16,7 +16,7 @@ steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its
 linear run of the same mesh, load steps and indentation, all timed here: each of ``--repeats`` effect runs just
 after a linear one, the ratio the median of the pairs' (the machine's load drifts over the minutes this takes);
 ``--indentation`` sets the depth (default the paper's 6 mm); ``--predictor-off`` times each large-deformation run
-again without its load-step predictor, in the same process (the predictor's own gain, and that it leaves the
+again without its load-step predictor right after it (the ratio the median of those pairs') (the predictor's own gain, and that it leaves the
 motion and force as they were).
 
 ``--kernels``: the large deformation's internal force (``NeoHookean.internal_force``: deformation gradient,
@@ -28,6 +28,7 @@ timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import time
@@ -78,16 +79,36 @@ def _relative(a: float, b: float) -> float:
     return abs(a - b) / abs(b) if b else abs(a - b)
 
 
-def _paired(params, config, effects, repeats):  # noqa: ANN001, ANN202
+def _paired(params, config, effects, repeats, plain=None):  # noqa: ANN001, ANN202
     """``repeats`` pairs of a linear run and the run with ``effects``, each pair back to back: the effect run's
     result, its median time and the median of the pairs' time ratios (the machine's load drifts over minutes,
-    and each ratio compares runs seconds apart), and the linear times."""
-    results, times, linear = [], [], []
+    and each ratio compares runs seconds apart), and the linear times. ``plain``: a context manager under which
+    the effect run is repeated right after it (the predictor off), ``(result, median time, median ratio to the
+    effect run's)`` of those added."""
+    results, times, linear, plains, plain_times = [], [], [], [], []
     for _ in range(repeats):
         linear.append(solve(params, config, keep_field=False).result.timings_s["total"])
         results.append(solve(params, config.replaced(effects=effects), keep_field=False).result)
         times.append(results[-1].timings_s["total"])
-    return results[0], statistics.median(times), statistics.median(t / b for t, b in zip(times, linear)), linear
+        if plain is not None:
+            with plain():
+                plains.append(solve(params, config.replaced(effects=effects), keep_field=False).result)
+            plain_times.append(plains[-1].timings_s["total"])
+    out = (results[0], statistics.median(times), statistics.median(t / b for t, b in zip(times, linear)), linear)
+    if plain is None:
+        return out
+    return (*out, (plains[0], statistics.median(plain_times), statistics.median(t / p for t, p in zip(times, plain_times))))
+
+
+@contextlib.contextmanager
+def _predictor_off():  # noqa: ANN202
+    import fem.effects.large_deformation as ld
+
+    was, ld.PREDICTOR = ld.PREDICTOR, False
+    try:
+        yield
+    finally:
+        ld.PREDICTOR = was
 
 
 def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: bool = False) -> dict:
@@ -105,18 +126,15 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
     for name in sorted(n for n, e in REGISTRY.items() if e.nonlinear):
         # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
         for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
-            result, t, ratio, linear = _paired(params, config, effects, repeats)
+            with_plain = predictor_off and name == ld.LargeDeformation.name
+            result, t, ratio, linear, *rest = _paired(params, config, effects, repeats, _predictor_off if with_plain else None)
             linear_all += linear
             out[label] = {"total_s": t, "ratio_to_linear": ratio, "linear_s": statistics.median(linear),
                           **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
-            if predictor_off and name == ld.LargeDeformation.name:
-                was, ld.PREDICTOR = ld.PREDICTOR, False
-                try:
-                    plain, t_plain = _ours(params, config.replaced(effects=effects), repeats)
-                finally:
-                    ld.PREDICTOR = was
+            if with_plain:
+                plain, t_plain, predictor_ratio = rest[0]
                 out[label]["without_predictor"] = {
-                    "total_s": t_plain["total"], "predictor_time_ratio": t / t_plain["total"],
+                    "total_s": t_plain, "predictor_time_ratio": predictor_ratio,
                     **{k: plain.effect_outputs[k] for k in ("newton_iterations", "tangent_factorizations", "indefinite_tangents", "step_cuts")},
                     "max_rel_difference": max(max(_relative(a.target_motion_mm, b.target_motion_mm), _relative(a.force_n, b.force_n))
                                               for a, b in zip(result.steps, plain.steps, strict=True))}

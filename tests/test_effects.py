@@ -498,30 +498,43 @@ LD_FRICTIONLESS = [{"name": "large_deformation"}, {"name": "contact_friction", "
 def test_large_deformation_with_rupture_releases_to_its_own_state_at_the_cutting_force():
     """Under large deformation the skin ruptures at the threshold and the surface relaxes to the face position
     where the tissue carries the cutting force. Frictionless, the body's state depends on the face position alone
-    (hyperelastic, no friction history), so the released state is a large-deformation run to that position."""
+    (hyperelastic, no friction history), so both are large-deformation runs to those positions."""
     threshold, fraction = 0.35, 0.5
-    cfg = dict(load_steps=10)
     r = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": threshold, "residual_fraction": fraction}}],
-            **cfg).result
+            load_steps=10).result
     at = r.effect_outputs["rupture_indentation_mm"]
     before = [s for s in r.steps if s.indentation_mm < at]
     after = [s for s in r.steps if s.indentation_mm > at]
-    assert before and after
-    assert max(s.force_n for s in before) <= threshold
+    assert before and after and after[0].indentation_mm - at < 0.6  # within the step that passed the threshold
     assert all(s.force_n == pytest.approx(fraction * threshold, rel=1e-4) for s in after)
     assert after[0].target_motion_mm < before[-1].target_motion_mm  # the motion falls at the puncture
-    assert np.ptp([s.target_motion_mm for s in after]) == 0.0  # and then stays: the indentor cuts in
-    face = {round(s.indentation_mm - s.penetration_mm, 12) for s in after}
-    assert len(face) == 1 and 0.0 < face.pop() < before[-1].indentation_mm
-    assert [s.penetration_mm for s in before] == [0.0] * len(before)
-    # The known answer: a large-deformation run to the face position the release found.
+    assert after[-1].penetration_mm == pytest.approx(after[0].penetration_mm + after[-1].indentation_mm - after[0].indentation_mm)
+    # The known answers: large-deformation runs to the rupture's face position and to the released one.
+    assert final(effects=LD_FRICTIONLESS, indentation_mm=at, load_steps=5).force_n == pytest.approx(threshold, rel=1e-4)
     released = after[-1]
-    alone = final(effects=LD_FRICTIONLESS, indentation_mm=released.indentation_mm - released.penetration_mm, load_steps=5)
+    face = released.indentation_mm - released.penetration_mm
+    assert 0.0 < face < before[-1].indentation_mm
+    alone = final(effects=LD_FRICTIONLESS, indentation_mm=face, load_steps=5)
     assert released.force_n == pytest.approx(alone.force_n, rel=2e-5)
     assert released.target_motion_mm == pytest.approx(alone.target_motion_mm, rel=2e-5)
     # At the threshold's baseline value (infinite) the run is large deformation's alone.
-    same_steps(run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf}}], load_steps=3).result,
-               run(effects=LD_FRICTIONLESS, load_steps=3).result, rel=0)
+    inf = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf}}], load_steps=3).result
+    assert "rupture_indentation_mm" not in inf.effect_outputs
+    same_steps(inf, run(effects=LD_FRICTIONLESS, load_steps=3).result, rel=0)
+
+
+def test_large_deformation_ruptures_in_its_first_step_with_friction_and_holds_at_fraction_one():
+    """Coulomb friction (the default), the threshold passed in the first load step (no converged contact state
+    before it): the rupture lies inside it, at the threshold; with residual fraction 1 the surface stays there."""
+    threshold = 0.03  # the coarse cube carries about 0.058 N at the first of 10 steps (0.6 mm)
+    for fraction in (0.5, 1.0):
+        r = run(effects=[{"name": "large_deformation"}, {"name": "rupture", "params": {"threshold_n": threshold, "residual_fraction": fraction}}],
+                load_steps=10).result
+        at = r.effect_outputs["rupture_indentation_mm"]
+        assert 0.0 < at < r.steps[0].indentation_mm
+        assert all(s.force_n == pytest.approx(fraction * threshold, rel=1e-4) for s in r.steps)
+        faces = [s.indentation_mm - s.penetration_mm for s in r.steps]
+        assert np.ptp(faces) < 1e-12 and (faces[0] == pytest.approx(at) if fraction == 1.0 else faces[0] < at)
 
 
 def test_large_deformation_newton_failure_is_reported(monkeypatch):

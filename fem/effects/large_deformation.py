@@ -22,7 +22,8 @@ element) is cut in two from the last converged state, its halves solved by full 
 the start, another whenever the residual falls by less than ``NEWTON_RATIO``), up to ``MAX_CUTS`` times
 deep; past that a ``SolverError``
 names the step, the residual history and a hint, never a hang, and carries the converged steps
-(``partial``).
+(``partial``). With ``rupture`` on, the load step in which the force passes the threshold is replaced by the
+rupture and the surface's release (``Release``); the steps after it hold the released state.
 """
 
 from __future__ import annotations
@@ -71,9 +72,9 @@ REFACTOR_RATIO = 0.7
 """Refactorise the tangent when one iteration reduces the residual by less than this factor. With the sharp rim a
 step's second iteration often reduces it by 0.5-0.6 only, where the contact set changes, and the kept tangent
 with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
-(0.85 s): on the production cube 20 factorisations against 30 at 0.5, 156 iterations against 121, 12.1x the
-linear run against 14.2-15.1x in the same process (a one-off comparison, 2026-12-17), the motion and force
-within 5e-6; with the 0.25-mm rim 5 against 7 factorisations."""
+(0.85 s): on the production cube 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt now and
+at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
+The time saved is within the machine's noise in those two benchmark runs (14.1x against 15.8x)."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
@@ -313,10 +314,9 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                 guess = None if before is None or not PREDICTOR else 2.0 * q - before
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
                 if contact.normal_force > threshold:
-                    release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where)
-                    q, contact, face = release(q, previous, face, delta)
+                    release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where, outputs)
+                    q, contact, face = release(q, previous, face, delta, (q_new, contact))
                     its += release.iterations
-                    outputs["rupture_indentation_mm"] = release.rupture_mm
                     ruptured = True
                 else:
                     before, q, face = q, q_new, delta
@@ -367,23 +367,28 @@ class Release:
     Brent's method finds within the last of them. Every trial is a Newton solve from the last converged state."""
 
     XTOL_MM = 1e-5
+    """Brent's tolerance on the face position: with the production cube's stiffness, about 0.1 N/mm, the force
+    found is within 1e-6 N, below what the Newton tolerance leaves (the linear model's, whose trials are cheap,
+    is 1e-9 mm)."""
 
     def __init__(self, newton: Newton, f_ext: np.ndarray, problem_of, w_ref, threshold_n: float, residual_fraction: float,  # noqa: ANN001
-                 where: str) -> None:
+                 where: str, outputs: dict[str, Any]) -> None:
         self.newton, self.f_ext, self.problem_of, self.w_ref = newton, f_ext, problem_of, w_ref
         self.threshold, self.residual = threshold_n, threshold_n * residual_fraction
-        self.where = where
+        self.where, self.outputs = where, outputs
         self.iterations = 0
-        self.rupture_mm = math.nan
 
-    def _at_force(self, q, contact, face, force, lo, hi, what, known=None):  # noqa: ANN001, ANN202
+    def _at_force(self, q, contact, face, force, lo, hi, what, known):  # noqa: ANN001, ANN202
         """``(q, contact step, face)`` where the force is ``force``, the face between ``lo`` and ``hi``, solved
-        from the converged state ``(q, contact)`` at ``face``; ``known``: states already solved, by face position."""
-        solved: dict[float, tuple[np.ndarray, Any]] = dict(known or {})
+        from the converged state ``(q, contact)`` at ``face`` (``contact`` None: the unloaded start, no force);
+        ``known``: states already solved, by face position."""
+        solved: dict[float, tuple[np.ndarray, Any]] = dict(known)
         if contact is not None:
             solved[face] = (q, contact)
 
         def excess(d: float) -> float:
+            if d == face and contact is None:
+                return -force
             if d not in solved:
                 q_d, c_d, its = self.newton.advance(q, self.f_ext, self.problem_of, face, d, contact,
                                                     f"{self.where}, {what} at {d:.6g} mm", self.w_ref)
@@ -391,21 +396,36 @@ class Release:
                 solved[d] = (q_d, c_d)
             return solved[d][1].normal_force - force
 
-        at = lo if excess(lo) >= 0.0 else brentq(excess, lo, hi, xtol=self.XTOL_MM)
-        excess(at)
+        if excess(lo) >= 0.0:
+            at = lo
+        else:
+            try:
+                at = brentq(excess, lo, hi, xtol=self.XTOL_MM)
+            except (ValueError, RuntimeError) as exc:
+                raise SolverError(f"large deformation: {what} at {self.where}: the force of {force:.4g} N not found "
+                                  f"between {lo:.6g} and {hi:.6g} mm ({exc})") from exc
+        excess(at)  # brentq returns a point it evaluated: a cache hit, kept in case it ever does not
         return (*solved[at], at)
 
-    def __call__(self, q, contact, face, delta):  # noqa: ANN001, ANN201
-        """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``) to ``delta``."""
-        q, contact, self.rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture")
-        hi, step = self.rupture_mm, delta - face
+    def __call__(self, q, contact, face, delta, solved_at_delta):  # noqa: ANN001, ANN201
+        """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``; ``None`` before
+        any load) to ``delta``, where the step's own solve ``solved_at_delta`` passed the threshold."""
+        q, contact, rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture",
+                                                {delta: solved_at_delta})
+        self.outputs["rupture_indentation_mm"] = rupture_mm
+        hi, step = rupture_mm, delta - face
+        if self.residual >= self.threshold:  # residual fraction 1: the surface stays where it ruptured
+            return q, contact, hi
         while contact.normal_force > self.residual:
             lo = max(hi - step, 0.0)
             q_lo, c_lo, its = self.newton.advance(q, self.f_ext, self.problem_of, hi, lo, contact,
                                                   f"{self.where}, the release to {lo:.6g} mm", self.w_ref)
             self.iterations += its
-            if c_lo.normal_force <= self.residual or lo == 0.0:
+            if c_lo.normal_force <= self.residual:
                 return self._at_force(q, contact, hi, self.residual, lo, hi, "the release", {lo: (q_lo, c_lo)})
+            if lo == 0.0:
+                raise SolverError(f"large deformation: the release at {self.where}: the face drawn back to 0 mm still "
+                                  f"carries {c_lo.normal_force:.4g} N, above the cutting force {self.residual:.4g} N")
             q, contact, hi = q_lo, c_lo, lo
         return q, contact, hi
 

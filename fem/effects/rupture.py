@@ -14,7 +14,9 @@ With ``large_deformation`` the model is the same (``fem.effects.large_deformatio
 at which the force reaches the threshold within its load step, and the one to which the surface relaxes, are
 each found by Brent's method, every trial a Newton solve from the last converged state; the released state is
 then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation state at that
-face position (``tests/test_effects.py``); with friction the unloading's own friction history decides it.
+face position (``tests/test_effects.py``); with friction the unloading's own friction history decides it, so
+the released state depends a little on the ramp's step, by which the face is drawn back (the linear model
+releases in one step from the state before).
 """
 
 from __future__ import annotations
