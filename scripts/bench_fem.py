@@ -16,8 +16,8 @@ steps), with the paper's sharp rim and with it rounded (``indentor_edge`` at its
 linear run of the same mesh, load steps and indentation, all timed here: each of ``--repeats`` effect runs just
 after a linear one, the ratio the median of the pairs' (the machine's load drifts over the minutes this takes);
 ``--indentation`` sets the depth (default the paper's 6 mm); ``--predictor-off`` times each large-deformation run
-again without its load-step predictor right after it (the ratio the median of those pairs') (the predictor's own gain, and that it leaves the
-motion and force as they were).
+again without its load-step predictor right after it, the ratio the median of those pairs' (the predictor's own
+gain, and that it leaves the motion and force as they were).
 
 ``--kernels``: the large deformation's internal force (``NeoHookean.internal_force``: deformation gradient,
 stress from F's components, element forces, sum) on the production mesh, against the same computed the textbook
@@ -28,10 +28,10 @@ timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import statistics
 import time
+from unittest import mock
 
 import numpy as np
 import scipy.sparse.linalg as spla
@@ -82,9 +82,9 @@ def _relative(a: float, b: float) -> float:
 def _paired(params, config, effects, repeats, plain=None):  # noqa: ANN001, ANN202
     """``repeats`` pairs of a linear run and the run with ``effects``, each pair back to back: the effect run's
     result, its median time and the median of the pairs' time ratios (the machine's load drifts over minutes,
-    and each ratio compares runs seconds apart), and the linear times. ``plain``: a context manager under which
-    the effect run is repeated right after it (the predictor off), ``(result, median time, median ratio to the
-    effect run's)`` of those added."""
+    and each ratio compares runs seconds apart), the linear times, and ``None``; or, given ``plain`` (a factory of
+    context managers under which the effect run is repeated right after it: the predictor off), last ``(result,
+    median time, median ratio of the effect run's time to it)`` of those."""
     results, times, linear, plains, plain_times = [], [], [], [], []
     for _ in range(repeats):
         linear.append(solve(params, config, keep_field=False).result.timings_s["total"])
@@ -94,21 +94,9 @@ def _paired(params, config, effects, repeats, plain=None):  # noqa: ANN001, ANN2
             with plain():
                 plains.append(solve(params, config.replaced(effects=effects), keep_field=False).result)
             plain_times.append(plains[-1].timings_s["total"])
-    out = (results[0], statistics.median(times), statistics.median(t / b for t, b in zip(times, linear)), linear)
-    if plain is None:
-        return out
-    return (*out, (plains[0], statistics.median(plain_times), statistics.median(t / p for t, p in zip(times, plain_times))))
-
-
-@contextlib.contextmanager
-def _predictor_off():  # noqa: ANN202
-    import fem.effects.large_deformation as ld
-
-    was, ld.PREDICTOR = ld.PREDICTOR, False
-    try:
-        yield
-    finally:
-        ld.PREDICTOR = was
+    without = None if plain is None else (plains[0], statistics.median(plain_times),
+                                          statistics.median(t / p for t, p in zip(times, plain_times)))
+    return results[0], statistics.median(times), statistics.median(t / b for t, b in zip(times, linear)), linear, without
 
 
 def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: bool = False) -> dict:
@@ -127,12 +115,13 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
         # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
         for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
             with_plain = predictor_off and name == ld.LargeDeformation.name
-            result, t, ratio, linear, *rest = _paired(params, config, effects, repeats, _predictor_off if with_plain else None)
+            plain_runs = (lambda: mock.patch.object(ld, "PREDICTOR", False)) if with_plain else None
+            result, t, ratio, linear, without = _paired(params, config, effects, repeats, plain_runs)
             linear_all += linear
             out[label] = {"total_s": t, "ratio_to_linear": ratio, "linear_s": statistics.median(linear),
                           **{k: v for k, v in result.effect_outputs.items() if isinstance(v, int)}}
             if with_plain:
-                plain, t_plain, predictor_ratio = rest[0]
+                plain, t_plain, predictor_ratio = without
                 out[label]["without_predictor"] = {
                     "total_s": t_plain, "predictor_time_ratio": predictor_ratio,
                     **{k: plain.effect_outputs[k] for k in ("newton_iterations", "tangent_factorizations", "indefinite_tangents", "step_cuts")},
@@ -239,9 +228,7 @@ if __name__ == "__main__":
     if a.effects_cost:
         r = effects_cost(a.case, a.repeats, a.indentation, a.predictor_off)
         for name, v in r.items():
-            if isinstance(v, dict):
-                if name == "linear_s":
-                    continue
+            if isinstance(v, dict) and "total_s" in v:  # an effect's (not the linear runs' summary)
                 print(f"{name}: {v['total_s']:.2f} s over {r['load_steps']} load steps to {r['indentation_mm']:g} mm = "
                       f"{v['ratio_to_linear']:.2f} x the linear run (the median ratio of {a.repeats} pairs run back to back; "
                       f"linear {v['linear_s']:.2f} s)")
