@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/bench_fem.py [--case cube_full|cube_partial|hemisphere] [--repeats 3] [--skip-naive]
                                           [--effects-cost [--indentation MM] [--predictor-off]] [--kernels]
+                                          [--iteration]
 
 Prints the wall time per run split into meshing, assembly, factorisation (with the Schur complement on the
 contact DOFs), tracking, contact and total (median of ``--repeats`` runs), the cost of a moduli-only change
@@ -23,6 +24,14 @@ gain, and that it leaves the motion and force as they were).
 stress from F's components, element forces, sum) on the production mesh, against the same computed the textbook
 way (``numpy.einsum`` for F and the element forces, LAPACK's batched ``det`` and ``inv`` for the stress), both
 timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
+
+``--iteration``: where a large-deformation run's time goes, with the sharp rim and the rounded one, from the
+run's own accounting (``timings_s["newton_<part>"]``: the tangents' assembly, their factorisations, the
+substitutions, the contact solves between them, the residuals), each part as a ratio to a linear run just before
+it (the median of ``--repeats`` pairs); the iterations' share is the floor that no saving of factorisations can
+go below. Then one substitution with the Schur block (MKL PARDISO's split forward and back substitution) against a
+solve with a factor that has none, on the tangent at rest, and what dropping the block would cost instead: the
+zone's compliance from one solve per contact DOF at each factorisation, and two substitutions per iteration.
 """
 
 from __future__ import annotations
@@ -172,6 +181,73 @@ def kernels(case: str, repeats: int) -> dict:
             "max_rel_difference": float(np.abs(ours - ref).max() / np.abs(ref).max())}
 
 
+def iteration_parts(case: str, repeats: int) -> dict:
+    """Where a large-deformation run's time goes (sharp rim, rounded), each part as a ratio to a linear run just
+    before it, and the substitution with the Schur block against one without it (see ``--iteration``)."""
+    from fem.body import build_body
+    from fem.contact_zone import contact_zone
+    from fem.effects import resolve_physics
+    from fem.effects.large_deformation import DIM, TIME_PARTS, NeoHookean, element_lame
+    from fem.linsolve import PardisoSchur
+
+    params, config = paper_cases()[case], ModelConfig(effects=({"name": "large_deformation"},))
+    solve(params, config.replaced(mesh_refinement=0.3, effects=()), keep_field=False)  # warm-up
+    out: dict = {"case": case}
+    for label, effects in (("large_deformation", ({"name": "large_deformation"},)),
+                           ("large_deformation + indentor_edge", ({"name": "large_deformation"}, {"name": "indentor_edge"}))):
+        runs = []
+        for _ in range(repeats):
+            linear = solve(params, config.replaced(effects=()), keep_field=False).result.timings_s["total"]
+            runs.append((solve(params, config.replaced(effects=effects), keep_field=False).result, linear))
+        r, linear = sorted(runs, key=lambda run: run[0].timings_s["total"] / run[1])[len(runs) // 2]  # the median pair
+        parts = {part: r.timings_s[f"newton_{part}"] for part in TIME_PARTS}
+        outputs = r.effect_outputs
+        out[label] = {"total_s": r.timings_s["total"], "linear_s": linear, "ratio_to_linear": r.timings_s["total"] / linear,
+                      **{k: outputs[k] for k in ("newton_iterations", "substitutions", "tangent_factorizations")},
+                      "parts_s": parts, "parts_ratio": {k: v / linear for k, v in parts.items()},
+                      "rest_ratio": (r.timings_s["total"] - sum(parts.values())) / linear,
+                      "substitution_s": parts["solves"] / outputs["substitutions"],
+                      "refactorisation_s": (parts["tangents"] + parts["factorisations"]) / outputs["tangent_factorizations"]}
+
+    # One substitution with the Schur block (a condensed solve, the contact between doing nothing) against a solve
+    # with a factor that has none, on the tangent at rest; and what the second would cost at each factorisation: the
+    # zone's compliance, one solve per contact DOF.
+    physics = resolve_physics(params, config)
+    pm = mesh_phantom(params, config.mesh_refinement)
+    body = build_body(pm, physics, config.element_order, stiffness=False)
+    material = NeoHookean(body.basis, *element_lame(pm, physics))
+    dofs = body.zone_dofs(contact_zone(pm, body.basis, config.element_order, config.indentation_mm))
+    K = body.block_reduction(material.pattern).matrix(material.tangent_blocks(np.zeros((body.basis.N, DIM)))[0])
+    b = np.random.default_rng(0).standard_normal(K.shape[0])
+    unit = np.zeros((K.shape[0], dofs.size))
+    unit[dofs, np.arange(dofs.size)] = 1.0
+    schur, plain = PardisoSchur(K, dofs), PardisoSchur(K, np.zeros(0, dtype=np.int64))
+
+    def timed(fn, calls: int) -> float:  # noqa: ANN001
+        fn()
+        sets = []
+        for _ in range(repeats):
+            tic = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            sets.append((time.perf_counter() - tic) / calls)
+        return statistics.median(sets)
+
+    try:
+        out["solves"] = {
+            "dofs": int(K.shape[0]), "contact_dofs": int(dofs.size),
+            "condensed_s": timed(lambda: schur.solve_condensed(b, lambda x_s: 0.0 * x_s), 10),
+            "plain_s": timed(lambda: plain.solve(b), 10),
+            "refactor_schur_s": timed(lambda: schur.refactor(K), 1),
+            "refactor_plain_s": timed(lambda: plain.refactor(K), 1),
+            "compliance_by_solves_s": timed(lambda: plain.solve(unit), 1),
+        }
+    finally:
+        schur.close()
+        plain.close()
+    return out
+
+
 def main(case="cube_full", repeats=3, skip_naive=False) -> dict:
     params = paper_cases()[case]
     config = ModelConfig()
@@ -215,7 +291,28 @@ if __name__ == "__main__":
     ap.add_argument("--predictor-off", action="store_true", help="with --effects-cost: each large-deformation run again without "
                     "its load-step predictor (fem.effects.large_deformation.PREDICTOR), as a ratio to it")
     ap.add_argument("--kernels", action="store_true", help="the large deformation's internal force against its einsum reference")
+    ap.add_argument("--iteration", action="store_true", help="a large-deformation Newton iteration's parts, and the runs accounted for by them")
     a = ap.parse_args()
+    if a.iteration:
+        r = iteration_parts(a.case, a.repeats)
+        for name, v in r.items():
+            if not (isinstance(v, dict) and "parts_s" in v):
+                continue
+            print(f"{name}: {v['total_s']:.2f} s = {v['ratio_to_linear']:.2f} x the linear run just before it (the median of "
+                  f"{a.repeats} pairs; linear {v['linear_s']:.2f} s); {v['newton_iterations']} iterations, {v['substitutions']} "
+                  f"substitutions ({1e3 * v['substitution_s']:.1f} ms each), {v['tangent_factorizations']} factorisations "
+                  f"({v['refactorisation_s']:.2f} s each with the tangent's assembly). Of the linear run's time:")
+            print("  " + ", ".join(f"{part} {x:.2f}" for part, x in v["parts_ratio"].items()) + f", the rest {v['rest_ratio']:.2f}")
+            it = v["parts_ratio"]
+            print(f"  the iterations alone (substitutions, contact, residuals): {it['solves'] + it['contact'] + it['residuals']:.2f} x")
+        w = r["solves"]
+        print(f"one substitution, {w['dofs']:,} DOFs ({w['contact_dofs']} on the contact zone): {1e3 * w['condensed_s']:.1f} ms with the "
+              f"Schur block against {1e3 * w['plain_s']:.1f} ms without it ({w['condensed_s'] / w['plain_s']:.2f} x); a refactorisation "
+              f"{w['refactor_schur_s']:.2f} s against {w['refactor_plain_s']:.2f} s; without the Schur block the zone's compliance takes "
+              f"{w['contact_dofs']} solves at each factorisation, {w['compliance_by_solves_s']:.2f} s, and each iteration two "
+              f"substitutions (before the contact and after it): {2 * w['plain_s'] / w['condensed_s']:.2f} x the condensed one")
+        print(json.dumps(r))
+        raise SystemExit(0)
     if a.kernels:
         r = kernels(a.case, a.repeats)
         print(f"large deformation's internal force, {r['elements']:,} elements of {r['nodes_per_element']} nodes: "

@@ -401,6 +401,20 @@ def test_large_deformation_small_indentation_is_the_linear_model():
     assert nl.force_n == pytest.approx(lin.force_n, rel=5e-3)
 
 
+def test_large_deformation_accounts_for_its_time():
+    """The run reports where its Newton solve's time went (``timings_s["newton_<part>"]``, what
+    ``scripts/bench_fem.py --iteration`` reads): every part spent, together within the Newton solve's own time, and
+    one substitution per iteration that did not converge."""
+    import fem.effects.large_deformation as ld
+
+    r = run(effects=[{"name": "large_deformation"}], indentation_mm=2.0, load_steps=4).result
+    parts = {part: r.timings_s[f"newton_{part}"] for part in ld.TIME_PARTS}
+    assert all(seconds > 0 for seconds in parts.values()), parts
+    assert sum(parts.values()) <= r.timings_s["newton"]
+    assert r.effect_outputs["step_cuts"] == 0
+    assert r.effect_outputs["substitutions"] == r.effect_outputs["newton_iterations"] - 4
+
+
 def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
     """The large deformation's convergence test (``TOLERANCE``) against a solve a thousand times tighter, on the
     coarse cube with the rounded rim, 10 steps to 6 mm: motion and force agree to 2e-5 at every step (a quarter
@@ -605,6 +619,14 @@ def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
                       r"(skin|gel|target), ([0-9.]+) R from the indentor's axis\) to ([0-9.]+) .*J down to ([0-9.]+)", str(info.value))
     assert found, str(info.value)
     assert float(found[1]) < 1 < float(found[4]) and 0 < float(found[5]) < 1.5 and float(found[3]) >= 0
+    # ... and whether the most crushed element was distorted at rest (a mesh defect) or crushed by the deformation.
+    shape = re.search(r"J down to [0-9.]+ \(at \(.*\) mm, (skin|gel|target), [0-9.]+ R from the indentor's axis, in an element "
+                      r"(well shaped|distorted|of ordinary shape) at rest: mean-ratio quality ([0-9.]+), the (skin|gel|target)'s "
+                      r"median ([0-9.]+)\)", str(info.value))
+    assert shape, str(info.value)
+    assert shape[1] == shape[4] and 0 < float(shape[3]) <= 1 and 0 < float(shape[5]) <= 1
+    if shape[3] != shape[5]:  # (equal to the digits shown, either side of the median)
+        assert (shape[2] == "well shaped") == (float(shape[3]) > float(shape[5]))
     assert partial.value_at(3.0) > 0 and math.isnan(partial.value_at(5.0))
 
 
