@@ -245,7 +245,14 @@ def _materials(p: PhantomParams) -> str:
 
 
 def _cost(result: FEResult) -> str:
-    parts = ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items() if k != "total")
+    """Size and wall time, with the top-level parts; a part's own parts (``newton_<part>``) in brackets after it."""
+    timings = result.timings_s
+
+    def part(k: str) -> str:
+        sub = ", ".join(f"{s.removeprefix(k + '_')} {v:.2f}" for s, v in timings.items() if s.startswith(k + "_"))
+        return f"{k} {timings[k]:.2f} s" + (f" [{sub}]" if sub else "")
+
+    parts = ", ".join(part(k) for k in timings if k != "total" and not any(k.startswith(t + "_") for t in timings))
     wall = f"wall {result.wall_s:.2f} s" if math.isfinite(result.wall_s) else "wall n/a"
     return f"DOFs {result.dofs:,}  elements {result.elements:,}  {wall}" + (f" ({parts})" if parts else "")
 

@@ -28,10 +28,11 @@ timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
 ``--iteration``: where a large-deformation run's time goes, with the sharp rim and the rounded one, from the
 run's own accounting (``timings_s["newton_<part>"]``: the tangents' assembly, their factorisations, the
 substitutions, the contact solves between them, the residuals), each part as a ratio to a linear run just before
-it (the median of ``--repeats`` pairs); the iterations' share is the floor that no saving of factorisations can
-go below. Then one substitution with the Schur block (MKL PARDISO's split forward and back substitution) against a
+it (the run of the pair with the median ratio of ``--repeats``, an odd count); the iterations' share, with the
+run's fixed rest and a single factorisation, is the floor that no saving of factorisations can go below. Then one substitution with the Schur block (MKL PARDISO's split forward and back substitution) against a
 solve with a factor that has none, on the tangent at rest, and what dropping the block would cost instead: the
-zone's compliance from one solve per contact DOF at each factorisation, and two substitutions per iteration.
+zone's compliance from a solve with one right-hand side per contact DOF at each factorisation, and two
+substitutions per iteration.
 """
 
 from __future__ import annotations
@@ -190,29 +191,31 @@ def iteration_parts(case: str, repeats: int) -> dict:
     from fem.effects.large_deformation import DIM, TIME_PARTS, NeoHookean, element_lame
     from fem.linsolve import PardisoSchur
 
-    params, config = paper_cases()[case], ModelConfig(effects=({"name": "large_deformation"},))
-    solve(params, config.replaced(mesh_refinement=0.3, effects=()), keep_field=False)  # warm-up
+    if repeats % 2 == 0:
+        raise ValueError(f"--repeats: got {repeats}; --iteration needs an odd count (it reports the median pair's run)")
+    params, config = paper_cases()[case], ModelConfig()
+    solve(params, config.replaced(mesh_refinement=0.3), keep_field=False)  # warm-up
     out: dict = {"case": case}
     for label, effects in (("large_deformation", ({"name": "large_deformation"},)),
                            ("large_deformation + indentor_edge", ({"name": "large_deformation"}, {"name": "indentor_edge"}))):
         runs = []
         for _ in range(repeats):
-            linear = solve(params, config.replaced(effects=()), keep_field=False).result.timings_s["total"]
+            linear = solve(params, config, keep_field=False).result.timings_s["total"]
             runs.append((solve(params, config.replaced(effects=effects), keep_field=False).result, linear))
         r, linear = sorted(runs, key=lambda run: run[0].timings_s["total"] / run[1])[len(runs) // 2]  # the median pair
         parts = {part: r.timings_s[f"newton_{part}"] for part in TIME_PARTS}
         outputs = r.effect_outputs
         out[label] = {"total_s": r.timings_s["total"], "linear_s": linear, "ratio_to_linear": r.timings_s["total"] / linear,
-                      **{k: outputs[k] for k in ("newton_iterations", "substitutions", "tangent_factorizations")},
+                      **{k: outputs[k] for k in ("newton_iterations", "substitutions", "tangent_factorizations", "step_cuts")},
                       "parts_s": parts, "parts_ratio": {k: v / linear for k, v in parts.items()},
                       "rest_ratio": (r.timings_s["total"] - sum(parts.values())) / linear,
-                      "substitution_s": parts["solves"] / outputs["substitutions"],
-                      "refactorisation_s": (parts["tangents"] + parts["factorisations"]) / outputs["tangent_factorizations"]}
+                      "substitution_s": parts["substitutions"] / outputs["substitutions"],
+                      "refactorisation_s": (parts["tangents"] + parts["factorizations"]) / outputs["tangent_factorizations"]}
 
     # One substitution with the Schur block (a condensed solve, the contact between doing nothing) against a solve
     # with a factor that has none, on the tangent at rest; and what the second would cost at each factorisation: the
-    # zone's compliance, one solve per contact DOF.
-    physics = resolve_physics(params, config)
+    # zone's compliance, a solve with one right-hand side per contact DOF.
+    physics = resolve_physics(params, config.replaced(effects=({"name": "large_deformation"},)))
     pm = mesh_phantom(params, config.mesh_refinement)
     body = build_body(pm, physics, config.element_order, stiffness=False)
     material = NeoHookean(body.basis, *element_lame(pm, physics))
@@ -284,7 +287,7 @@ def main(case="cube_full", repeats=3, skip_naive=False) -> dict:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--case", default="cube_full", choices=sorted(paper_cases()))
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=3, help="runs of each kind (odd, with --iteration)")
     ap.add_argument("--skip-naive", action="store_true")
     ap.add_argument("--effects-cost", action="store_true", help="each nonlinear effect's cost over the linear run")
     ap.add_argument("--indentation", type=float, default=6.0, help="with --effects-cost: the depth (mm)")
@@ -301,15 +304,19 @@ if __name__ == "__main__":
             print(f"{name}: {v['total_s']:.2f} s = {v['ratio_to_linear']:.2f} x the linear run just before it (the median of "
                   f"{a.repeats} pairs; linear {v['linear_s']:.2f} s); {v['newton_iterations']} iterations, {v['substitutions']} "
                   f"substitutions ({1e3 * v['substitution_s']:.1f} ms each), {v['tangent_factorizations']} factorisations "
-                  f"({v['refactorisation_s']:.2f} s each with the tangent's assembly). Of the linear run's time:")
+                  f"({v['refactorisation_s']:.2f} s each with the tangent's assembly), {v['step_cuts']} step cuts. Of the "
+                  "linear run's time:")
             print("  " + ", ".join(f"{part} {x:.2f}" for part, x in v["parts_ratio"].items()) + f", the rest {v['rest_ratio']:.2f}")
             it = v["parts_ratio"]
-            print(f"  the iterations alone (substitutions, contact, residuals): {it['solves'] + it['contact'] + it['residuals']:.2f} x")
+            alone = it["substitutions"] + it["contact"] + it["residuals"]
+            one = (it["tangents"] + it["factorizations"]) / v["tangent_factorizations"]
+            print(f"  the iterations alone (substitutions, contact, residuals): {alone:.2f} x; with the rest and a single "
+                  f"factorisation, the least this run could cost with its iterations as they are: {alone + v['rest_ratio'] + one:.2f} x")
         w = r["solves"]
         print(f"one substitution, {w['dofs']:,} DOFs ({w['contact_dofs']} on the contact zone): {1e3 * w['condensed_s']:.1f} ms with the "
               f"Schur block against {1e3 * w['plain_s']:.1f} ms without it ({w['condensed_s'] / w['plain_s']:.2f} x); a refactorisation "
               f"{w['refactor_schur_s']:.2f} s against {w['refactor_plain_s']:.2f} s; without the Schur block the zone's compliance takes "
-              f"{w['contact_dofs']} solves at each factorisation, {w['compliance_by_solves_s']:.2f} s, and each iteration two "
+              f"a solve with {w['contact_dofs']} right-hand sides at each factorisation, {w['compliance_by_solves_s']:.2f} s, and each iteration two "
               f"substitutions (before the contact and after it): {2 * w['plain_s'] / w['condensed_s']:.2f} x the condensed one")
         print(json.dumps(r))
         raise SystemExit(0)

@@ -404,7 +404,8 @@ def test_large_deformation_small_indentation_is_the_linear_model():
 def test_large_deformation_accounts_for_its_time():
     """The run reports where its Newton solve's time went (``timings_s["newton_<part>"]``, what
     ``scripts/bench_fem.py --iteration`` reads): every part spent, together within the Newton solve's own time, and
-    one substitution per iteration that did not converge."""
+    one substitution per iteration that does not end its step (so, with no step cut, no gravity preload and no
+    rupture, the iterations less one per load step)."""
     import fem.effects.large_deformation as ld
 
     r = run(effects=[{"name": "large_deformation"}], indentation_mm=2.0, load_steps=4).result
@@ -621,12 +622,12 @@ def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
     assert float(found[1]) < 1 < float(found[4]) and 0 < float(found[5]) < 1.5 and float(found[3]) >= 0
     # ... and whether the most crushed element was distorted at rest (a mesh defect) or crushed by the deformation.
     shape = re.search(r"J down to [0-9.]+ \(at \(.*\) mm, (skin|gel|target), [0-9.]+ R from the indentor's axis, in an element "
-                      r"(well shaped|distorted|of ordinary shape) at rest: mean-ratio quality ([0-9.]+), the (skin|gel|target)'s "
+                      r"(well shaped|distorted|of ordinary shape) at rest: mean-ratio quality ([0-9.]+), the \1's "
                       r"median ([0-9.]+)\)", str(info.value))
     assert shape, str(info.value)
-    assert shape[1] == shape[4] and 0 < float(shape[3]) <= 1 and 0 < float(shape[5]) <= 1
-    if shape[3] != shape[5]:  # (equal to the digits shown, either side of the median)
-        assert (shape[2] == "well shaped") == (float(shape[3]) > float(shape[5]))
+    assert 0 < float(shape[3]) <= 1 and 0 < float(shape[4]) <= 1
+    if shape[3] != shape[4]:  # (equal to the digits shown, either side of the median)
+        assert (shape[2] == "well shaped") == (float(shape[3]) > float(shape[4]))
     assert partial.value_at(3.0) > 0 and math.isnan(partial.value_at(5.0))
 
 

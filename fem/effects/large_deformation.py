@@ -79,8 +79,13 @@ NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
 """Iterates over which the kept tangent's iteration is extrapolated (``fem.anderson``)."""
-TIME_PARTS = ("tangents", "factorisations", "solves", "contact", "residuals")
-"""The parts of the Newton solve's time that a run reports (``timings_s["newton_<part>"]``)."""
+TIME_PARTS = ("tangents", "factorizations", "substitutions", "contact", "residuals")
+"""The parts of the Newton solve's time that a run reports (``timings_s["newton_<part>"]``): the tangents' assembly,
+their factorisations (with the zone's compliance), the forward and back substitutions, the contact solves between
+them, and the residuals (the internal force)."""
+QUALITY_PERCENTILE = 5
+"""A failure's note calls the most crushed element distorted at rest when its mean-ratio quality lies below this
+percentile of its material's elements (a mesh defect, not the deformation's doing)."""
 
 
 class LargeDeformation(Effect):
@@ -352,7 +357,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     outputs["tangent_factorizations"] = newton.factorizations
     outputs["indefinite_tangents"] = newton.indefinite_tangents
     outputs["step_cuts"] = newton.cuts
-    outputs["substitutions"] = newton.solves
+    outputs["substitutions"] = newton.substitutions
     outputs["contact_accepts"] = newton.contact_accepts
     outputs["predictor_rejections"] = newton.predictor_rejections
     timings["total"] = time.perf_counter() - t_start
@@ -474,7 +479,9 @@ RIM_BAND = (0.7, 1.3)
 
 def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float, edge_radius_mm: float = 0.0) -> str:  # noqa: ANN001 - a PhantomMesh
     """Where the last converged state strained most, for a failure's message, with each place's distance from the
-    indentor's axis in indentor radii; when the largest stretch lies beside the rim, the hint that goes with it."""
+    indentor's axis in indentor radii, and whether the element where ``J`` is least was distorted at rest (its
+    mean-ratio quality against its material's: ``QUALITY_PERCENTILE``); when the largest stretch lies beside the rim,
+    the hint that goes with it."""
     from fem.mesh import MATERIALS, element_quality
 
     g = pm.geometry
@@ -492,18 +499,20 @@ def strain_note(material: NeoHookean, u: np.ndarray, pm, depth: float, edge_radi
     e_j = x["j_min"][2]
     quality = element_quality(pm.mesh)
     same = quality[pm.material == pm.material[e_j]]
-    shape = ("well shaped at rest" if quality[e_j] >= np.median(same) else
-             "distorted at rest" if quality[e_j] < np.percentile(same, 5) else "of ordinary shape at rest")
+    median = float(np.median(same))
+    shape = ("well shaped at rest" if quality[e_j] >= median else
+             "distorted at rest" if quality[e_j] < np.percentile(same, QUALITY_PERCENTILE) else "of ordinary shape at rest")
     text = (f"At the last converged step ({depth:g} mm) the principal stretches span {x['stretch_min'][0]:.2f} (at "
             f"{where('stretch_min')}) to {x['stretch_max'][0]:.2f} (at {where('stretch_max')}); J down to {x['j_min'][0]:.2f} "
             f"(at {where('j_min')}, in an element {shape}: mean-ratio quality {quality[e_j]:.2f}, the "
-            f"{MATERIALS[int(pm.material[e_j])]}'s median {np.median(same):.2f})")
+            f"{MATERIALS[int(pm.material[e_j])]}'s median {median:.2f})")
     if RIM_BAND[0] <= radii(x["stretch_max"][1]) <= RIM_BAND[1] and x["stretch_max"][0] > 1.5:
         edge = ("its sharp edge concentrates strain: a rounded edge (effect indentor_edge) may carry the run further"
                 if edge_radius_mm <= 0.0 else
                 f"its edge (rounded, radius {edge_radius_mm:g} mm) concentrates strain: a larger radius may carry the run further")
-        text += (f". The largest stretch lies beside the indentor's rim, where {edge}; a finer mesh does not (it resolves the "
-                 "strain there sooner), and a real skin may tear there (effect rupture, which combines with large deformation)")
+        text += (f". The largest stretch lies beside the indentor's rim, where {edge}; a finer mesh need not (it resolves "
+                 "the strain there: on the production hemisphere it stalled sooner), and a real skin may tear there (effect "
+                 "rupture, which combines with large deformation)")
     return text
 
 
@@ -532,11 +541,10 @@ class Newton:
         self._last: tuple[np.ndarray, np.ndarray] | None = None
         """The last state and its residual (reduced internal force plus springs), read-only: a load step starts
         where the previous one converged."""
-        self.solves = 0
-        """Forward and back substitutions made (one per iteration that does not converge)."""
+        self.substitutions = 0
+        """Forward and back substitutions made: one per iteration that does not end its step."""
         self.seconds = dict.fromkeys(TIME_PARTS, 0.0)
-        """Where the time went: the tangents' assembly, their factorisations (with the zone's compliance), the
-        substitutions, the contact solves between them, and the residuals (the internal force)."""
+        """Where the time went (``TIME_PARTS``)."""
 
     def close(self) -> None:
         if self.factor is not None:
@@ -562,9 +570,15 @@ class Newton:
     def _refactor(self, K: sp.csr_matrix) -> None:
         """Factorise the tangent: Cholesky while it is positive definite, else symmetric indefinite LDL^T; a
         PARDISO factor is refactorised in place (its ordering and symbolic analysis reused)."""
+        tic = time.perf_counter()
+        try:
+            self._factorize(K)
+        finally:
+            self.seconds["factorizations"] += time.perf_counter() - tic
+
+    def _factorize(self, K: sp.csr_matrix) -> None:
         from fem.linsolve import factorize
 
-        tic = time.perf_counter()
         factor = None
         if self.factor is not None and hasattr(self.factor, "refactor"):
             try:
@@ -589,7 +603,6 @@ class Newton:
             self.indefinite_tangents += 1
         self.C_hat = self.zmap.compliance(factor.schur)
         self.factorizations += 1
-        self.seconds["factorisations"] += time.perf_counter() - tic
 
     def advance(self, q, f_ext, problem_of, start, delta, previous, where, w_ref, cuts=0, guess=None):  # noqa: ANN001, ANN201
         """Equilibrium at ``delta`` from the converged state ``q`` at ``start``, its Newton iteration started from
@@ -656,31 +669,33 @@ class Newton:
                         f"({exc}); residual history {', '.join(f'{h:.1e}' for h in history)}. Hint: the body may "
                         "have lost stability (a buckling skin); more load steps, or a smaller indentation"
                     ) from exc
-            self.solves += 1
-            tic = time.perf_counter()
-            if problem_of is None:
-                dq = self.factor.solve(f_ext - r_int)
-                self.seconds["solves"] += time.perf_counter() - tic
-                q = mixing(q, q + dq)
-                continue
-            # The contact solved on the condensed tangent inside one solve: the rest of the load moves the zone
-            # by x_s, which is the contact problem's offset; its forces are added before the back substitution.
-            problem, q_zone = problem_of(self.C_hat), q[self.zmap.dofs]
+            if problem_of is not None:
+                # The contact solved on the condensed tangent inside one solve: the rest of the load moves the zone
+                # by x_s, which is the contact problem's offset; its forces are added before the back substitution.
+                problem, q_zone = problem_of(self.C_hat), q[self.zmap.dofs]
 
-            def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, forces=force) -> np.ndarray:  # noqa: ANN001
-                nonlocal contact
-                tic_contact = time.perf_counter()
-                offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
-                contact = problem.solve_step(delta, previous, forces, offset, accept=CONTACT_ACCEPT)
-                self.contact_accepts += math.isfinite(contact.accepted)
-                load = self.zmap.dof_load(contact.force)
-                self.seconds["contact"] += time.perf_counter() - tic_contact
-                return load
+                def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, forces=force) -> np.ndarray:  # noqa: ANN001
+                    nonlocal contact
+                    tic_contact = time.perf_counter()
+                    offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
+                    contact = problem.solve_step(delta, previous, forces, offset, accept=CONTACT_ACCEPT)
+                    self.contact_accepts += math.isfinite(contact.accepted)
+                    load = self.zmap.dof_load(contact.force)
+                    self.seconds["contact"] += time.perf_counter() - tic_contact
+                    return load
 
-            contact_before = self.seconds["contact"]
-            q_next = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
-            self.seconds["solves"] += time.perf_counter() - tic - (self.seconds["contact"] - contact_before)
+            self.substitutions += 1
+            tic, contact_before = time.perf_counter(), self.seconds["contact"]
+            try:
+                if problem_of is None:
+                    q_next = q + self.factor.solve(f_ext - r_int)
+                else:
+                    q_next = q + self.factor.solve_condensed(f_ext - r_int, zone_load)
+            finally:  # the contact's own time, inside the substitution, counted apart
+                self.seconds["substitutions"] += time.perf_counter() - tic - (self.seconds["contact"] - contact_before)
             q = mixing(q, q_next)
+            if problem_of is None:
+                continue
             drift = float(np.abs(q[self.zmap.dofs] - q_next[self.zmap.dofs]).max())
             force = contact.force
         if not converged:
