@@ -28,6 +28,7 @@ from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
 from fem.params import ModelConfig, PhantomParams
 from fem.result import FEResult, StepResult, model_version_of
+from fem.threads import fe_threads
 
 logger = logging.getLogger(__name__)
 
@@ -64,7 +65,13 @@ def tracked_points(pm: PhantomMesh, inside: bool = False) -> np.ndarray:
 
 
 def solve(params: PhantomParams, config: ModelConfig | None = None, *, keep_field: bool = True) -> Solution:
-    """Run the FE model of ``params`` under ``config``; raise ``FEError`` if meshing or solving fails."""
+    """Run the FE model of ``params`` under ``config``; raise ``FEError`` if meshing or solving fails. OpenBLAS is
+    held to one thread meanwhile (``fem.threads``)."""
+    with fe_threads():
+        return _solve(params, config, keep_field)
+
+
+def _solve(params: PhantomParams, config: ModelConfig | None, keep_field: bool) -> Solution:
     config = config or ModelConfig()
     physics = resolve_physics(params, config)
     if physics.large_deformation:

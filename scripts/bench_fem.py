@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/bench_fem.py [--case cube_full|cube_partial|hemisphere] [--repeats 3] [--skip-naive]
                                           [--effects-cost [--indentation MM] [--predictor-off]] [--kernels]
-                                          [--iteration]
+                                          [--iteration] [--openblas]
 
 Prints the wall time per run split into meshing, assembly, factorisation (with the Schur complement on the
 contact DOFs), tracking, contact and total (median of ``--repeats`` runs), the cost of a moduli-only change
@@ -24,6 +24,10 @@ gain, and that it leaves the motion and force as they were).
 stress from F's components, element forces, sum) on the production mesh, against the same computed the textbook
 way (``numpy.einsum`` for F and the element forces, LAPACK's batched ``det`` and ``inv`` for the stress), both
 timed here on one displacement field (median of ``--repeats`` sets of 10 calls).
+
+``--openblas``: each run (linear; large deformation with the sharp rim and the rounded one) with OpenBLAS held to one
+thread during it (``fem.threads``, the default) against OpenBLAS left at its own threads, back to back with the order
+alternating, as the median of the pairs' time ratios; with each large-deformation run's substitution time.
 
 ``--iteration``: where a large-deformation run's time goes, with the sharp rim and the rounded one, from the
 run's own accounting (``timings_s["newton_<part>"]``: the tangents' assembly, their factorisations, the
@@ -251,6 +255,34 @@ def iteration_parts(case: str, repeats: int) -> dict:
     return out
 
 
+def openblas_threads(case: str, repeats: int) -> dict:
+    """Each run (linear; large deformation with the sharp rim and the rounded one) with OpenBLAS held to one thread
+    (``fem.threads``, the default) against OpenBLAS left at its own threads, the two back to back, their order
+    alternating: the medians of the time ratios (held over free) and of the times."""
+    import fem.threads
+
+    params, config = paper_cases()[case], ModelConfig()
+    solve(params, config.replaced(mesh_refinement=0.3), keep_field=False)  # warm-up
+    out: dict = {"case": case, "openblas_threads": fem.threads.OPENBLAS_THREADS}
+    for label, effects in (("linear", ()), ("large_deformation", ({"name": "large_deformation"},)),
+                           ("large_deformation + indentor_edge", ({"name": "large_deformation"}, {"name": "indentor_edge"}))):
+        runs: dict[str, list] = {"held": [], "free": []}
+        for k in range(repeats):
+            for mode in ("held", "free") if k % 2 == 0 else ("free", "held"):
+                threads = fem.threads.OPENBLAS_THREADS if mode == "held" else None
+                with mock.patch.object(fem.threads, "OPENBLAS_THREADS", threads):
+                    runs[mode].append(solve(params, config.replaced(effects=effects), keep_field=False).result)
+        total = {mode: [r.timings_s["total"] for r in rs] for mode, rs in runs.items()}
+        out[label] = {"held_s": statistics.median(total["held"]), "free_s": statistics.median(total["free"]),
+                      "ratio": statistics.median(h / f for h, f in zip(total["held"], total["free"])),
+                      "max_rel_difference": max(max(_relative(a.target_motion_mm, b.target_motion_mm), _relative(a.force_n, b.force_n))
+                                                for h, f in zip(runs["held"], runs["free"]) for a, b in zip(h.steps, f.steps, strict=True))}
+        if effects:
+            out[label]["substitution_ms"] = {mode: 1e3 * statistics.median(r.timings_s["newton_substitutions"] / r.effect_outputs["substitutions"]
+                                                                           for r in rs) for mode, rs in runs.items()}
+    return out
+
+
 def main(case="cube_full", repeats=3, skip_naive=False) -> dict:
     params = paper_cases()[case]
     config = ModelConfig()
@@ -295,7 +327,19 @@ if __name__ == "__main__":
                     "its load-step predictor (fem.effects.large_deformation.PREDICTOR), as a ratio to it")
     ap.add_argument("--kernels", action="store_true", help="the large deformation's internal force against its einsum reference")
     ap.add_argument("--iteration", action="store_true", help="a large-deformation Newton iteration's parts, and the runs accounted for by them")
+    ap.add_argument("--openblas", action="store_true", help="each run with OpenBLAS held to one thread (fem.threads) against left free")
     a = ap.parse_args()
+    if a.openblas:
+        r = openblas_threads(a.case, a.repeats)
+        for name, v in r.items():
+            if isinstance(v, dict):
+                sub = v.get("substitution_ms")
+                print(f"{name}: {v['held_s']:.2f} s with OpenBLAS held to {r['openblas_threads']} thread against {v['free_s']:.2f} s left free "
+                      f"= {v['ratio']:.3f} (the median of {a.repeats} pairs' ratios, their order alternating)"
+                      + (f"; a substitution {sub['held']:.1f} ms against {sub['free']:.1f} ms" if sub else "")
+                      + f"; motion and force within {v['max_rel_difference']:.1e}")
+        print(json.dumps(r))
+        raise SystemExit(0)
     if a.iteration:
         r = iteration_parts(a.case, a.repeats)
         for name, v in r.items():

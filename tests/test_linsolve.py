@@ -152,3 +152,39 @@ def test_refactor_on_a_seen_pattern_gathers_its_upper_triangle():
         assert f.refactor(other)
         assert np.linalg.norm(other @ f.solve(b) - b) <= 1e-9 * np.linalg.norm(b)
     f.close()
+
+
+def test_an_fe_run_holds_openblas_to_one_thread_and_leaves_mkl(monkeypatch):
+    """``fem.threads``: during a run OpenBLAS (numpy's and SciPy's) has one thread, MKL the threads it had; after it
+    both are as they were; with ``OPENBLAS_THREADS`` None nothing changes."""
+    import scipy.linalg  # noqa: F401 - SciPy's own OpenBLAS loaded, as in a run
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import fem.model
+    import fem.threads
+    from fem import PhantomParams
+
+    def threads() -> dict[str, set[int]]:
+        out: dict[str, set[int]] = {}
+        for lib in threadpool_info():
+            out.setdefault(lib["internal_api"], set()).add(lib["num_threads"])
+        return out
+
+    with threadpool_limits(limits=2, user_api="blas"):  # two threads each to start with, whatever the environment says
+        before = threads()
+        assert before["openblas"] == {2}
+        seen = []
+        mesh_phantom = fem.model.mesh_phantom
+
+        def recording(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+            seen.append(threads())
+            return mesh_phantom(*args, **kwargs)
+
+        monkeypatch.setattr(fem.model, "mesh_phantom", recording)
+        fem.model.solve(PhantomParams(), fem.model.ModelConfig(mesh_refinement=0.3, load_steps=2), keep_field=False)
+        assert seen[-1]["openblas"] == {1}
+        assert seen[-1].get("mkl") == before.get("mkl")
+        assert threads() == before
+        monkeypatch.setattr(fem.threads, "OPENBLAS_THREADS", None)
+        fem.model.solve(PhantomParams(), fem.model.ModelConfig(mesh_refinement=0.3, load_steps=2), keep_field=False)
+        assert seen[-1] == before
