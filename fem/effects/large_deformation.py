@@ -74,7 +74,7 @@ step's second iteration often reduces it by 0.5-0.6 only, where the contact set 
 with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
 (0.85 s): on the production cube 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt now and
 at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
-The time saved is within the machine's noise in those two benchmark runs (13.9x against 15.8x)."""
+The time saved is within the machine's noise in those two benchmark runs (13.9x at d9654f0 against 15.8x)."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
