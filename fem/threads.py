@@ -5,34 +5,60 @@ numpy's and SciPy's own OpenBLAS (the dense contact solves, the mixing, the batc
 force), each with its own thread pool. On two cores OpenBLAS's threads get in MKL's way: held to one thread
 during the run, a large-deformation substitution on the production cube took 50 ms against 70 ms with the sharp
 rim and 47 against 54 ms with the rounded one, the runs 0.72 and 0.92 of the time, the linear run 1.00
-(``python scripts/bench_fem.py --openblas`` -> runs/reports/bench_fem_openblas.txt; the machine's load moves the
-ratios). The results are the same to 1e-14. The campaign's workers are single-threaded throughout already
-(``sampling.executors``).
+(``python scripts/bench_fem.py --openblas`` -> runs/reports/bench_fem_openblas.txt, measured on this project's
+two-core machines; the machine's load moves the ratios). The results are the same to 1e-14.
+
+OpenBLAS's pool is process-wide (its pthreads layer), so runs in several threads of one process share the hold:
+it is set when the first run starts and restored when the last one ends (a count under a lock). The campaign's
+process pool and local Dask workers are single-threaded throughout already (``sampling.executors``).
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
+import threading
 from collections.abc import Iterator
 
 OPENBLAS_THREADS: int | None = 1
 """OpenBLAS's threads during a run; ``None`` leaves them as they are."""
 
+_lock = threading.Lock()
+_holders = 0
+_limiter = None  # threadpoolctl's limiter while any run holds OpenBLAS
 
-@functools.lru_cache(maxsize=1)
-def _controller():  # noqa: ANN202 - a threadpoolctl.ThreadpoolController
-    """The process's BLAS and OpenMP libraries, found once (numpy's and SciPy's OpenBLAS are loaded by then)."""
-    from threadpoolctl import ThreadpoolController
 
-    return ThreadpoolController()
+def _restore(limiter) -> None:  # noqa: ANN001 - a threadpoolctl limiter
+    """Put OpenBLAS back, from whichever thread ends the last run (threadpoolctl ignores OpenBLAS calls from a
+    thread other than the one that set it, unless that thread's claim is cleared)."""
+    from threadpoolctl import OpenBLASController
+
+    OpenBLASController.clear_controlling_thread(force=True)
+    try:
+        limiter.restore_original_limits()
+    finally:
+        OpenBLASController.clear_controlling_thread(force=True)
 
 
 @contextlib.contextmanager
 def fe_threads() -> Iterator[None]:
-    """Within: OpenBLAS at ``OPENBLAS_THREADS`` (restored after), MKL's threads as they were."""
+    """Within: OpenBLAS at ``OPENBLAS_THREADS`` (restored after the last concurrent run), MKL's threads as they
+    were. The libraries are looked up at each first entry, so an OpenBLAS loaded since is held too."""
+    global _holders, _limiter
     if OPENBLAS_THREADS is None:
         yield
         return
-    with _controller().select(internal_api="openblas").limit(limits=OPENBLAS_THREADS):
+    from threadpoolctl import OpenBLASController, ThreadpoolController
+
+    with _lock:
+        if _holders == 0:
+            OpenBLASController.clear_controlling_thread(force=True)
+            _limiter = ThreadpoolController().select(internal_api="openblas").limit(limits=OPENBLAS_THREADS)
+        _holders += 1
+    try:
         yield
+    finally:
+        with _lock:
+            _holders -= 1
+            if _holders == 0:
+                limiter, _limiter = _limiter, None
+                _restore(limiter)

@@ -263,7 +263,10 @@ def openblas_threads(case: str, repeats: int) -> dict:
 
     params, config = paper_cases()[case], ModelConfig()
     solve(params, config.replaced(mesh_refinement=0.3), keep_field=False)  # warm-up
-    out: dict = {"case": case, "openblas_threads": fem.threads.OPENBLAS_THREADS}
+    from threadpoolctl import threadpool_info
+
+    out: dict = {"case": case, "openblas_threads": fem.threads.OPENBLAS_THREADS,
+                 "threads_free": [(lib["internal_api"], lib["num_threads"]) for lib in threadpool_info()]}
     for label, effects in (("linear", ()), ("large_deformation", ({"name": "large_deformation"},)),
                            ("large_deformation + indentor_edge", ({"name": "large_deformation"}, {"name": "indentor_edge"}))):
         runs: dict[str, list] = {"held": [], "free": []}
@@ -334,8 +337,8 @@ if __name__ == "__main__":
         for name, v in r.items():
             if isinstance(v, dict):
                 sub = v.get("substitution_ms")
-                print(f"{name}: {v['held_s']:.2f} s with OpenBLAS held to {r['openblas_threads']} thread against {v['free_s']:.2f} s left free "
-                      f"= {v['ratio']:.3f} (the median of {a.repeats} pairs' ratios, their order alternating)"
+                print(f"{name}: held to {r['openblas_threads']} thread over left free, the median of {a.repeats} pairs' time ratios "
+                      f"(their order alternating): {v['ratio']:.3f}; the median times {v['held_s']:.2f} s held and {v['free_s']:.2f} s free"
                       + (f"; a substitution {sub['held']:.1f} ms against {sub['free']:.1f} ms" if sub else "")
                       + f"; motion and force within {v['max_rel_difference']:.1e}")
         print(json.dumps(r))
@@ -348,7 +351,7 @@ if __name__ == "__main__":
             print(f"{name}: {v['total_s']:.2f} s = {v['ratio_to_linear']:.2f} x the linear run just before it (the median of "
                   f"{a.repeats} pairs; linear {v['linear_s']:.2f} s); {v['newton_iterations']} iterations, {v['substitutions']} "
                   f"substitutions ({1e3 * v['substitution_s']:.1f} ms each), {v['tangent_factorizations']} factorisations "
-                  f"({v['refactorisation_s']:.2f} s each with the tangent's assembly), {v['step_cuts']} step cuts. Of the "
+                  f"({v['refactorisation_s']:.2f} s each with the tangent's assembly), {v['step_cuts']} step cut(s). Of the "
                   "linear run's time:")
             print("  " + ", ".join(f"{part} {x:.2f}" for part, x in v["parts_ratio"].items()) + f", the rest {v['rest_ratio']:.2f}")
             it = v["parts_ratio"]

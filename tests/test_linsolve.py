@@ -154,37 +154,64 @@ def test_refactor_on_a_seen_pattern_gathers_its_upper_triangle():
     f.close()
 
 
+@needs_mkl
 def test_an_fe_run_holds_openblas_to_one_thread_and_leaves_mkl(monkeypatch):
-    """``fem.threads``: during a run OpenBLAS (numpy's and SciPy's) has one thread, MKL the threads it had; after it
-    both are as they were; with ``OPENBLAS_THREADS`` None nothing changes."""
+    """``fem.threads``: during a run (a large-deformation one, sampled at each residual) OpenBLAS (numpy's and
+    SciPy's) has one thread, MKL the threads it had; after it both are as they were, also when two runs overlap in
+    two threads (held until the last one ends); with ``OPENBLAS_THREADS`` None nothing changes."""
+    import threading
+
     import scipy.linalg  # noqa: F401 - SciPy's own OpenBLAS loaded, as in a run
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    import fem.model
+    import fem.effects.large_deformation as ld
     import fem.threads
-    from fem import PhantomParams
+    from fem import ModelConfig, PhantomParams
+    from fem.model import solve
 
     def threads() -> dict[str, set[int]]:
         out: dict[str, set[int]] = {}
         for lib in threadpool_info():
-            out.setdefault(lib["internal_api"], set()).add(lib["num_threads"])
+            if lib["internal_api"] in ("openblas", "mkl"):
+                out.setdefault(lib["internal_api"], set()).add(lib["num_threads"])
         return out
 
+    seen: list[dict[str, set[int]]] = []
+    residual = ld.Newton._residual_tangent
+
+    def recording(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        seen.append(threads())
+        return residual(self, *args, **kwargs)
+
+    monkeypatch.setattr(ld.Newton, "_residual_tangent", recording)
+    config = ModelConfig(mesh_refinement=0.3, load_steps=2, indentation_mm=1.0)
     with threadpool_limits(limits=2, user_api="blas"):  # two threads each to start with, whatever the environment says
         before = threads()
-        assert before["openblas"] == {2}
-        seen = []
-        mesh_phantom = fem.model.mesh_phantom
-
-        def recording(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
-            seen.append(threads())
-            return mesh_phantom(*args, **kwargs)
-
-        monkeypatch.setattr(fem.model, "mesh_phantom", recording)
-        fem.model.solve(PhantomParams(), fem.model.ModelConfig(mesh_refinement=0.3, load_steps=2), keep_field=False)
-        assert seen[-1]["openblas"] == {1}
-        assert seen[-1].get("mkl") == before.get("mkl")
+        if before.get("openblas") != {2}:
+            pytest.skip(f"no OpenBLAS with a pool of two threads here ({before})")
+        solve(PhantomParams(), config.replaced(effects=({"name": "large_deformation"},)), keep_field=False)
+        assert seen and all(s["openblas"] == {1} and s.get("mkl") == before.get("mkl") for s in seen)
         assert threads() == before
+
+        # Two overlapping runs in two threads: held while either runs, restored when the last one ends.
+        inside, started, release = [], threading.Event(), threading.Event()
+
+        def first() -> None:
+            with fem.threads.fe_threads():
+                started.set()
+                release.wait(30)
+
+        worker = threading.Thread(target=first)
+        worker.start()
+        started.wait(30)
+        solve(PhantomParams(), config, keep_field=False)
+        inside.append(threads())
+        release.set()
+        worker.join(30)
+        assert inside[0]["openblas"] == {1}  # the first run still going when the second ended
+        assert threads() == before
+
         monkeypatch.setattr(fem.threads, "OPENBLAS_THREADS", None)
-        fem.model.solve(PhantomParams(), fem.model.ModelConfig(mesh_refinement=0.3, load_steps=2), keep_field=False)
-        assert seen[-1] == before
+        seen.clear()
+        solve(PhantomParams(), config.replaced(effects=({"name": "large_deformation"},)), keep_field=False)
+        assert seen and all(s == before for s in seen)

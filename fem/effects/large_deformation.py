@@ -74,7 +74,7 @@ step's second iteration often reduces it by 0.5-0.6 only, where the contact set 
 with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
 (0.85 s): on the production cube 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt now and
 at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
-The time saved is within the machine's noise in those two benchmark runs (13.9x at d9654f0 against 15.8x)."""
+The time saved is within the machine's noise in those two benchmark runs (13.9x at 9c78bf0 against 15.8x)."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
@@ -677,12 +677,13 @@ class Newton:
                 def zone_load(x_s: np.ndarray, problem=problem, q_zone=q_zone, forces=force) -> np.ndarray:  # noqa: ANN001
                     nonlocal contact
                     tic_contact = time.perf_counter()
-                    offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
-                    contact = problem.solve_step(delta, previous, forces, offset, accept=CONTACT_ACCEPT)
-                    self.contact_accepts += math.isfinite(contact.accepted)
-                    load = self.zmap.dof_load(contact.force)
-                    self.seconds["contact"] += time.perf_counter() - tic_contact
-                    return load
+                    try:
+                        offset = self.zmap.dof_displacement(q_zone + x_s) - (0.0 if w_ref is None else w_ref)
+                        contact = problem.solve_step(delta, previous, forces, offset, accept=CONTACT_ACCEPT)
+                        self.contact_accepts += math.isfinite(contact.accepted)
+                        return self.zmap.dof_load(contact.force)
+                    finally:
+                        self.seconds["contact"] += time.perf_counter() - tic_contact
 
             self.substitutions += 1
             tic, contact_before = time.perf_counter(), self.seconds["contact"]
