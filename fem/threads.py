@@ -3,10 +3,11 @@
 An FE run alternates MKL PARDISO (the factorisations, on both cores; the Schur-split substitutions) with
 numpy's and SciPy's own OpenBLAS (the dense contact solves, the mixing, the batched products of the internal
 force), each with its own thread pool. On two cores OpenBLAS's threads get in MKL's way: held to one thread
-during the run, a large-deformation substitution on the production cube took 50 ms against 70 ms with the sharp
-rim and 47 against 54 ms with the rounded one, the runs 0.72 and 0.92 of the time, the linear run 1.00
-(``python scripts/bench_fem.py --openblas`` -> runs/reports/bench_fem_openblas.txt, measured on this project's
-two-core machines; the machine's load moves the ratios). The results are the same to 1e-14.
+during the run, the production cube's large-deformation run took 0.72 and 0.88 of the time with the sharp rim
+(in two runs of the benchmark; a substitution 50 against 70 ms, 41 against 58 ms), 0.92 and 0.95 with the
+rounded one, the linear run 1.00 and 0.97 (``python scripts/bench_fem.py --openblas`` ->
+runs/reports/bench_fem_openblas.txt, on this project's two-core machines; their load moves the ratios). The
+results are the same to 1e-14.
 
 OpenBLAS's pool is process-wide (its pthreads layer), so runs in several threads of one process share the hold:
 it is set when the first run starts and restored when the last one ends (a count under a lock). The campaign's
