@@ -156,31 +156,36 @@ def _einsum_internal_force(material, u: np.ndarray) -> np.ndarray:  # noqa: ANN0
     return material._assemble(np.einsum("eq,eqij,eqaj->eai", material.dx, P, material.grads, optimize=True))
 
 
-def kernels(case: str, repeats: int) -> dict:
+def _per_call(fn, repeats: int, calls: int) -> float:  # noqa: ANN001 - a callable
+    """Seconds per call of ``fn``: the median of ``repeats`` sets of ``calls`` calls, after one call to warm up."""
+    fn()
+    sets = []
+    for _ in range(repeats):
+        tic = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        sets.append((time.perf_counter() - tic) / calls)
+    return statistics.median(sets)
+
+
+def _neo_hookean(params, config):  # noqa: ANN001, ANN202
+    """The production mesh, the body and the large deformation's material of ``params``: ``(pm, body, material)``."""
     from fem.body import build_body
     from fem.effects import resolve_physics
     from fem.effects.large_deformation import NeoHookean, element_lame
 
-    params, config = paper_cases()[case], ModelConfig(effects=({"name": "large_deformation"},))
-    physics = resolve_physics(params, config)
+    physics = resolve_physics(params, config.replaced(effects=({"name": "large_deformation"},)))
     pm = mesh_phantom(params, config.mesh_refinement)
     body = build_body(pm, physics, config.element_order, stiffness=False)
-    material = NeoHookean(body.basis, *element_lame(pm, physics))
+    return pm, body, NeoHookean(body.basis, *element_lame(pm, physics))
+
+
+def kernels(case: str, repeats: int) -> dict:
+    pm, body, material = _neo_hookean(paper_cases()[case], ModelConfig())
     u = np.random.default_rng(0).normal(scale=0.01, size=(body.basis.N, 3))  # a smooth field is not needed: same cost
-
-    def per_call(fn) -> float:  # noqa: ANN001
-        fn()
-        sets = []
-        for _ in range(repeats):
-            tic = time.perf_counter()
-            for _ in range(10):
-                fn()
-            sets.append((time.perf_counter() - tic) / 10)
-        return statistics.median(sets)
-
     ours, ref = material.internal_force(u), _einsum_internal_force(material, u)
-    t_ours = per_call(lambda: material.internal_force(u))
-    t_ref = per_call(lambda: _einsum_internal_force(material, u))
+    t_ours = _per_call(lambda: material.internal_force(u), repeats, 10)
+    t_ref = _per_call(lambda: _einsum_internal_force(material, u), repeats, 10)
     return {"case": case, "elements": int(pm.mesh.t.shape[1]), "nodes_per_element": int(material.grads.shape[2]),
             "internal_force_s": t_ours, "einsum_reference_s": t_ref, "speedup": t_ref / t_ours,
             "max_rel_difference": float(np.abs(ours - ref).max() / np.abs(ref).max())}
@@ -189,10 +194,8 @@ def kernels(case: str, repeats: int) -> dict:
 def iteration_parts(case: str, repeats: int) -> dict:
     """Where a large-deformation run's time goes (sharp rim, rounded), each part as a ratio to a linear run just
     before it, and the substitution with the Schur block against one without it (see ``--iteration``)."""
-    from fem.body import build_body
     from fem.contact_zone import contact_zone
-    from fem.effects import resolve_physics
-    from fem.effects.large_deformation import DIM, TIME_PARTS, NeoHookean, element_lame
+    from fem.effects.large_deformation import DIM, TIME_PARTS
     from fem.linsolve import PardisoSchur
 
     if repeats % 2 == 0:
@@ -219,10 +222,7 @@ def iteration_parts(case: str, repeats: int) -> dict:
     # One substitution with the Schur block (a condensed solve, the contact between doing nothing) against a solve
     # with a factor that has none, on the tangent at rest; and what the second would cost at each factorisation: the
     # zone's compliance, a solve with one right-hand side per contact DOF.
-    physics = resolve_physics(params, config.replaced(effects=({"name": "large_deformation"},)))
-    pm = mesh_phantom(params, config.mesh_refinement)
-    body = build_body(pm, physics, config.element_order, stiffness=False)
-    material = NeoHookean(body.basis, *element_lame(pm, physics))
+    pm, body, material = _neo_hookean(params, config)
     dofs = body.zone_dofs(contact_zone(pm, body.basis, config.element_order, config.indentation_mm))
     K = body.block_reduction(material.pattern).matrix(material.tangent_blocks(np.zeros((body.basis.N, DIM)))[0])
     b = np.random.default_rng(0).standard_normal(K.shape[0])
@@ -230,24 +230,14 @@ def iteration_parts(case: str, repeats: int) -> dict:
     unit[dofs, np.arange(dofs.size)] = 1.0
     schur, plain = PardisoSchur(K, dofs), PardisoSchur(K, np.zeros(0, dtype=np.int64))
 
-    def timed(fn, calls: int) -> float:  # noqa: ANN001
-        fn()
-        sets = []
-        for _ in range(repeats):
-            tic = time.perf_counter()
-            for _ in range(calls):
-                fn()
-            sets.append((time.perf_counter() - tic) / calls)
-        return statistics.median(sets)
-
     try:
         out["solves"] = {
             "dofs": int(K.shape[0]), "contact_dofs": int(dofs.size),
-            "condensed_s": timed(lambda: schur.solve_condensed(b, lambda x_s: 0.0 * x_s), 10),
-            "plain_s": timed(lambda: plain.solve(b), 10),
-            "refactor_schur_s": timed(lambda: schur.refactor(K), 1),
-            "refactor_plain_s": timed(lambda: plain.refactor(K), 1),
-            "compliance_by_solves_s": timed(lambda: plain.solve(unit), 1),
+            "condensed_s": _per_call(lambda: schur.solve_condensed(b, lambda x_s: 0.0 * x_s), repeats, 10),
+            "plain_s": _per_call(lambda: plain.solve(b), repeats, 10),
+            "refactor_schur_s": _per_call(lambda: schur.refactor(K), repeats, 1),
+            "refactor_plain_s": _per_call(lambda: plain.refactor(K), repeats, 1),
+            "compliance_by_solves_s": _per_call(lambda: plain.solve(unit), repeats, 1),
         }
     finally:
         schur.close()
