@@ -5,7 +5,9 @@ converges linearly, at a rate set by how far the kept tangent has drifted from t
 is confined to a few modes (here: the elements beside the indentor's rim, where the strain concentrates),
 Anderson's extrapolation over the last ``depth`` iterates removes those modes in about as many iterations,
 without a new factorisation (Walker & Ni, SIAM J. Numer. Anal. 49, 2011: "type II", least squares on the
-differences of the fixed-point residuals).
+differences of the fixed-point residuals). The differences depend on the map's Jacobian only, so they stay
+valid when the map changes by a constant (``new_step``: the next load step on the same tangent), and the next
+step's first iterate is already extrapolated.
 """
 
 from __future__ import annotations
@@ -30,6 +32,12 @@ class Anderson:
         self._g: np.ndarray | None = None
         self._dx: deque[np.ndarray] = deque(maxlen=self.depth)
         self._dg: deque[np.ndarray] = deque(maxlen=self.depth)
+
+    def new_step(self) -> None:
+        """The map changed by a constant (a kept tangent's iteration at the next load): keep the differences,
+        which carry its Jacobian, but pair no iterate of the old map with one of the new."""
+        self._x = None
+        self._g = None
 
     def __call__(self, x: np.ndarray, gx: np.ndarray) -> np.ndarray:
         """The next iterate from the current one ``x`` and its image ``gx = G(x)``."""

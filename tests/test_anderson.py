@@ -45,3 +45,26 @@ def test_depth_zero_is_the_plain_iteration_and_a_reset_forgets():
 def test_bad_depth_is_named():
     with pytest.raises(ValueError, match="depth: got -1"):
         Anderson(-1)
+
+
+def test_a_new_step_keeps_the_differences_and_starts_extrapolated():
+    """Two fixed points of one Jacobian (x <- M x + b, then + b2): the differences gathered on the first carry
+    over to the second, whose iterates are then far closer than those of a mixing started afresh."""
+    M, b, _ = _slow_linear_map()
+    b2 = b + 0.3 * np.random.default_rng(1).standard_normal(b.size)
+    second = np.linalg.solve(np.eye(b.size) - M, b2)
+    errors = {}
+    for carried in (False, True):
+        mix, x = Anderson(5), np.zeros(b.size)
+        for _ in range(6):  # the first fixed point, to rounding
+            x = mix(x, M @ x + b)
+        if carried:
+            mix.new_step()
+        else:
+            mix.reset()
+        errors[carried] = []
+        for _ in range(5):
+            x = mix(x, M @ x + b2)
+            errors[carried].append(np.abs(x - second).max())
+    assert errors[False][0] > 0.5  # a fresh start is the plain iteration: the 0.95 mode barely moves
+    assert all(c < 0.1 * f for c, f in zip(errors[True], errors[False]))

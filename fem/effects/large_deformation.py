@@ -11,9 +11,11 @@ becomes a displacement offset of the contact solve, and the contact forces and t
 come out together. The indentor's flat face stays normal to its axis, so the gap along the axis is exact in
 the deformed configuration; the candidate nodes are those under the face in the reference one. Each load
 step starts from the last step's increment extrapolated (``PREDICTOR``; the converged state where that inverts
-an element; a predicted step that fails is cut like any other, its halves started from the converged state).
-A tangent is kept across iterations and load steps, its iteration accelerated by Anderson mixing (``fem.anderson``:
-the kept tangent drifts mostly beside the rim, a few modes that the mixing removes); it is refactorised (in
+an element, or after a step that had to be cut; a predicted step that fails is cut like any other, its halves
+started from the converged state). A tangent is kept across iterations and load steps, its iteration accelerated
+by Anderson mixing (``fem.anderson``: the kept tangent drifts mostly beside the rim, a few modes that the mixing
+removes; the mixing's differences carry over from one load step to the next until the tangent is refactorised,
+so a step's first iterate is already extrapolated); it is refactorised (in
 place, the ordering kept) when an iteration reduces the residual by less than ``REFACTOR_RATIO`` (not
 counting a step's first, which meets the new indentation), and factorised as symmetric indefinite where it
 has lost definiteness. A step that fails (``MAX_ITERATIONS``, a stall of
@@ -57,7 +59,10 @@ and force it leaves agree with a solve a thousand times tighter to 2e-5 at every
 production mesh's discretisation error of about 5e-4; Abaqus's default force criterion is 5e-3 of the average
 force. (Until 2026-12 it was 1e-6.)"""
 PREDICTOR = True
-"""Start each load step's Newton iteration from the linear extrapolation of the last two converged states."""
+"""Start each load step's Newton iteration from the linear extrapolation of the last two converged states; not
+after a step that had to be cut, whose increment went through a sudden change (on the production cube with the
+sharp rim, the skin's snap under the rim at 4.8-5.1 mm) and is no path to extrapolate: the step after it then
+converges in 7 iterations instead of 12 (from its predicted start the residual was 6.0, 60 times a usual step's)."""
 CONTACT_ACCEPT = 1e-5
 """A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
 1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
@@ -78,7 +83,10 @@ The time saved is within the machine's noise in those two benchmark runs (13.9x 
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
-"""Iterates over which the kept tangent's iteration is extrapolated (``fem.anderson``)."""
+"""Iterates over which the kept tangent's iteration is extrapolated (``fem.anderson``), the last load step's
+included while the tangent is the same (``Newton.mixing``): on the production cube with the rounded rim that
+takes 131 iterations against 154 with the mixing started afresh at each step, the factorisations as before (5);
+10 deep takes 128 and 4, but 24 factorisations against 20 with the sharp rim."""
 TIME_PARTS = ("tangents", "factorizations", "substitutions", "contact", "residuals")
 """The parts of the Newton solve's time that a run reports (``timings_s["newton_<part>"]``): the tangents' assembly,
 their factorisations (with the zone's compliance), the forward and back substitutions, the contact solves between
@@ -319,6 +327,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             if not ruptured:
                 # Predictor: the last step's increment again (equal steps), as Abaqus/Standard extrapolates by default.
                 guess = None if before is None or not PREDICTOR else 2.0 * q - before
+                cuts_before = newton.cuts
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
                 if contact.normal_force > threshold:
                     release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where, outputs)
@@ -326,7 +335,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                     its += release.iterations
                     ruptured = True
                 else:
-                    before, q, face = q, q_new, delta
+                    before, q, face = (q if newton.cuts == cuts_before else None), q_new, delta
             # Past the rupture the tissue carries the cutting force at the same face position, in the same state
             # (no rate effect in the large deformation): the rest of the indentor's travel is penetration.
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
@@ -545,6 +554,9 @@ class Newton:
         """Forward and back substitutions made: one per iteration that does not end its step."""
         self.seconds = dict.fromkeys(TIME_PARTS, 0.0)
         """Where the time went (``TIME_PARTS``)."""
+        self.mixing = Anderson(ANDERSON_DEPTH)
+        """The kept tangent's mixing: its differences carry over from one load step to the next and are forgotten
+        at each factorisation (they belong to the tangent they were made with)."""
 
     def close(self) -> None:
         if self.factor is not None:
@@ -571,6 +583,7 @@ class Newton:
         """Factorise the tangent: Cholesky while it is positive definite, else symmetric indefinite LDL^T; a
         PARDISO factor is refactorised in place (its ordering and symbolic analysis reused)."""
         tic = time.perf_counter()
+        self.mixing.reset()
         try:
             self._factorize(K)
         finally:
@@ -638,7 +651,11 @@ class Newton:
                 self.predictor_rejections += 1
         # A retried (cut) step is solved by full Newton from a fresh tangent, the robust path; the rest by the
         # kept tangent with Anderson mixing, which refactorises only when the mixed iteration slows down.
-        mixing = Anderson(0 if fresh else ANDERSON_DEPTH)
+        if fresh:
+            mixing = Anderson(0)
+        else:
+            mixing = self.mixing
+            mixing.new_step()  # the map changed by the new indentation only
         ratio, first = (NEWTON_RATIO, 1) if fresh else (REFACTOR_RATIO, 2)
         drift = 0.0  # the last mixing's move of the zone away from the state its contact forces were solved on
         converged = False
@@ -660,7 +677,6 @@ class Newton:
             # The first solve of a step meets the new indentation: its rise is the load's, not slowness.
             slow = len(history) > first and history[-1] > ratio * history[-2] and history[-1] >= TOLERANCE
             if self.factor is None or slow or it == 1 and (previous is None or fresh):
-                mixing.reset()
                 try:
                     self._refactor(self._residual_tangent(q, tangent=True)[1])
                 except SolverError as exc:
