@@ -260,6 +260,7 @@ def _cost(result: FEResult) -> str:
 def format_steps(result: FEResult) -> str:
     """The human summary of one run: a row per load step and a footer with its size and cost."""
     headers = ["step", "indentation mm", "force N", "target motion mm", "u mm", "v mm", "w mm", "contact nodes"]
+    cut = any(s.penetration_mm > 0 for s in result.steps)  # past a rupture: how far the indentor has cut in
     rows = [
         [
             str(i),
@@ -268,12 +269,16 @@ def format_steps(result: FEResult) -> str:
             _num(s.target_motion_mm, ".4f"),
             *(_num(c, ".4f") for c in s.target_displacement_mm),
             str(s.contact_nodes),
+            *([_num(s.penetration_mm, ".3f")] if cut else []),
         ]
         for i, s in enumerate(result.steps, 1)
     ]
     lines = [_describe(result.params, result.config), _materials(result.params), ""]
     if result.steps:
-        lines += [_table(headers, rows), ""]
+        lines += [_table(headers + ["penetration mm"] * cut, rows), ""]
+    scalars = {k: v for k, v in result.effect_outputs.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    if scalars:
+        lines.append("effect outputs: " + ", ".join(f"{k} {v:.6g}" for k, v in scalars.items()))
     lines.append(_cost(result))
     if result.status != "ok":
         lines.append(f"status: {result.status}: {result.failure_reason}")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -23,6 +24,7 @@ from fem.contact import ContactProblem, ContactStep, local_frame
 from fem.contact_zone import ContactZone, MultiplierMap, contact_zone
 from fem.effects import Physics, resolve_physics
 from fem.effects.gravity import body_force_vector
+from fem.effects.rupture import SkinStrain, rupture_excess
 from fem.effects.viscoelastic import PronyIntegrator
 from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
@@ -128,7 +130,18 @@ def _solve(params: PhantomParams, config: ModelConfig | None, keep_field: bool) 
             outputs["gravity_target_displacement_mm"] = [float(c) for c in d[:TRACKED_POINTS].mean(axis=0)]
         problem = ContactProblem(c_hat, zone.gap0, physics.friction)
         history = _History(integrator, factor, zmap, probe) if integrator is not None else None
-        steps, iterations, last, extra = _ramp(problem, config, physics, T_hat, pm, zone, history)
+        strain_of = None
+        if math.isfinite(physics.rupture_strain_threshold):
+            skin = SkinStrain(basis, pm.material)
+            preload = 0.0 if physics.body_force is None else u_g
+
+            def strain_of(state: ContactStep) -> float:  # the field is recovered for it: one more substitution
+                q = factor.solve(zmap.load(state.force)) + preload
+                if history is not None:
+                    q = q + history.last_offset_field
+                return skin.largest(body.expand(q).reshape(ns, DIM))[0]
+
+        steps, iterations, last, extra = _ramp(problem, config, physics, T_hat, pm, zone, history, strain_of)
         outputs.update(extra)
         timings["contact"] = time.perf_counter() - tic
 
@@ -181,8 +194,9 @@ class _History:
 
 
 def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat: np.ndarray, pm: PhantomMesh,
-          zone: ContactZone, history: _History | None):  # noqa: ANN202
-    """The quasi-static (or, viscoelastic, timed) steps, with the skin's rupture when it is on."""
+          zone: ContactZone, history: _History | None, strain_of=None):  # noqa: ANN001, ANN202
+    """The quasi-static (or, viscoelastic, timed) steps, with the skin's rupture when it is on (``strain_of``: the
+    skin's largest principal strain in a contact state, when its threshold is on)."""
     frame = _image_frame(pm)
     n = config.load_steps
     schedule = [(config.indentation_mm * k / n, None) for k in range(1, n + 1)]
@@ -191,10 +205,16 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
         n_hold = int(round(physics.hold_s / dt))
         schedule = [(d, k * dt) for k, (d, _) in enumerate(schedule, 1)]
         schedule += [(config.indentation_mm, (n + k) * dt) for k in range(1, n_hold + 1)]
-    threshold, residual = physics.rupture_threshold_n, physics.rupture_threshold_n * physics.rupture_residual_fraction
     steps: list[StepResult] = []
     iterations: list[int] = []
-    outputs: dict[str, float] = {}
+    outputs: dict[str, float | list[float]] = {}
+    if strain_of is not None:
+        outputs["skin_strain"] = []
+
+    def excess(state: ContactStep) -> float:
+        return rupture_excess(physics, state.normal_force, 0.0 if strain_of is None else strain_of(state))
+
+    residual = math.nan
     previous: ContactStep | None = None
     last_delta = 0.0
     ruptured = False
@@ -203,12 +223,19 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
         guess = None if previous is None or last_delta == 0 else previous.force * (delta / last_delta)
         if not ruptured:
             state = problem.solve_step(delta, previous, guess, offset)
-            if state.normal_force > threshold:
-                at = _indentation_at_force(problem, previous, offset, threshold, 0.0 if previous is None else last_delta, delta)
+            if excess(state) > 0.0:
+                at = _indentation_where(problem, previous, offset, excess, 0.0 if previous is None else last_delta, delta)
+                punctured = problem.solve_step(at, previous, None, offset)
                 outputs["rupture_indentation_mm"] = at
+                outputs["rupture_force_n"] = punctured.normal_force
+                if strain_of is not None:
+                    outputs["rupture_skin_strain"] = strain_of(punctured)
+                residual = physics.rupture_residual_fraction * punctured.normal_force
                 ruptured = True
         if ruptured:
             state = _force_controlled(problem, previous, offset, residual, delta)
+        if strain_of is not None:
+            outputs["skin_strain"].append(strain_of(state))
         d = (T_hat @ state.force.ravel() + point_offset).reshape(-1, DIM) @ frame.T  # (n_pts, 3) in (u, v, w)
         penetration = max(0.0, delta - state.face_position) if ruptured else 0.0
         steps.append(step_record(d, state, zone, delta, time_s=time_s, penetration_mm=penetration))
@@ -237,20 +264,21 @@ def step_record(d: np.ndarray, state: ContactStep, zone: ContactZone, delta: flo
     )
 
 
-def _indentation_at_force(problem: ContactProblem, previous: ContactStep | None, offset, force: float, lo: float, hi: float) -> float:  # noqa: ANN001
-    """The indentation in ``[lo, hi]`` at which the normal force reaches ``force`` (monotone in the indentation)."""
+def _indentation_where(problem: ContactProblem, previous: ContactStep | None, offset, excess, lo: float, hi: float) -> float:  # noqa: ANN001
+    """The indentation in ``[lo, hi]`` at which ``excess`` of the contact state, increasing with the indentation,
+    reaches zero (``lo`` if it is there already)."""
 
-    def excess(d: float) -> float:
-        return problem.solve_step(d, previous, None, offset).normal_force - force
+    def at(d: float) -> float:
+        return excess(problem.solve_step(d, previous, None, offset))
 
-    if excess(lo) >= 0.0:
+    if at(lo) >= 0.0:
         return lo
-    return brentq(excess, lo, hi, xtol=1e-9)
+    return brentq(at, lo, hi, xtol=1e-9)
 
 
 def _force_controlled(problem: ContactProblem, previous: ContactStep | None, offset, force: float, delta: float) -> ContactStep:  # noqa: ANN001
     """The step at which the tissue carries ``force``: the face's position is found, not imposed."""
-    at = _indentation_at_force(problem, previous, offset, force, 0.0, delta)
+    at = _indentation_where(problem, previous, offset, lambda state: state.normal_force - force, 0.0, delta)
     state = problem.solve_step(at, previous, None, offset)
     return dataclasses.replace(state, face_position=at)
 

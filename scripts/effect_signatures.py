@@ -37,23 +37,32 @@ REPRESENTATIVE = {
     "indentor_edge": {"edge_radius_mm": 0.25},
 }
 """One value per effect, chosen inside its bounds and away from its baseline."""
+SKIN_STRAIN_RUPTURE = {"threshold_n": math.inf, "strain_threshold": 0.3, "residual_fraction": 0.5}
+"""The rupture at the skin's largest principal element strain of 0.3 alone (the force threshold off)."""
 COMBINED = {
     "large_deformation + indentor_edge": (("large_deformation", None), ("indentor_edge", None)),
     "blunt tip": (("indentor_edge", {"edge_radius_mm": 1.0}),),
     "large_deformation + blunt tip": (("large_deformation", None), ("indentor_edge", {"edge_radius_mm": 1.0})),
     "large_deformation + rupture": (("large_deformation", None), ("rupture", None)),
+    "rupture at a skin strain": (("rupture", SKIN_STRAIN_RUPTURE),),
+    "large_deformation + rupture at a skin strain": (("large_deformation", None), ("rupture", SKIN_STRAIN_RUPTURE)),
 }
 """Effects together, each at its representative value unless given: the large deformation meets a rounded rim
 (a sharp one is a strain singularity), and a blunt tip, the rim rounded with the indentor's own radius (the
 paper's 2-mm indentor: a hemispherical end), alone (the linear model: what the tip's shape does) and with the
 large deformation; and the large deformation with the skin's rupture (the paper's hemisphere, where the skin
-probably ruptured between 4 and 6 mm)."""
+probably ruptured between 4 and 6 mm), the rupture also at a skin strain instead of a force (``SKIN_STRAIN_RUPTURE``)."""
 CASES = {"cube, full support": PhantomParams(), "hemisphere": PhantomParams(geometry="hemisphere")}
 
 
 def _effects(label: str) -> list[dict]:
     parts = COMBINED.get(label, ((label, None),))
     return [{"name": name, "params": REPRESENTATIVE[name] if params is None else params} for name, params in parts]
+
+
+def _params_json(effects: list[dict] | None) -> str:
+    """Each effect's settings by its name, infinity written ``"inf"`` (as ``--effect k=inf`` takes it)."""
+    return json.dumps({e["name"]: {k: "inf" if v == math.inf else v for k, v in e["params"].items()} for e in effects or ()})
 
 
 def _value(label: str) -> str:
@@ -88,15 +97,15 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
             if (case, label) not in failures:
                 wall = r.wall_s
                 cost.setdefault(case, {})[label] = {"wall_s": wall, "linear_s": base_wall, "ratio_to_linear": wall / base_wall}
-            if "rupture_indentation_mm" in r.effect_outputs:
-                ruptures[(case, label)] = r.effect_outputs["rupture_indentation_mm"]
+            if "rupture_indentation_mm" in r.effect_outputs or "skin_strain" in r.effect_outputs:
+                ruptures[(case, label)] = r.effect_outputs
             depths = [s.indentation_mm for s in r.steps]
             inside = [(d, v) for d, v in zip(depths, r.effect_outputs.get("rim_intrusion_mm", ())) if v > 0]
             if inside:
                 intrusions[(case, label)] = (len(inside), len(depths), inside[0][0], max(inside, key=lambda dv: dv[1]))
             for d in DEPTHS_MM:
                 rows.append({
-                    "case": case, "effect": label, "params": json.dumps({e["name"]: e["params"] for e in runs[label] or ()}), "indentation_mm": d,
+                    "case": case, "effect": label, "params": _params_json(runs[label]), "indentation_mm": d,
                     "target_motion_mm": r.value_at(d), "force_n": r.value_at(d, "force_n"),
                 })
             print(f"{case:<20} {label:<20} {r.target_motion_mm:8.4f} mm {r.force_n:8.4f} N  {wall:7.2f} s "
@@ -134,7 +143,12 @@ def main(refinement: float = 1.0, out: Path = Path("runs/reports/effects")) -> p
                 ratio += f" (to {cost[case][label]['reached_mm']:g} mm)"
             if (case, label) in ruptures:
                 ratio += f" (note {len(notes) + 1})"
-                notes.append(f"{label}: the skin ruptures at {ruptures[(case, label)]:.3f} mm (`rupture_indentation_mm`)")
+                at = ruptures[(case, label)]
+                strain = f", skin strain {at['rupture_skin_strain']:.3f}" if "rupture_skin_strain" in at else ""
+                notes.append(f"{label}: the skin ruptures at {at['rupture_indentation_mm']:.3f} mm (`rupture_indentation_mm`; "
+                             f"force {at['rupture_force_n']:.3f} N{strain})" if "rupture_indentation_mm" in at else
+                             f"{label}: no rupture; the skin's largest principal element strain reaches "
+                             f"{max(at['skin_strain']):.3f} (`skin_strain`)")
             if (case, label) in intrusions:
                 k, n, d0, (d1, v1) = intrusions[(case, label)]
                 ratio += f" (note {len(notes) + 1})"

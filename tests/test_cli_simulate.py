@@ -37,6 +37,15 @@ def test_table_and_section_figure(tmp_path, capsys):
     assert fig.stat().st_size > 10_000
 
 
+def test_table_shows_the_rupture_and_the_penetration(capsys):
+    """``--effect rupture:strain_threshold=...``: the rupture's point in the footer, the cut depth as a column."""
+    assert main(["simulate", *COARSE, "--effect", "rupture:strain_threshold=0.05,threshold_n=inf"]) == 0
+    out = capsys.readouterr().out
+    assert "penetration mm" in out
+    footer = next(line for line in out.splitlines() if line.startswith("effect outputs:"))
+    assert "rupture_indentation_mm" in footer and "rupture_force_n" in footer and "rupture_skin_strain 0.05" in footer
+
+
 @pytest.mark.parametrize(
     "flags, field",
     [

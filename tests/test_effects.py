@@ -127,7 +127,7 @@ AT_BASELINE = {
     "contact_friction": {"law": "coulomb", "coefficient": 0.1},
     "support_condition": {"mode": "bonded"},
     "near_incompressible": {"poisson_ratio": 0.3},
-    "rupture": {"threshold_n": math.inf},
+    "rupture": {"threshold_n": math.inf, "strain_threshold": math.inf},
     "viscoelastic": {"g1": 0.0, "g2": 0.0},
     "interface_slip": {"shear_stiffness": math.inf},
     "gravity": {"density_kg_m3": 0.0},
@@ -250,6 +250,63 @@ def test_rupture_drops_the_force_and_stops_the_motion(baseline):
     tail = [s.target_motion_mm for s in r1.steps if s.indentation_mm > at]
     assert np.ptp(tail) < 1e-6 * tail[0]
     assert forces[0] > 0 and motion[0] > 0
+
+
+def test_skin_strain_of_homogeneous_deformations_is_the_closed_form():
+    """Uniform fields on the coarse cube's skin: a stretch ``lambda`` along x gives the small strain ``lambda - 1``
+    and the Green-Lagrange strain ``(lambda^2 - 1)/2``; a rigid rotation gives no Green-Lagrange strain, where the
+    small strain (not objective) reads ``1 - cos`` off the axis."""
+    from fem.effects.rupture import SkinStrain
+
+    sol = run(keep_field=True, load_steps=1)
+    x = sol.basis.doflocs.T  # (n_scalar, 3), mm
+    small, green = SkinStrain(sol.basis, sol.mesh.material), SkinStrain(sol.basis, sol.mesh.material, large=True)
+    assert small.elements.size == np.count_nonzero(sol.mesh.material == 0) > 0
+    stretch = 1.2
+    u = np.zeros_like(x)
+    u[:, 0] = (stretch - 1.0) * x[:, 0]
+    assert np.allclose(small.principal(u), stretch - 1.0, rtol=1e-12)
+    assert np.allclose(green.principal(u), 0.5 * (stretch**2 - 1.0), rtol=1e-12)
+    angle = 0.3
+    c, s_ = math.cos(angle), math.sin(angle)
+    rotation = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    u = x @ (rotation - np.eye(3)).T
+    assert np.abs(green.principal(u)).max() < 1e-12
+    assert small.largest(u)[0] == pytest.approx(0.0, abs=1e-12)  # sym(R - I) = (cos - 1) in the plane: all <= 0
+    assert np.allclose(np.linalg.eigvalsh(0.5 * ((rotation - np.eye(3)) + (rotation - np.eye(3)).T))[0], c - 1.0)
+
+
+def test_rupture_at_a_skin_strain_threshold_and_the_first_of_two_thresholds():
+    """Linear model, coarse cube: the skin punctures where its largest principal element strain reaches
+    ``strain_threshold`` (Brent's method within the step), the cutting force is the residual fraction of the force
+    there, and an independent run to that indentation carries the same force and skin strain (the known answer).
+    With both thresholds on, the one reached first decides."""
+    from fem.effects.rupture import SkinStrain
+
+    limit, fraction = 0.1, 0.5  # the coarse cube's skin reaches 0.098 at 2.4 mm and 0.123 at 3 mm (10 steps to 6 mm)
+    r = run(effects=[{"name": "rupture", "params": {"threshold_n": math.inf, "strain_threshold": limit, "residual_fraction": fraction}}],
+            load_steps=10).result
+    out = r.effect_outputs
+    at = out["rupture_indentation_mm"]
+    assert 2.4 < at < 3.0
+    assert out["rupture_skin_strain"] == pytest.approx(limit, rel=1e-6)
+    before = [s for s in r.steps if s.indentation_mm < at]
+    after = [s for s in r.steps if s.indentation_mm > at]
+    assert all(x < limit for x in out["skin_strain"][: len(before)])
+    assert all(s.force_n == pytest.approx(fraction * out["rupture_force_n"], rel=1e-6) for s in after)
+    assert max(out["skin_strain"][len(before):]) < limit  # the surface relaxed: the skin is strained less
+    alone = run(indentation_mm=at, load_steps=1, keep_field=True)
+    assert alone.result.final.force_n == pytest.approx(out["rupture_force_n"], rel=1e-6)
+    strain = SkinStrain(alone.basis, alone.mesh.material).largest(alone.displacement.T)[0]
+    assert strain == pytest.approx(limit, rel=1e-6)
+    # Both on: a force threshold below the force at the strain's rupture punctures first, one above does not.
+    low = run(effects=[{"name": "rupture", "params": {"threshold_n": 0.2, "strain_threshold": limit}}], load_steps=10).result
+    assert low.effect_outputs["rupture_force_n"] == pytest.approx(0.2, rel=1e-6)
+    assert low.effect_outputs["rupture_indentation_mm"] < at and low.effect_outputs["rupture_skin_strain"] < limit
+    high = run(effects=[{"name": "rupture", "params": {"threshold_n": 0.3, "strain_threshold": limit, "residual_fraction": fraction}}],
+               load_steps=10).result
+    assert high.effect_outputs["rupture_indentation_mm"] == pytest.approx(at, rel=1e-9)
+    same_steps(high, r)
 
 
 def test_prony_integrator_matches_the_closed_form_relaxation():
@@ -538,6 +595,27 @@ def test_large_deformation_with_rupture_releases_to_its_own_state_at_the_cutting
     inf = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf}}], load_steps=3).result
     assert "rupture_indentation_mm" not in inf.effect_outputs
     same_steps(inf, run(effects=LD_FRICTIONLESS, load_steps=3).result, rel=0)
+
+
+def test_large_deformation_ruptures_at_a_skin_strain_threshold():
+    """Under large deformation (frictionless, coarse cube) the skin punctures where its largest Green-Lagrange
+    element strain reaches ``strain_threshold``, and relaxes to the residual fraction of the force there; the known
+    answer is the large-deformation run to the rupture's face position, which carries that force and that strain."""
+    from fem.effects.rupture import SkinStrain
+
+    limit, fraction = 0.2, 0.5  # the coarse cube's skin reaches 0.17 at 3 mm and 0.22 at 3.6 mm (10 steps to 6 mm)
+    r = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf, "strain_threshold": limit,
+                                                                      "residual_fraction": fraction}}], load_steps=10).result
+    out = r.effect_outputs
+    at = out["rupture_indentation_mm"]
+    assert 3.0 < at < 3.6
+    assert out["rupture_skin_strain"] == pytest.approx(limit, rel=1e-4)
+    after = [s for s in r.steps if s.indentation_mm > at]
+    assert all(s.force_n == pytest.approx(fraction * out["rupture_force_n"], rel=1e-4) for s in after)
+    alone = solve(PhantomParams(), ModelConfig(effects=LD_FRICTIONLESS, indentation_mm=at, load_steps=6, mesh_refinement=COARSE))
+    assert alone.result.final.force_n == pytest.approx(out["rupture_force_n"], rel=1e-4)
+    strain = SkinStrain(alone.basis, alone.mesh.material, large=True).largest(alone.displacement.T)[0]
+    assert strain == pytest.approx(limit, rel=1e-4)
 
 
 def test_large_deformation_ruptures_in_its_first_step_with_friction_and_holds_at_fraction_one():

@@ -12,6 +12,7 @@ prediction says which answered.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fem.effects.rupture import Rupture
 from fem.errors import FEError
 from fem.params import ModelConfig, PhantomParams
 
@@ -45,18 +47,25 @@ class Curve:
         return np.interp(depth_mm, self.indentation_mm, self.columns[column])
 
 
-def puncture_knot(depth: np.ndarray, cols: dict[str, np.ndarray], threshold_n: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def puncture_knot(depth: np.ndarray, cols: dict[str, np.ndarray], threshold_n: float,
+                  residual_fraction: float = math.nan) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """A curve with the skin's puncture as a knot. The load steps are a few tenths of a millimetre apart and
     at the puncture the force and the motion jump; read along a straight line between the steps on either
     side, the jump would be smeared over a whole step. Up to the threshold the response is linear in the
     indentation (extrapolated from the two steps before the drop to where the force reaches the
     threshold) and from the puncture on the force is held (the first punctured step's state), so the knot's
-    two sides are exact for the linear model. Without a force drop, the curve is returned unchanged."""
+    two sides are exact for the linear model. Without a force drop, the curve is returned unchanged.
+
+    ``threshold_n`` not finite (the skin punctured at a strain threshold, at a force not known beforehand): the
+    force at puncture is the held force over ``residual_fraction``, where that is positive; else the knot is put
+    at the last step before the drop."""
     force = cols["force_n"]
     drops = np.flatnonzero(np.diff(force) < 0)
     if drops.size == 0 or drops[0] < 1:
         return depth, cols
     k = int(drops[0])  # last step before the puncture: k, first after: k + 1
+    if not math.isfinite(threshold_n):
+        threshold_n = force[k + 1] / residual_fraction if residual_fraction > 0 else force[k]
     slope = (force[k] - force[k - 1]) / (depth[k] - depth[k - 1])
     at = depth[k] + (threshold_n - force[k]) / slope if slope > 0 else depth[k]
     at = float(np.clip(at, depth[k], depth[k + 1] - 1e-9))
@@ -168,9 +177,12 @@ class Predictor:
         rows = rows[rows["indentation_mm"].cummax().diff().fillna(1.0).to_numpy() > 0]
         depth = np.concatenate([[0.0], rows["indentation_mm"].to_numpy(float)])
         cols = {c: np.concatenate([[0.0], rows[c].to_numpy(float)]) for c in (*MOTION_COLUMNS, "force_n")}
-        threshold = next((e.params.get("threshold_n") for e in cfg.effects if e.name == "rupture"), None)
-        if threshold is not None:
-            depth, cols = puncture_knot(depth, cols, float(threshold))
+        rupture = next((e for e in cfg.effects if e.name == "rupture"), None)
+        if rupture is not None:
+            values = Rupture.resolve(rupture.params)
+            # The force at puncture is the force threshold's, unless the strain's may have come first.
+            at_force = values["threshold_n"] if math.isinf(values["strain_threshold"]) else math.nan
+            depth, cols = puncture_knot(depth, cols, at_force, values["residual_fraction"])
         curve = Curve(depth, cols, "fe")
         self._fe_curves[key] = curve
         return curve

@@ -94,6 +94,8 @@ class Physics:
     speed_mm_s: float = 2.0
     hold_s: float = 0.0
     rupture_threshold_n: float = math.inf
+    rupture_strain_threshold: float = math.inf
+    """The skin's largest principal element strain at which it punctures (``fem.effects.rupture``)."""
     rupture_residual_fraction: float = 1.0
     large_deformation: bool = False
     indentor_edge_radius_mm: float = 0.0

@@ -24,8 +24,8 @@ element) is cut in two from the last converged state, its halves solved by full 
 the start, another whenever the residual falls by less than ``NEWTON_RATIO``), up to ``MAX_CUTS`` times
 deep; past that a ``SolverError``
 names the step, the residual history and a hint, never a hang, and carries the converged steps
-(``partial``). With ``rupture`` on, the load step in which the force passes the threshold is replaced by the
-rupture and the surface's release (``Release``); the steps after it hold the released state.
+(``partial``). With ``rupture`` on, the load step in which the force or the skin's strain passes its threshold
+is replaced by the rupture and the surface's release (``Release``); the steps after it hold the released state.
 """
 
 from __future__ import annotations
@@ -271,6 +271,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     from fem.contact import ContactProblem, ContactStep, local_frame
     from fem.contact_zone import MultiplierMap, contact_zone
     from fem.effects.gravity import body_force_vector
+    from fem.effects.rupture import SkinStrain, rupture_excess
     from fem.mesh import mesh_phantom
     from fem.model import TRACKED_POINTS, Solution, _image_frame, step_record, tracked_points
     from fem.result import FEResult, model_version_of
@@ -319,7 +320,17 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         problem = lambda C: ContactProblem(C, gap0, physics.friction)  # noqa: E731
         before: np.ndarray | None = None  # the converged state a step before ``q``
         face = 0.0  # where the indentor's face stands: the indentation, until the skin ruptures
-        threshold, ruptured = physics.rupture_threshold_n, False
+        ruptured = False
+        strain_of = None
+        if math.isfinite(physics.rupture_strain_threshold):
+            skin = SkinStrain(basis, pm.material, large=True)
+            outputs["skin_strain"] = []
+
+            def strain_of(q_s: np.ndarray) -> float:
+                return skin.largest(body.expand(q_s).reshape(-1, DIM))[0]
+
+        def excess(q_s: np.ndarray, c_s: ContactStep | None) -> float:  # past a rupture threshold (>= 0) or not
+            return rupture_excess(physics, 0.0 if c_s is None else c_s.normal_force, 0.0 if strain_of is None else strain_of(q_s))
         for k in range(1, config.load_steps + 1):
             delta = config.indentation_mm * k / config.load_steps
             where = f"load step {k}/{config.load_steps} ({delta:g} mm)"
@@ -329,8 +340,9 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                 guess = None if before is None or not PREDICTOR else 2.0 * q - before
                 cuts_before = newton.cuts
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
-                if contact.normal_force > threshold:
-                    release = Release(newton, f_body, problem, w_ref, threshold, physics.rupture_residual_fraction, where, outputs)
+                if excess(q_new, contact) > 0.0:
+                    release = Release(newton, f_body, problem, w_ref, excess, physics.rupture_residual_fraction, where,
+                                      outputs, strain_of)
                     q, contact, face = release(q, previous, face, delta, (q_new, contact))
                     its += release.iterations
                     ruptured = True
@@ -341,6 +353,8 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
             steps.append(step_record(d, contact, zone, delta, penetration_mm=delta - face if ruptured else 0.0))
             outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), face + face_shift))
+            if strain_of is not None:
+                outputs["skin_strain"].append(strain_of(q))
             iterations.append(its)
             previous = contact
     except SolverError as exc:
@@ -379,60 +393,66 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
 
 class Release:
     """The skin's rupture under large deformation (``fem.effects.rupture``'s force-release model): the face
-    position in the step at which the force reaches the threshold, by Brent's method on the face position from
-    the converged state before the step; then the surface relaxes, the face drawn back in steps of the ramp's
-    size from there until the force falls to the cutting force (``residual_fraction`` of the threshold), which
-    Brent's method finds within the last of them. Every trial is a Newton solve from the last converged state."""
+    position in the step at which the force or the skin's strain reaches its threshold (``excess``, of a state
+    ``(q, contact)``), by Brent's method on the face position from the converged state before the step; then the
+    surface relaxes, the face drawn back in steps of the ramp's size from there until the force falls to the cutting
+    force (``residual_fraction`` of the force at puncture), which Brent's method finds within the last of them. Every
+    trial is a Newton solve from the last converged state."""
 
     XTOL_MM = 1e-5
     """Brent's tolerance on the face position: with the production cube's stiffness, about 0.1 N/mm, the force
     found is within 1e-6 N, below what the Newton tolerance leaves (the linear model's, whose trials are cheap,
     is 1e-9 mm)."""
 
-    def __init__(self, newton: Newton, f_ext: np.ndarray, problem_of, w_ref, threshold_n: float, residual_fraction: float,  # noqa: ANN001
-                 where: str, outputs: dict[str, Any]) -> None:
+    def __init__(self, newton: Newton, f_ext: np.ndarray, problem_of, w_ref, excess, residual_fraction: float,  # noqa: ANN001
+                 where: str, outputs: dict[str, Any], strain_of=None) -> None:  # noqa: ANN001
         self.newton, self.f_ext, self.problem_of, self.w_ref = newton, f_ext, problem_of, w_ref
-        self.threshold, self.residual = threshold_n, threshold_n * residual_fraction
+        self.excess, self.fraction, self.strain_of = excess, residual_fraction, strain_of
+        self.residual = math.nan
         self.where, self.outputs = where, outputs
         self.iterations = 0
 
-    def _at_force(self, q, contact, face, force, lo, hi, what, known):  # noqa: ANN001, ANN202
-        """``(q, contact step, face)`` where the force is ``force``, the face between ``lo`` and ``hi``, solved
-        from the converged state ``(q, contact)`` at ``face`` (``contact`` None: the unloaded start, no force);
-        ``known``: states already solved, by face position."""
+    def _where(self, q, contact, face, excess, lo, hi, what, known):  # noqa: ANN001, ANN202
+        """``(q, contact step, face)`` where ``excess(q, contact)``, increasing with the face position, reaches zero,
+        the face between ``lo`` and ``hi``, solved from the converged state ``(q, contact)`` at ``face``
+        (``contact`` None: the unloaded start, no force); ``known``: states already solved, by face position."""
         solved: dict[float, tuple[np.ndarray, Any]] = dict(known)
-        if contact is not None:
-            solved[face] = (q, contact)
+        solved[face] = (q, contact)
 
-        def excess(d: float) -> float:
-            if d == face and contact is None:
-                return -force
+        def at(d: float) -> float:
             if d not in solved:
                 q_d, c_d, its = self.newton.advance(q, self.f_ext, self.problem_of, face, d, contact,
                                                     f"{self.where}, {what} at {d:.6g} mm", self.w_ref)
                 self.iterations += its
                 solved[d] = (q_d, c_d)
-            return solved[d][1].normal_force - force
+            return excess(*solved[d])
 
-        if excess(lo) >= 0.0:
-            at = lo
+        if at(lo) >= 0.0:
+            found = lo
         else:
             try:
-                at = brentq(excess, lo, hi, xtol=self.XTOL_MM)
+                found = brentq(at, lo, hi, xtol=self.XTOL_MM)
             except (ValueError, RuntimeError) as exc:
-                raise SolverError(f"large deformation: {what} at {self.where}: the force of {force:.4g} N not found "
-                                  f"between {lo:.6g} and {hi:.6g} mm ({exc})") from exc
-        excess(at)  # brentq returns a point it evaluated: a cache hit, kept in case it ever does not
-        return (*solved[at], at)
+                raise SolverError(f"large deformation: {what} at {self.where}: not found between {lo:.6g} and "
+                                  f"{hi:.6g} mm ({exc})") from exc
+        at(found)  # brentq returns a point it evaluated: a cache hit, kept in case it ever does not
+        if solved[found][1] is None:  # past a threshold before the indentor touches: the skin's strain under gravity
+            raise SolverError(f"large deformation: {what} at {self.where}: the unloaded state at {found:.6g} mm is "
+                              "already past the threshold (the skin's strain under its own weight); raise strain_threshold")
+        return (*solved[found], found)
 
     def __call__(self, q, contact, face, delta, solved_at_delta):  # noqa: ANN001, ANN201
         """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``; ``None`` before
-        any load) to ``delta``, where the step's own solve ``solved_at_delta`` passed the threshold."""
-        q, contact, rupture_mm = self._at_force(q, contact, face, self.threshold, face, delta, "the rupture",
-                                                {delta: solved_at_delta})
+        any load) to ``delta``, where the step's own solve ``solved_at_delta`` passed a threshold."""
+        q, contact, rupture_mm = self._where(q, contact, face, self.excess, face, delta, "the rupture",
+                                             {delta: solved_at_delta})
         self.outputs["rupture_indentation_mm"] = rupture_mm
+        self.outputs["rupture_force_n"] = contact.normal_force
+        if self.strain_of is not None:
+            self.outputs["rupture_skin_strain"] = self.strain_of(q)
+        self.residual = self.fraction * contact.normal_force
         hi, step = rupture_mm, delta - face
-        if self.residual >= self.threshold:  # residual fraction 1: the surface stays where it ruptured
+        if self.fraction >= 1.0:  # residual fraction 1: the surface stays where it ruptured
             return q, contact, hi
         while contact.normal_force > self.residual:
             lo = max(hi - step, 0.0)
@@ -440,7 +460,8 @@ class Release:
                                                   f"{self.where}, the release to {lo:.6g} mm", self.w_ref)
             self.iterations += its
             if c_lo.normal_force <= self.residual:
-                return self._at_force(q, contact, hi, self.residual, lo, hi, "the release", {lo: (q_lo, c_lo)})
+                return self._where(q, contact, hi, lambda q_d, c_d: c_d.normal_force - self.residual, lo, hi,
+                                   "the release", {lo: (q_lo, c_lo)})
             if lo == 0.0:
                 raise SolverError(f"large deformation: the release at {self.where}: the face drawn back to 0 mm still "
                                   f"carries {c_lo.normal_force:.4g} N, above the cutting force {self.residual:.4g} N")

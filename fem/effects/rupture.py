@@ -1,9 +1,14 @@
-"""Skin rupture: the skin punctures when the indentor force reaches a threshold, then the indentor cuts in.
+"""Skin rupture: the skin punctures when the indentor force or the skin's strain reaches a threshold, then
+the indentor cuts in.
 
 Model (a force-release model, the simplest that the paper's hemisphere data can test): up to the threshold
-the phantom deforms as the baseline does. At the threshold the skin under the indentor gives way; from
-then on the indentor advances into the tissue by cutting, and the tissue ahead of its face carries only the
-cutting force, ``residual_fraction x threshold_n``. So the force drops at puncture, the surface relaxes
+the phantom deforms as the baseline does. The skin punctures at whichever threshold is reached first: the
+indentor force ``threshold_n``, or ``strain_threshold``, the largest principal strain of any skin element (from
+the element's mean displacement gradient: the small strain, or under ``large_deformation`` the Green-Lagrange
+strain; the paper's preliminary needle model deleted elements past such a strain limit). There the skin under
+the indentor gives way; from then on the indentor advances into the tissue by cutting, and the tissue ahead of
+its face carries only the cutting force, ``residual_fraction`` times the force at puncture (``threshold_n`` when
+the force threshold is the one reached). So the force drops at puncture, the surface relaxes
 back to the indentation that carries the cutting force, and the rest of the indentor's travel is
 penetration (``StepResult.penetration_mm``). The target motion stops growing (residual fraction 1) or
 falls (< 1), as the paper saw in the hemisphere between 4 and 6 mm. What it leaves out: the hole's loss of
@@ -25,23 +30,77 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+from skfem import Basis
+
 from fem.effects.base import Effect, Parameter, Physics
+
+DIM = 3
 
 
 class Rupture(Effect):
     name = "rupture"
-    description = "the skin punctures at an indentor-force threshold; past it the indentor cuts in at a residual force"
+    description = ("the skin punctures at an indentor-force or a skin-strain threshold; past it the indentor cuts in "
+                   "at a residual force")
     parameters = (
         Parameter("threshold_n", "N", "indentor force at which the skin punctures", 0.4, math.inf, 0.001, math.inf),
-        Parameter("residual_fraction", "1", "cutting force after puncture, as a fraction of the threshold", 0.5, 1.0, 0.0, 1.0),
+        Parameter("strain_threshold", "1", "largest principal strain of a skin element at which the skin punctures "
+                  "(small strain; Green-Lagrange with large_deformation)", math.inf, math.inf, 1e-4, math.inf),
+        Parameter("residual_fraction", "1", "cutting force after puncture, as a fraction of the force at puncture",
+                  0.5, 1.0, 0.0, 1.0),
     )
     revealed_by = ("force", "large indentation")
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:
-        return math.isinf(values["threshold_n"])
+        return math.isinf(values["threshold_n"]) and math.isinf(values["strain_threshold"])
 
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
         return physics.set(cls.name, rupture_threshold_n=float(values["threshold_n"]),
+                           rupture_strain_threshold=float(values["strain_threshold"]),
                            rupture_residual_fraction=float(values["residual_fraction"]))
+
+
+def rupture_excess(physics: Physics, force_n: float, strain: float) -> float:
+    """How far past the nearer of the two thresholds a state is, as a fraction of it: ``>= 0`` once either the
+    force or the skin's strain has reached its threshold (``-1`` when both are off). It grows with the indentation
+    as both measures do, so its root is the first threshold's crossing."""
+    terms = [-1.0]
+    if math.isfinite(physics.rupture_threshold_n):
+        terms.append(force_n / physics.rupture_threshold_n - 1.0)
+    if math.isfinite(physics.rupture_strain_threshold):
+        terms.append(strain / physics.rupture_strain_threshold - 1.0)
+    return max(terms)
+
+
+class SkinStrain:
+    """The largest principal strain over the skin's elements, each from its mean displacement gradient
+    ``G = (1/V) int grad u dV``: the small strain ``sym(G)``, or (``large=True``) the Green-Lagrange strain
+    ``(F^T F - I)/2`` of ``F = I + G``."""
+
+    def __init__(self, basis: Basis, material: np.ndarray, skin: int = 0, large: bool = False) -> None:
+        self.elements = np.flatnonzero(np.asarray(material) == skin)
+        if not self.elements.size:
+            raise ValueError("SkinStrain: the mesh has no skin element")
+        grads = np.stack([np.asarray(phi[0].grad) for phi in basis.basis], axis=0)  # (nloc, 3, ne, nq)
+        dx = np.asarray(basis.dx)[self.elements]  # (n_skin, nq)
+        g = grads[:, :, self.elements, :]
+        self._mean_grads = np.einsum("aJeq,eq->eaJ", g, dx) / dx.sum(axis=1)[:, None, None]  # (n_skin, nloc, 3)
+        self._dofs = basis.element_dofs.T[self.elements]  # (n_skin, nloc)
+        self.large = large
+        self._centroids = basis.mesh.p[:, basis.mesh.t[:, self.elements]].mean(axis=1).T  # (n_skin, 3)
+
+    def principal(self, u: np.ndarray) -> np.ndarray:
+        """(n_skin,) each skin element's largest principal strain, for ``u`` of shape (n_scalar, 3)."""
+        G = np.einsum("eai,eaJ->eiJ", np.asarray(u)[self._dofs], self._mean_grads)
+        E = 0.5 * (G + G.transpose(0, 2, 1))
+        if self.large:
+            E = E + 0.5 * np.einsum("ekI,ekJ->eIJ", G, G)
+        return np.linalg.eigvalsh(E)[:, -1]
+
+    def largest(self, u: np.ndarray) -> tuple[float, np.ndarray]:
+        """The largest principal strain over the skin and its element's reference centroid (mm)."""
+        values = self.principal(u)
+        at = int(np.argmax(values))
+        return float(values[at]), self._centroids[at]
