@@ -258,7 +258,8 @@ def _cost(result: FEResult) -> str:
 
 
 def format_steps(result: FEResult) -> str:
-    """The human summary of one run: a row per load step and a footer with its size and cost."""
+    """The human summary of one run: a row per load step (with the penetration past a rupture), the effects'
+    scalar outputs (e.g. where the skin ruptured) and a footer with its size and cost."""
     headers = ["step", "indentation mm", "force N", "target motion mm", "u mm", "v mm", "w mm", "contact nodes"]
     cut = any(s.penetration_mm > 0 for s in result.steps)  # past a rupture: how far the indentor has cut in
     rows = [

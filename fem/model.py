@@ -24,7 +24,7 @@ from fem.contact import ContactProblem, ContactStep, local_frame
 from fem.contact_zone import ContactZone, MultiplierMap, contact_zone
 from fem.effects import Physics, resolve_physics
 from fem.effects.gravity import body_force_vector
-from fem.effects.rupture import SkinStrain, rupture_excess
+from fem.effects.rupture import SkinStrain, check_unloaded_strain, rupture_excess, rupture_outputs
 from fem.effects.viscoelastic import PronyIntegrator
 from fem.linsolve import factorize
 from fem.mesh import PhantomMesh, mesh_phantom
@@ -133,13 +133,14 @@ def _solve(params: PhantomParams, config: ModelConfig | None, keep_field: bool) 
         strain_of = None
         if math.isfinite(physics.rupture_strain_threshold):
             skin = SkinStrain(basis, pm.material)
-            preload = 0.0 if physics.body_force is None else u_g
+            preload = np.zeros(body.n) if physics.body_force is None else u_g
+            check_unloaded_strain(physics, skin.largest(body.expand(preload).reshape(ns, DIM))[0])
 
-            def strain_of(state: ContactStep) -> float:  # the field is recovered for it: one more substitution
+            def strain_of(state: ContactStep) -> tuple[float, np.ndarray]:  # the field recovered: one more substitution
                 q = factor.solve(zmap.load(state.force)) + preload
                 if history is not None:
                     q = q + history.last_offset_field
-                return skin.largest(body.expand(q).reshape(ns, DIM))[0]
+                return skin.largest(body.expand(q).reshape(ns, DIM))
 
         steps, iterations, last, extra = _ramp(problem, config, physics, T_hat, pm, zone, history, strain_of)
         outputs.update(extra)
@@ -196,7 +197,7 @@ class _History:
 def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat: np.ndarray, pm: PhantomMesh,
           zone: ContactZone, history: _History | None, strain_of=None):  # noqa: ANN001, ANN202
     """The quasi-static (or, viscoelastic, timed) steps, with the skin's rupture when it is on (``strain_of``: the
-    skin's largest principal strain in a contact state, when its threshold is on)."""
+    skin's largest principal strain in a contact state and where it is, when its threshold is on)."""
     frame = _image_frame(pm)
     n = config.load_steps
     schedule = [(config.indentation_mm * k / n, None) for k in range(1, n + 1)]
@@ -211,8 +212,11 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
     if strain_of is not None:
         outputs["skin_strain"] = []
 
-    def excess(state: ContactStep) -> float:
-        return rupture_excess(physics, state.normal_force, 0.0 if strain_of is None else strain_of(state))
+    def strain(state: ContactStep) -> tuple[float, np.ndarray | None]:
+        return (0.0, None) if strain_of is None else strain_of(state)
+
+    def excess(state: ContactStep, measured: tuple[float, np.ndarray | None] | None = None) -> float:
+        return rupture_excess(physics, state.normal_force, (measured or strain(state))[0])
 
     residual = math.nan
     previous: ContactStep | None = None
@@ -223,19 +227,18 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
         guess = None if previous is None or last_delta == 0 else previous.force * (delta / last_delta)
         if not ruptured:
             state = problem.solve_step(delta, previous, guess, offset)
-            if excess(state) > 0.0:
+            measured = strain(state)
+            if excess(state, measured) > 0.0:
                 at = _indentation_where(problem, previous, offset, excess, 0.0 if previous is None else last_delta, delta)
                 punctured = problem.solve_step(at, previous, None, offset)
-                outputs["rupture_indentation_mm"] = at
-                outputs["rupture_force_n"] = punctured.normal_force
-                if strain_of is not None:
-                    outputs["rupture_skin_strain"] = strain_of(punctured)
+                outputs.update(rupture_outputs(at, punctured.normal_force, strain(punctured) if strain_of else None))
                 residual = physics.rupture_residual_fraction * punctured.normal_force
                 ruptured = True
         if ruptured:
             state = _force_controlled(problem, previous, offset, residual, delta)
+            measured = strain(state)
         if strain_of is not None:
-            outputs["skin_strain"].append(strain_of(state))
+            outputs["skin_strain"].append(measured[0])
         d = (T_hat @ state.force.ravel() + point_offset).reshape(-1, DIM) @ frame.T  # (n_pts, 3) in (u, v, w)
         penetration = max(0.0, delta - state.face_position) if ruptured else 0.0
         steps.append(step_record(d, state, zone, delta, time_s=time_s, penetration_mm=penetration))

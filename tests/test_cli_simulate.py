@@ -39,11 +39,13 @@ def test_table_and_section_figure(tmp_path, capsys):
 
 def test_table_shows_the_rupture_and_the_penetration(capsys):
     """``--effect rupture:strain_threshold=...``: the rupture's point in the footer, the cut depth as a column."""
-    assert main(["simulate", *COARSE, "--effect", "rupture:strain_threshold=0.05,threshold_n=inf"]) == 0
+    assert main(["simulate", *COARSE, "--effect", "rupture:strain_threshold=0.05"]) == 0
     out = capsys.readouterr().out
     assert "penetration mm" in out
     footer = next(line for line in out.splitlines() if line.startswith("effect outputs:"))
-    assert "rupture_indentation_mm" in footer and "rupture_force_n" in footer and "rupture_skin_strain 0.05" in footer
+    values = dict(item.rsplit(" ", 1) for item in footer.removeprefix("effect outputs: ").split(", "))
+    assert float(values["rupture_skin_strain"]) == pytest.approx(0.05, rel=1e-5)
+    assert 0 < float(values["rupture_indentation_mm"]) < 6 and float(values["rupture_force_n"]) > 0
 
 
 @pytest.mark.parametrize(

@@ -61,7 +61,7 @@ def test_a_puncture_is_a_knot_of_the_curve():
     assert np.array_equal(same_d, depth[:3])  # no force drop: unchanged
     # Punctured at a strain threshold: the force there is the held force over the residual fraction (0.05 / 0.2).
     strain_d, strain_cols = puncture_knot(depth, {"force_n": force, "target_motion_mm": motion}, math.inf, 0.2)
-    assert np.array_equal(strain_d, d) and np.array_equal(strain_cols["target_motion_mm"], cols["target_motion_mm"])
+    assert np.allclose(strain_d, d) and np.allclose(strain_cols["target_motion_mm"], cols["target_motion_mm"])
 
 
 def test_detectable_size_is_the_80_percent_power_point():

@@ -272,8 +272,13 @@ def test_skin_strain_of_homogeneous_deformations_is_the_closed_form():
     rotation = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
     u = x @ (rotation - np.eye(3)).T
     assert np.abs(green.principal(u)).max() < 1e-12
-    assert small.largest(u)[0] == pytest.approx(0.0, abs=1e-12)  # sym(R - I) = (cos - 1) in the plane: all <= 0
-    assert np.allclose(np.linalg.eigvalsh(0.5 * ((rotation - np.eye(3)) + (rotation - np.eye(3)).T))[0], c - 1.0)
+    assert small.largest(u)[0] == pytest.approx(0.0, abs=1e-12)  # sym(R - I): cos - 1 in the plane, 0 on the axis
+    assert np.allclose(small.principal(-u), 1.0 - c, rtol=1e-12)  # and sym(I - R): 1 - cos in the plane
+    # Any affine field u = A x: sym(A), and (F^T F - I)/2 of F = I + A, in every skin element.
+    A = 0.1 * np.random.default_rng(3).standard_normal((3, 3))
+    F = np.eye(3) + A
+    assert np.allclose(small.principal(x @ A.T), np.linalg.eigvalsh(0.5 * (A + A.T))[-1], rtol=1e-10)
+    assert np.allclose(green.principal(x @ A.T), np.linalg.eigvalsh(0.5 * (F.T @ F - np.eye(3)))[-1], rtol=1e-10)
 
 
 def test_rupture_at_a_skin_strain_threshold_and_the_first_of_two_thresholds():
@@ -307,6 +312,21 @@ def test_rupture_at_a_skin_strain_threshold_and_the_first_of_two_thresholds():
                load_steps=10).result
     assert high.effect_outputs["rupture_indentation_mm"] == pytest.approx(at, rel=1e-9)
     same_steps(high, r)
+    # A strain threshold given alone: the force threshold (0.4 N by default) is off.
+    alone_strain = run(effects=[{"name": "rupture", "params": {"strain_threshold": limit, "residual_fraction": fraction}}],
+                       load_steps=10).result
+    same_steps(alone_strain, r, rel=0)
+
+
+@pytest.mark.parametrize("effects", [[], [{"name": "large_deformation"}]], ids=["linear", "large_deformation"])
+def test_a_strain_threshold_that_gravity_alone_passes_is_refused(effects):
+    """The skin already strained past ``strain_threshold`` by its own weight, before the indentor touches it: an
+    error that names the parameter, its value and what is allowed, not a rupture at 0 mm."""
+    rupture = {"name": "rupture", "params": {"strain_threshold": 1e-4}}
+    heavy = {"name": "gravity", "params": {"density_kg_m3": 1000.0}}
+    with pytest.raises(ValueError, match=r"parameter 'strain_threshold': got 0.0001, but the skin's largest principal "
+                                         r"strain under its own weight is already [0-9.e-]+ .*allowed: above"):
+        run(effects=[*effects, heavy, rupture], load_steps=2)
 
 
 def test_prony_integrator_matches_the_closed_form_relaxation():
@@ -535,6 +555,34 @@ def test_a_predictor_that_inverts_an_element_is_dropped_for_the_converged_state(
     assert dropped.effect_outputs["predictor_rejections"] == 3  # every step but the first has a prediction
     assert [s.target_motion_mm for s in dropped.steps] == [s.target_motion_mm for s in plain.steps]
     assert [s.force_n for s in dropped.steps] == [s.force_n for s in plain.steps]
+
+
+def test_no_predictor_after_a_step_that_had_to_be_cut(monkeypatch):
+    """A step whose first solve fails is cut; the step after it starts from the converged state (the cut step's
+    increment is no path to extrapolate), and the one after that from a prediction again."""
+    import fem.effects.large_deformation as ld
+    from fem.errors import SolverError
+
+    step, advance, guesses, failed = ld.Newton.step, ld.Newton.advance, {}, []
+
+    def fail_once(self, q, f_ext, problem_of, delta, *args, fresh=False, **kwargs):  # noqa: ANN001, ANN202
+        if delta == pytest.approx(1.0) and not fresh and not failed:  # load step 2 of 4 to 2 mm
+            failed.append(delta)
+            raise SolverError("made to fail")
+        return step(self, q, f_ext, problem_of, delta, *args, fresh=fresh, **kwargs)
+
+    def record(self, q, f_ext, problem_of, start, delta, previous, where, w_ref, cuts=0, guess=None):  # noqa: ANN001, ANN202
+        if cuts == 0:
+            guesses[round(delta, 9)] = guess
+        return advance(self, q, f_ext, problem_of, start, delta, previous, where, w_ref, cuts, guess)
+
+    monkeypatch.setattr(ld.Newton, "step", fail_once)
+    monkeypatch.setattr(ld.Newton, "advance", record)
+    r = run(effects=[{"name": "large_deformation"}], indentation_mm=2.0, load_steps=4).result
+    assert failed and r.effect_outputs["step_cuts"] == 1
+    assert guesses[0.5] is None and guesses[1.0] is not None  # the first step has no increment to extrapolate
+    assert guesses[1.5] is None  # the step after the cut one starts from the converged state
+    assert guesses[2.0] is not None
 
 
 def test_the_rounded_face_first_touches_where_the_skin_comes_nearest():

@@ -4,8 +4,9 @@ Both phantoms rest on their supported face with ``z`` up. The preload is solved 
 starts from the preloaded state, with the indentor placed against the skin; target motion is reported
 relative to the preloaded state, as an image sequence would see it. In the linear model the two load cases
 superpose and the contact geometry is the reference one, so gravity cancels out of the reported motion
-exactly (a test shows it); it matters only with ``large_deformation``, where the preload changes the
-geometry and the tangent stiffness. The preload's own target displacement is reported either way
+exactly (a test shows it); it matters with ``large_deformation``, where the preload changes the geometry and
+the tangent stiffness, and to a rupture at a skin strain (``fem.effects.rupture``), whose strain includes the
+preload's. The preload's own target displacement is reported either way
 (``effect_outputs["gravity_target_displacement_mm"]``).
 """
 

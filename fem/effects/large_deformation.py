@@ -46,6 +46,7 @@ from skfem import Basis
 from fem.anderson import Anderson
 from fem.assembly import BlockPattern, lame_parameters
 from fem.effects.base import Effect, Physics
+from fem.effects.rupture import rupture_outputs
 from fem.errors import SolverError
 
 logger = logging.getLogger(__name__)
@@ -77,8 +78,8 @@ REFACTOR_RATIO = 0.7
 """Refactorise the tangent when one iteration reduces the residual by less than this factor. With the sharp rim a
 step's second iteration often reduces it by 0.5-0.6 only, where the contact set changes, and the kept tangent
 with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
-(0.85 s): on the production cube 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt now and
-at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
+(0.85 s): on the production cube at 9c78bf0, 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt
+then and at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
 The time saved is within the machine's noise in those two benchmark runs (13.9x at 9c78bf0 against 15.8x)."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
@@ -271,7 +272,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
     from fem.contact import ContactProblem, ContactStep, local_frame
     from fem.contact_zone import MultiplierMap, contact_zone
     from fem.effects.gravity import body_force_vector
-    from fem.effects.rupture import SkinStrain, rupture_excess
+    from fem.effects.rupture import SkinStrain, check_unloaded_strain, rupture_excess
     from fem.mesh import mesh_phantom
     from fem.model import TRACKED_POINTS, Solution, _image_frame, step_record, tracked_points
     from fem.result import FEResult, model_version_of
@@ -321,16 +322,18 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         before: np.ndarray | None = None  # the converged state a step before ``q``
         face = 0.0  # where the indentor's face stands: the indentation, until the skin ruptures
         ruptured = False
-        strain_of = None
-        if math.isfinite(physics.rupture_strain_threshold):
-            skin = SkinStrain(basis, pm.material, large=True)
+        skin = SkinStrain(basis, pm.material, large=True) if math.isfinite(physics.rupture_strain_threshold) else None
+
+        def strain(q_s: np.ndarray) -> tuple[float, np.ndarray | None]:  # the skin's largest strain and where
+            return (0.0, None) if skin is None else skin.largest(body.expand(q_s).reshape(-1, DIM))
+
+        def excess(q_s: np.ndarray, c_s: ContactStep | None, measured: tuple | None = None) -> float:  # past a threshold: >= 0
+            return rupture_excess(physics, 0.0 if c_s is None else c_s.normal_force, (measured or strain(q_s))[0])
+
+        measured = strain(q)
+        if skin is not None:
+            check_unloaded_strain(physics, measured[0])
             outputs["skin_strain"] = []
-
-            def strain_of(q_s: np.ndarray) -> float:
-                return skin.largest(body.expand(q_s).reshape(-1, DIM))[0]
-
-        def excess(q_s: np.ndarray, c_s: ContactStep | None) -> float:  # past a rupture threshold (>= 0) or not
-            return rupture_excess(physics, 0.0 if c_s is None else c_s.normal_force, 0.0 if strain_of is None else strain_of(q_s))
         for k in range(1, config.load_steps + 1):
             delta = config.indentation_mm * k / config.load_steps
             where = f"load step {k}/{config.load_steps} ({delta:g} mm)"
@@ -340,10 +343,12 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                 guess = None if before is None or not PREDICTOR else 2.0 * q - before
                 cuts_before = newton.cuts
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
-                if excess(q_new, contact) > 0.0:
+                measured = strain(q_new)
+                if excess(q_new, contact, measured) > 0.0:
                     release = Release(newton, f_body, problem, w_ref, excess, physics.rupture_residual_fraction, where,
-                                      outputs, strain_of)
+                                      outputs, strain if skin is not None else None)
                     q, contact, face = release(q, previous, face, delta, (q_new, contact))
+                    measured = strain(q)
                     its += release.iterations
                     ruptured = True
                 else:
@@ -353,8 +358,8 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
             d = (probe @ (q - q_pre)).reshape(-1, DIM) @ frame.T
             steps.append(step_record(d, contact, zone, delta, penetration_mm=delta - face if ruptured else 0.0))
             outputs["rim_intrusion_mm"].append(intrusion.depth(body.expand(q).reshape(-1, DIM), face + face_shift))
-            if strain_of is not None:
-                outputs["skin_strain"].append(strain_of(q))
+            if skin is not None:
+                outputs["skin_strain"].append(measured[0])
             iterations.append(its)
             previous = contact
     except SolverError as exc:
@@ -412,10 +417,11 @@ class Release:
         self.where, self.outputs = where, outputs
         self.iterations = 0
 
-    def _where(self, q, contact, face, excess, lo, hi, what, known):  # noqa: ANN001, ANN202
-        """``(q, contact step, face)`` where ``excess(q, contact)``, increasing with the face position, reaches zero,
-        the face between ``lo`` and ``hi``, solved from the converged state ``(q, contact)`` at ``face``
-        (``contact`` None: the unloaded start, no force); ``known``: states already solved, by face position."""
+    def _where(self, q, contact, face, excess, lo, hi, what, sought, known):  # noqa: ANN001, ANN202
+        """``(q, contact step, face)`` where ``excess(q, contact)``, increasing with the face position, reaches zero
+        (``sought``, for the error), the face between ``lo`` and ``hi``, solved from the converged state ``(q,
+        contact)`` at ``face`` (``contact`` None: the unloaded start, no force); ``known``: states already solved, by
+        face position."""
         solved: dict[float, tuple[np.ndarray, Any]] = dict(known)
         solved[face] = (q, contact)
 
@@ -433,23 +439,19 @@ class Release:
             try:
                 found = brentq(at, lo, hi, xtol=self.XTOL_MM)
             except (ValueError, RuntimeError) as exc:
-                raise SolverError(f"large deformation: {what} at {self.where}: not found between {lo:.6g} and "
-                                  f"{hi:.6g} mm ({exc})") from exc
+                raise SolverError(f"large deformation: {what} at {self.where}: {sought} not found between {lo:.6g} "
+                                  f"and {hi:.6g} mm ({exc})") from exc
         at(found)  # brentq returns a point it evaluated: a cache hit, kept in case it ever does not
-        if solved[found][1] is None:  # past a threshold before the indentor touches: the skin's strain under gravity
-            raise SolverError(f"large deformation: {what} at {self.where}: the unloaded state at {found:.6g} mm is "
-                              "already past the threshold (the skin's strain under its own weight); raise strain_threshold")
         return (*solved[found], found)
 
     def __call__(self, q, contact, face, delta, solved_at_delta):  # noqa: ANN001, ANN201
         """The state after the rupture within the step from ``face`` (converged ``q``, ``contact``; ``None`` before
         any load) to ``delta``, where the step's own solve ``solved_at_delta`` passed a threshold."""
         q, contact, rupture_mm = self._where(q, contact, face, self.excess, face, delta, "the rupture",
-                                             {delta: solved_at_delta})
-        self.outputs["rupture_indentation_mm"] = rupture_mm
-        self.outputs["rupture_force_n"] = contact.normal_force
-        if self.strain_of is not None:
-            self.outputs["rupture_skin_strain"] = self.strain_of(q)
+                                             "the face position where the force or the skin's strain reaches its "
+                                             "threshold", {delta: solved_at_delta})
+        strain = None if self.strain_of is None else self.strain_of(q)
+        self.outputs.update(rupture_outputs(rupture_mm, contact.normal_force, strain))
         self.residual = self.fraction * contact.normal_force
         hi, step = rupture_mm, delta - face
         if self.fraction >= 1.0:  # residual fraction 1: the surface stays where it ruptured
@@ -461,7 +463,7 @@ class Release:
             self.iterations += its
             if c_lo.normal_force <= self.residual:
                 return self._where(q, contact, hi, lambda q_d, c_d: c_d.normal_force - self.residual, lo, hi,
-                                   "the release", {lo: (q_lo, c_lo)})
+                                   "the release", f"the cutting force of {self.residual:.4g} N", {lo: (q_lo, c_lo)})
             if lo == 0.0:
                 raise SolverError(f"large deformation: the release at {self.where}: the face drawn back to 0 mm still "
                                   f"carries {c_lo.normal_force:.4g} N, above the cutting force {self.residual:.4g} N")
@@ -577,7 +579,8 @@ class Newton:
         """Where the time went (``TIME_PARTS``)."""
         self.mixing = Anderson(ANDERSON_DEPTH)
         """The kept tangent's mixing: its differences carry over from one load step to the next and are forgotten
-        at each factorisation (they belong to the tangent they were made with)."""
+        at each factorisation (they belong to the tangent they were made with) and before an unmixed update (the
+        zone moved off the state its contact forces were solved on)."""
 
     def close(self) -> None:
         if self.factor is not None:

@@ -16,12 +16,12 @@ stiffness and the needle shaft's friction along the cut (the paper's preliminary
 elements; this is the release model of the same event).
 
 With ``large_deformation`` the model is the same (``fem.effects.large_deformation.Release``): the face position
-at which the force reaches the threshold within its load step, and the one to which the surface relaxes, are
-each found by Brent's method, every trial a Newton solve from the last converged state; the released state is
-then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation state at that
-face position (``tests/test_effects.py``); with friction the unloading's own friction history decides it, so
-the released state depends a little on the ramp's step, by which the face is drawn back (the linear model
-releases in one step from the state before).
+at which the force or the skin's strain reaches its threshold within its load step, and the one to which the
+surface relaxes, are each found by Brent's method, every trial a Newton solve from the last converged state; the
+released state is then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation
+state at that face position (``tests/test_effects.py``); with friction the unloading's own friction history
+decides it, so the released state depends a little on the ramp's step, by which the face is drawn back (the
+linear model releases in one step from the state before).
 """
 
 from __future__ import annotations
@@ -35,8 +35,6 @@ from skfem import Basis
 
 from fem.effects.base import Effect, Parameter, Physics
 
-DIM = 3
-
 
 class Rupture(Effect):
     name = "rupture"
@@ -45,11 +43,21 @@ class Rupture(Effect):
     parameters = (
         Parameter("threshold_n", "N", "indentor force at which the skin punctures", 0.4, math.inf, 0.001, math.inf),
         Parameter("strain_threshold", "1", "largest principal strain of a skin element at which the skin punctures "
-                  "(small strain; Green-Lagrange with large_deformation)", math.inf, math.inf, 1e-4, math.inf),
+                  "(small strain; Green-Lagrange with large_deformation; a gravity preload's included); given "
+                  "without threshold_n, the force threshold is off", math.inf, math.inf, 1e-4, math.inf),
         Parameter("residual_fraction", "1", "cutting force after puncture, as a fraction of the force at puncture",
                   0.5, 1.0, 0.0, 1.0),
     )
     revealed_by = ("force", "large indentation")
+
+    @classmethod
+    def resolve(cls, given: Mapping[str, Any]) -> dict[str, float | str]:
+        """As every effect's, except that a strain threshold given alone switches the force threshold off (the
+        skin then punctures at its strain only)."""
+        values = super().resolve(given)
+        if "strain_threshold" in given and "threshold_n" not in given:
+            values["threshold_n"] = math.inf
+        return values
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:
@@ -64,8 +72,9 @@ class Rupture(Effect):
 
 def rupture_excess(physics: Physics, force_n: float, strain: float) -> float:
     """How far past the nearer of the two thresholds a state is, as a fraction of it: ``>= 0`` once either the
-    force or the skin's strain has reached its threshold (``-1`` when both are off). It grows with the indentation
-    as both measures do, so its root is the first threshold's crossing."""
+    force or the skin's strain has reached its threshold (``-1`` when both are off). Within a load step it grows
+    with the indentation as the force and, under a rising indentation, the skin's largest strain do; the rupture is
+    the crossing that Brent's method finds within the step that passed it."""
     terms = [-1.0]
     if math.isfinite(physics.rupture_threshold_n):
         terms.append(force_n / physics.rupture_threshold_n - 1.0)
@@ -74,13 +83,34 @@ def rupture_excess(physics: Physics, force_n: float, strain: float) -> float:
     return max(terms)
 
 
+def rupture_outputs(indentation_mm: float, force_n: float, strain: tuple[float, np.ndarray] | None) -> dict[str, Any]:
+    """What a run reports of its rupture: where (the indentation, or the face position), the force there and, with
+    the strain threshold on, the skin's largest strain and its element's reference centroid (mm)."""
+    out: dict[str, Any] = {"rupture_indentation_mm": float(indentation_mm), "rupture_force_n": float(force_n)}
+    if strain is not None:
+        out["rupture_skin_strain"] = float(strain[0])
+        out["rupture_skin_strain_at_mm"] = [float(c) for c in strain[1]]
+    return out
+
+
+def check_unloaded_strain(physics: Physics, strain: float) -> None:
+    """Refuse a strain threshold that the skin passes before the indentor touches it (under a gravity preload)."""
+    limit = physics.rupture_strain_threshold
+    if strain >= limit:
+        raise ValueError(f"effect 'rupture', parameter 'strain_threshold': got {limit:g}, but the skin's largest principal "
+                         f"strain under its own weight is already {strain:.4g} before the indentor touches it; allowed: "
+                         f"above {strain:.4g}")
+
+
 class SkinStrain:
     """The largest principal strain over the skin's elements, each from its mean displacement gradient
     ``G = (1/V) int grad u dV``: the small strain ``sym(G)``, or (``large=True``) the Green-Lagrange strain
     ``(F^T F - I)/2`` of ``F = I + G``."""
 
-    def __init__(self, basis: Basis, material: np.ndarray, skin: int = 0, large: bool = False) -> None:
-        self.elements = np.flatnonzero(np.asarray(material) == skin)
+    def __init__(self, basis: Basis, material: np.ndarray, large: bool = False) -> None:
+        from fem.mesh import MATERIALS
+
+        self.elements = np.flatnonzero(np.asarray(material) == MATERIALS.index("skin"))
         if not self.elements.size:
             raise ValueError("SkinStrain: the mesh has no skin element")
         grads = np.stack([np.asarray(phi[0].grad) for phi in basis.basis], axis=0)  # (nloc, 3, ne, nq)
