@@ -516,8 +516,8 @@ def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
 def test_the_predictor_saves_iterations_and_moves_motion_and_force_by_less_than_2e5(monkeypatch):
     """Each load step started from the last increment's extrapolation (``PREDICTOR``) against started from the
     converged state, on the coarse cube with the rounded rim, 20 steps to 6 mm: fewer Newton iterations and no more
-    factorisations (here 126 iterations and 3 factorisations against 138 and 12; with the sharp rim 122 and 6
-    against 108 and 12, fewer factorisations for more iterations: where a step's iteration slows, and so when the
+    factorisations (here 132 iterations and 3 factorisations against 156 and 9; with the sharp rim 130 and 5
+    against 121 and 9, fewer factorisations for more iterations: where a step's iteration slows, and so when the
     tangent is refactorised, moves with its start; runs/reports/bench_fem_effects.txt for the production mesh), the
     same motion and force to 2e-5 at every step (the Newton tolerance's measured effect)."""
     import fem.effects.large_deformation as ld

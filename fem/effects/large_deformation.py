@@ -63,7 +63,8 @@ PREDICTOR = True
 """Start each load step's Newton iteration from the linear extrapolation of the last two converged states; not
 after a step that had to be cut, whose increment went through a sudden change (on the production cube with the
 sharp rim, the skin's snap under the rim at 4.8-5.1 mm) and is no path to extrapolate: the step after it then
-converges in 7 iterations instead of 12 (from its predicted start the residual was 6.0, 60 times a usual step's)."""
+converges in 7 iterations instead of 12 (from its predicted start the residual was 6.0, 60 times a usual step's; at
+``REFACTOR_RATIO`` 0.7, where that step was cut)."""
 CONTACT_ACCEPT = 1e-5
 """A contact solve inside a Newton iteration that cycles short of its own tolerance (``fem.contact.TOLERANCE``,
 1e-10) is accepted when its best iterate's residual is below this (relative to the stiffness scale times the
@@ -74,20 +75,23 @@ STALL_ITERATIONS = 8
 """A step fails when this many iterations in a row do not lower the residual below its best before them."""
 MAX_CUTS = 4
 """A failed load step is halved at most this many times (down to 1/16 of it)."""
-REFACTOR_RATIO = 0.7
+REFACTOR_RATIO = 0.9
 """Refactorise the tangent when one iteration reduces the residual by less than this factor. With the sharp rim a
 step's second iteration often reduces it by 0.5-0.6 only, where the contact set changes, and the kept tangent
-with Anderson mixing then converges in one or two more iterations (50 ms each) without the refactorisation
-(0.85 s): on the production cube at 9c78bf0, 20 factorisations against 30 at 0.5 (runs/reports/bench_fem_effects.txt
-then and at 44ae618), 156 iterations against 121, the motion and force within 5e-6; with the 0.25-mm rim 5 against 7.
-The time saved is within the machine's noise in those two benchmark runs (13.9x at 9c78bf0 against 15.8x)."""
+with Anderson mixing then converges in one or two more iterations (40 ms each) without the refactorisation
+(0.85 s). With the mixing's differences carried from step to step (``Newton.mixing``), production cube, 20 steps to
+6 mm, sharp rim: 9 factorisations, 161 iterations and no step cut at 0.9, against 16, 143 and 1 cut at 0.8 and 20,
+146 and 1 cut at 0.7 (the cut step to 5.1 mm, where the skin under the rim snaps, alone took 10 of those 20); 9 and
+161 at 0.95 and 1; with the 0.25-mm rim 5 factorisations and 131 iterations at 0.7-0.9, 4 and 149 at 0.95 (one-off
+runs, motion and force within 2e-6 of each other). Before the mixing was carried over, at 9c78bf0: 20 factorisations
+against 30 at 0.5, 156 iterations against 121."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5
 """Iterates over which the kept tangent's iteration is extrapolated (``fem.anderson``), the last load step's
 included while the tangent is the same (``Newton.mixing``): on the production cube with the rounded rim that
 takes 131 iterations against 154 with the mixing started afresh at each step, the factorisations as before (5);
-10 deep takes 128 and 4, but 24 factorisations against 20 with the sharp rim."""
+10 deep takes 128 and 4, but 24 factorisations against 20 with the sharp rim (both at ``REFACTOR_RATIO`` 0.7)."""
 TIME_PARTS = ("tangents", "factorizations", "substitutions", "contact", "residuals")
 """The parts of the Newton solve's time that a run reports (``timings_s["newton_<part>"]``): the tangents' assembly,
 their factorisations (with the zone's compliance), the forward and back substitutions, the contact solves between
