@@ -312,10 +312,18 @@ def test_rupture_at_a_skin_strain_threshold_and_the_first_of_two_thresholds():
                load_steps=10).result
     assert high.effect_outputs["rupture_indentation_mm"] == pytest.approx(at, rel=1e-9)
     same_steps(high, r)
-    # A strain threshold given alone: the force threshold (0.4 N by default) is off.
-    alone_strain = run(effects=[{"name": "rupture", "params": {"strain_threshold": limit, "residual_fraction": fraction}}],
-                       load_steps=10).result
-    same_steps(alone_strain, r, rel=0)
+    # Where the strain is: the skin beside the indentor's rim (radius 1 mm).
+    where = np.asarray(out["rupture_skin_strain_at_mm"])
+    assert where.shape == (3,) and alone.mesh.geometry.radial_distance(where[None])[0] < 2.0
+    # A strain threshold given alone switches the force threshold (0.4 N by default) off: at 0.2 the skin's strain
+    # comes at about 0.48 N, past that default.
+    from fem.effects.rupture import Rupture
+
+    assert Rupture.resolve({"strain_threshold": limit})["threshold_n"] == math.inf
+    assert Rupture.resolve({"strain_threshold": limit, "threshold_n": 0.4})["threshold_n"] == 0.4
+    assert Rupture.resolve({"strain_threshold": math.inf})["threshold_n"] == 0.4  # no strain threshold: the default's
+    late = run(effects=[{"name": "rupture", "params": {"strain_threshold": 0.2}}], load_steps=10).result.effect_outputs
+    assert late["rupture_force_n"] > 0.4 and late["rupture_skin_strain"] == pytest.approx(0.2, rel=1e-6)
 
 
 @pytest.mark.parametrize("effects", [[], [{"name": "large_deformation"}]], ids=["linear", "large_deformation"])

@@ -78,13 +78,13 @@ MAX_CUTS = 4
 REFACTOR_RATIO = 0.9
 """Refactorise the tangent when one iteration reduces the residual by less than this factor. With the sharp rim a
 step's second iteration often reduces it by 0.5-0.6 only, where the contact set changes, and the kept tangent
-with Anderson mixing then converges in one or two more iterations (40 ms each) without the refactorisation
-(0.85 s). With the mixing's differences carried from step to step (``Newton.mixing``), production cube, 20 steps to
+with Anderson mixing then converges in one or two more iterations (about 50 ms each) without the refactorisation
+(about 0.8 s, 1 s with the tangent's assembly). With the mixing's differences carried from step to step (``Newton.mixing``), production cube, 20 steps to
 6 mm, sharp rim: 9 factorisations, 161 iterations and no step cut at 0.9, against 16, 143 and 1 cut at 0.8 and 20,
 146 and 1 cut at 0.7 (the cut step to 5.1 mm, where the skin under the rim snaps, alone took 10 of those 20); 9 and
 161 at 0.95 and 1; with the 0.25-mm rim 5 factorisations and 131 iterations at 0.7-0.9, 4 and 149 at 0.95 (one-off
-runs, motion and force within 2e-6 of each other). Before the mixing was carried over, at 9c78bf0: 20 factorisations
-against 30 at 0.5, 156 iterations against 121."""
+runs, motion and force within 2e-6 of each other). Before the mixing was carried over: 20 factorisations and 156
+iterations at 0.7 (9c78bf0) against 30 and 121 at 0.5 (44ae618)."""
 NEWTON_RATIO = 0.2
 """In a retried step, refactorise when one iteration reduces the residual by less than this factor."""
 ANDERSON_DEPTH = 5

@@ -52,10 +52,10 @@ class Rupture(Effect):
 
     @classmethod
     def resolve(cls, given: Mapping[str, Any]) -> dict[str, float | str]:
-        """As every effect's, except that a strain threshold given alone switches the force threshold off (the
-        skin then punctures at its strain only)."""
+        """As every effect's, except that a (finite) strain threshold given alone switches the force threshold off
+        (the skin then punctures at its strain only)."""
         values = super().resolve(given)
-        if "strain_threshold" in given and "threshold_n" not in given:
+        if "strain_threshold" in given and "threshold_n" not in given and math.isfinite(values["strain_threshold"]):
             values["threshold_n"] = math.inf
         return values
 
@@ -98,8 +98,8 @@ def check_unloaded_strain(physics: Physics, strain: float) -> None:
     limit = physics.rupture_strain_threshold
     if strain >= limit:
         raise ValueError(f"effect 'rupture', parameter 'strain_threshold': got {limit:g}, but the skin's largest principal "
-                         f"strain under its own weight is already {strain:.4g} before the indentor touches it; allowed: "
-                         f"above {strain:.4g}")
+                         f"strain under its own weight is already {strain:.6g} before the indentor touches it; allowed: "
+                         f"above {strain:.6g}")
 
 
 class SkinStrain:
