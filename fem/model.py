@@ -215,8 +215,8 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
     def strain(state: ContactStep) -> tuple[float, np.ndarray | None]:
         return (0.0, None) if strain_of is None else strain_of(state)
 
-    def excess(state: ContactStep, measured: tuple[float, np.ndarray | None] | None = None) -> float:
-        return rupture_excess(physics, state.normal_force, (measured or strain(state))[0])
+    def excess(state: ContactStep) -> float:
+        return rupture_excess(physics, state.normal_force, strain(state)[0])
 
     residual = math.nan
     previous: ContactStep | None = None
@@ -228,7 +228,7 @@ def _ramp(problem: ContactProblem, config: ModelConfig, physics: Physics, T_hat:
         if not ruptured:
             state = problem.solve_step(delta, previous, guess, offset)
             measured = strain(state)
-            if excess(state, measured) > 0.0:
+            if rupture_excess(physics, state.normal_force, measured[0]) > 0.0:
                 at = _indentation_where(problem, previous, offset, excess, 0.0 if previous is None else last_delta, delta)
                 punctured = problem.solve_step(at, previous, None, offset)
                 outputs.update(rupture_outputs(at, punctured.normal_force, strain(punctured) if strain_of else None))

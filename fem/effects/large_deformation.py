@@ -331,8 +331,8 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
         def strain(q_s: np.ndarray) -> tuple[float, np.ndarray | None]:  # the skin's largest strain and where
             return (0.0, None) if skin is None else skin.largest(body.expand(q_s).reshape(-1, DIM))
 
-        def excess(q_s: np.ndarray, c_s: ContactStep | None, measured: tuple | None = None) -> float:  # past a threshold: >= 0
-            return rupture_excess(physics, 0.0 if c_s is None else c_s.normal_force, (measured or strain(q_s))[0])
+        def excess(q_s: np.ndarray, c_s: ContactStep | None) -> float:  # past a threshold: >= 0
+            return rupture_excess(physics, 0.0 if c_s is None else c_s.normal_force, strain(q_s)[0])
 
         measured = strain(q)
         if skin is not None:
@@ -348,7 +348,7 @@ def solve_large_deformation(params, physics: Physics, config, *, keep_field: boo
                 cuts_before = newton.cuts
                 q_new, contact, its = newton.advance(q, f_body, problem, face, delta, previous, where, w_ref, guess=guess)
                 measured = strain(q_new)
-                if excess(q_new, contact, measured) > 0.0:
+                if rupture_excess(physics, contact.normal_force, measured[0]) > 0.0:
                     release = Release(newton, f_body, problem, w_ref, excess, physics.rupture_residual_fraction, where,
                                       outputs, strain if skin is not None else None)
                     q, contact, face = release(q, previous, face, delta, (q_new, contact))
