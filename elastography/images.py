@@ -195,6 +195,17 @@ def _read_dicom(path: Path) -> tuple[np.ndarray, tuple[float, float] | None, flo
         raise ImageError(f"{path}: not a readable DICOM file ({exc})") from None
     if "PixelData" not in ds:
         raise ImageError(f"{path}: the DICOM file has no pixel data (PixelData, 7FE0,0010)")
+    from fem.io import MAX_ARRAY_BYTES
+
+    try:
+        claimed = int(ds.Rows) * int(ds.Columns) * int(getattr(ds, "NumberOfFrames", 1) or 1) \
+            * int(getattr(ds, "SamplesPerPixel", 1) or 1) * 8  # decoded to float64 below
+    except (AttributeError, TypeError, ValueError):
+        raise ImageError(f"{path}: the DICOM file lacks a valid Rows/Columns") from None
+    if claimed > MAX_ARRAY_BYTES:
+        raise ImageError(f"{path}: the DICOM header claims {ds.Rows} x {ds.Columns} pixels in "
+                         f"{getattr(ds, 'NumberOfFrames', 1)} frame(s) ({claimed / 1024**3:.1f} GiB decoded); "
+                         f"at most {MAX_ARRAY_BYTES / 1024**3:.1f} GiB is read")
     try:
         array = apply_modality_lut(ds.pixel_array, ds).astype(float)
     except Exception as exc:  # pydicom raises several types for unsupported transfer syntaxes
@@ -208,11 +219,13 @@ def _load(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], Path]:
     if not p.is_file():
         raise ImageError(f"{p}: no such file")
     suffix = _suffix(p)
-    if suffix == ".npz":
-        with np.load(p, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}, p
-    if suffix == ".npy":
-        return {"array": np.load(p, allow_pickle=False)}, p
+    if suffix in (".npz", ".npy"):
+        from fem.io import load_arrays
+
+        try:
+            return load_arrays(p), p
+        except ValueError as exc:
+            raise ImageError(str(exc)) from None
     if suffix == ".csv":
         array, spacing = _read_csv(p)
         return {"array": array, **({"pixel_spacing_mm": np.array(spacing)} if spacing else {})}, p

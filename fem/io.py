@@ -71,6 +71,8 @@ def read_json(path: str | os.PathLike[str]) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: JSON nested too deeply to be a record") from None
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -87,3 +89,75 @@ def dumps_json(obj: Any, *, indent: int | None = None) -> str:
     """``json.dumps`` that emits strict JSON: NaN and infinities become ``null`` instead of bare ``NaN``."""
     return json.dumps(_finite_or_none(obj), indent=indent, allow_nan=False)
 
+
+
+MAX_ARRAY_BYTES = 2 * 1024**3
+"""Largest array a reader accepts from a file (2 GiB): a header may claim any shape, and numpy would try to
+allocate it before reading a byte of data."""
+
+
+def _checked_header(fh: Any, name: str, max_bytes: int) -> None:
+    """Read and check an .npy header from ``fh`` (left at the start of the data): numbers only, a size that fits."""
+    import numpy as np
+
+    fmt = np.lib.format
+    start = fh.read(6)
+    if not start:
+        raise ValueError(f"{name}: empty file; expected a NumPy array")
+    if start != b"\x93NUMPY":
+        raise ValueError(f"{name}: not a NumPy .npy array (no NumPy magic string at the start)")
+    major = fh.read(2)[:1]
+    try:
+        shape, _, dtype = (fmt.read_array_header_1_0 if major == b"\x01" else fmt.read_array_header_2_0)(fh)
+    except (ValueError, SyntaxError, EOFError) as exc:
+        raise ValueError(f"{name}: a damaged .npy header ({exc})") from None
+    if dtype.hasobject:
+        raise ValueError(f"{name}: holds Python objects; only arrays of numbers are read")
+    size = int(np.prod(shape, dtype=object)) * dtype.itemsize
+    if size > max_bytes:
+        raise ValueError(f"{name}: its header claims an array of shape {shape} ({size / 1024**3:.1f} GiB); "
+                         f"at most {max_bytes / 1024**3:.1f} GiB is read")
+
+
+def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES) -> dict[str, Any]:
+    """The arrays of an ``.npy`` (under ``"array"``) or ``.npz`` file, read without pickles, each header checked
+    first (``MAX_ARRAY_BYTES``); every failure is a ``ValueError`` naming the file and what is wrong with it."""
+    import zipfile
+
+    import numpy as np
+
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".npz":
+            if path.stat().st_size == 0:
+                raise ValueError(f"{path}: empty file; expected a NumPy .npz archive")
+            try:
+                zf = zipfile.ZipFile(path)
+            except zipfile.BadZipFile:
+                raise ValueError(f"{path}: not a NumPy .npz archive (not a zip file)") from None
+            out = {}
+            with zf:
+                for info in zf.infolist():
+                    if not info.filename.endswith(".npy"):
+                        continue
+                    key = info.filename[:-4]
+                    try:
+                        with zf.open(info) as fh:
+                            _checked_header(fh, f"{path}: {key}", max_bytes)
+                        with zf.open(info) as fh:
+                            out[key] = np.lib.format.read_array(fh, allow_pickle=False)
+                    except zipfile.BadZipFile as exc:
+                        raise ValueError(f"{path}: {key}: damaged ({exc})") from None
+            if not out:
+                raise ValueError(f"{path}: holds no arrays")
+            return out
+        with open(path, "rb") as fh:
+            _checked_header(fh, str(path), max_bytes)
+            fh.seek(0)
+            return {"array": np.lib.format.read_array(fh, allow_pickle=False)}
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot be read as a NumPy array ({exc})") from None
+    except EOFError:
+        raise ValueError(f"{path}: truncated (the data ends before the array does)") from None

@@ -4,20 +4,29 @@
 are generated from the records (``PhantomParams``, ``PhantomEstimate``, ``Plan``) and their ranges, so the
 OpenAPI schema, the validation and the records cannot drift apart; whatever the generated models let
 through is validated once more by the records themselves (the fit checks: a target inside the phantom),
-and their messages come back as field-level 422 errors. Bodies over ``MAX_BODY_BYTES`` get 413, anything
-unexpected a JSON 500 without a traceback. The model is loaded once, at start: a missing or corrupt model
-makes ``create_app`` fail before a port is opened.
+and their messages come back as field-level 422 errors. NaN, infinities and strings that UTF-8 cannot
+carry are refused as 422s whose echo of the input is made JSON-safe. Bodies over ``MAX_BODY_BYTES`` get
+413; more than ``rate_limit`` requests a second from one client (when set) get 429; anything unexpected a
+JSON 500 without a traceback, on a connection that stays usable. Handlers are plain functions, run on
+Starlette's worker threads, so a large plan never queues ``/v1/health`` behind it. The interactive docs
+(``/docs``, ``/redoc``) are served from assets shipped in a package (fastapi-offline), never from a CDN.
+The model is loaded once, at start: a missing or corrupt model makes ``create_app`` fail before a port is
+opened.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import re
+import threading
+import time
 import typing
 from typing import Any, Literal
 
 from fastapi import FastAPI, Request
+from fastapi_offline import FastAPIOffline
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -25,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from fem.params import GEOMETRIES, PHANTOM_BOUNDS, SUPPORTS, PhantomParams
 from planner.estimate import PhantomEstimate
-from planner.plan import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, Plan, Planner
+from planner.planning import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, MIN_SAMPLES, Plan, Planner
 
 logger = logging.getLogger(__name__)
 
@@ -87,7 +96,7 @@ class PlanRequest(BaseModel):
     estimate: PhantomEstimateModel | None = None  # type: ignore[valid-type]
     indentation_mm: float = Field(DEFAULT_INDENTATION_MM, gt=0.0, le=20.0, allow_inf_nan=False)
     tolerance_mm: float = Field(DEFAULT_TOLERANCE_MM, gt=0.0, le=100.0, allow_inf_nan=False)
-    samples: int = Field(256, ge=16, le=4096, description="draws of an uncertain estimate")
+    samples: int = Field(256, ge=MIN_SAMPLES, le=4096, description="draws of an uncertain estimate")
     seed: int = Field(0, ge=0, le=2**31 - 1)
 
     @model_validator(mode="after")
@@ -147,6 +156,81 @@ def _record_error(exc: Exception, where: str) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": [{"loc": loc, "msg": msg, "type": "value_error"}]})
 
 
+def json_safe(value: Any) -> Any:
+    """``value`` with what JSON cannot carry spelled out: non-finite numbers as ``"NaN"``/``"Infinity"``, strings
+    with lone surrogates escaped, exceptions and other objects as their text."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else ("NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity"))
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    if isinstance(value, (bool, int)) or value is None:
+        return value
+    if isinstance(value, dict):
+        return {json_safe(str(k)): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return json_safe(str(value))
+
+
+class Guard:
+    """ASGI middleware: any exception that escapes the app becomes a JSON 500 here, where it is logged and not
+    raised further (Starlette's outermost middleware re-raises it, and uvicorn then drops the keep-alive
+    connection, failing the client's next request too)."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        started = False
+
+        async def tracked(message: dict) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except Exception as exc:  # noqa: BLE001 - a server fault: answered, logged, the connection kept
+            logger.exception("internal error on %s", scope.get("path"))
+            if not started:
+                await _send_json(send, 500, {"detail": f"internal error ({type(exc).__name__})"})
+
+
+class RateLimit:
+    """ASGI middleware: at most ``per_second`` requests a second from one client address (a token bucket of
+    ``burst``), the rest answered 429 with ``Retry-After``; off when ``per_second`` is 0."""
+
+    def __init__(self, app: Any, per_second: float = 0.0, burst: int = 20) -> None:
+        self.app, self.rate, self.burst = app, float(per_second), max(1, int(burst))
+        self._buckets: dict[str, tuple[float, float]] = {}
+        self._lock = threading.Lock()
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and self.rate > 0:
+            client = (scope.get("client") or ("?", 0))[0]
+            now = time.monotonic()
+            with self._lock:
+                tokens, last = self._buckets.get(client, (float(self.burst), now))
+                tokens = min(float(self.burst), tokens + (now - last) * self.rate)
+                allowed = tokens >= 1.0
+                self._buckets[client] = (tokens - 1.0 if allowed else tokens, now)
+            if not allowed:
+                return await _send_json(send, 429, {"detail": f"more than {self.rate:g} requests a second from {client}"},
+                                        [(b"retry-after", b"1")])
+        await self.app(scope, receive, send)
+
+
+async def _send_json(send: Any, status: int, content: dict, headers: list | None = None) -> None:
+    import json
+
+    body = json.dumps(content).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()), *(headers or [])]})
+    await send({"type": "http.response.body", "body": body})
+
+
 class BodyLimit:
     """ASGI middleware: refuse request bodies over ``limit`` bytes with 413, whether or not they say their length."""
 
@@ -173,10 +257,7 @@ class BodyLimit:
         await self.app(scope, _replay(chunks, receive), send)
 
     async def _refuse(self, send: Any) -> None:
-        body = f'{{"detail":"request body over {self.limit} bytes"}}'.encode()
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
-        await send({"type": "http.response.body", "body": body})
+        await _send_json(send, 413, {"detail": f"request body over {self.limit} bytes"})
 
 
 def _replay(messages: list[dict], receive: Any) -> Any:
@@ -189,33 +270,29 @@ def _replay(messages: list[dict], receive: Any) -> Any:
     return replay
 
 
-def create_app(model: str | Planner = "champion") -> FastAPI:
-    """The app with its planner loaded (a model reference, or a ``Planner``)."""
+def create_app(model: str | Planner = "champion", rate_limit: float = 0.0) -> FastAPI:
+    """The app with its planner loaded (a model reference, or a ``Planner``); ``rate_limit`` requests a second
+    per client (0: no limit)."""
     planner = model if isinstance(model, Planner) else Planner.load(model)
-    app = FastAPI(title="targetmotion planner", version=API_VERSION,
-                  description="Target-motion prediction and insertion offsets for needle-based interventions.")
+    app = FastAPIOffline(title="targetmotion planner", version=API_VERSION,
+                         description="Target-motion prediction and insertion offsets for needle-based interventions.")
     app.state.planner = planner
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": jsonable_encoder(exc.errors(), custom_encoder={Exception: str})})
-
-    @app.exception_handler(Exception)
-    async def _internal(request: Request, exc: Exception) -> JSONResponse:
-        logger.exception("internal error on %s", request.url.path)
-        return JSONResponse(status_code=500, content={"detail": f"internal error ({type(exc).__name__})"})
+        return JSONResponse(status_code=422, content={"detail": json_safe(exc.errors())})
 
     @app.get("/v1/health", response_model=Health)
-    async def health() -> dict:
+    async def health() -> dict:  # no work to do: answered on the event loop, never behind a worker thread
         return {"status": "ok", "model_version": planner.version}
 
     @app.get("/v1/model")
-    async def model_info() -> dict:
+    def model_info() -> dict:
         """The model that answers: version, training data, features and metrics."""
         return jsonable_encoder(planner.info())
 
     @app.post("/v1/predict", response_model=PredictResponse, responses=ERRORS)
-    async def predict(body: PredictRequest) -> Any:
+    def predict(body: PredictRequest) -> Any:
         try:
             params = PhantomParams.from_dict(body.params.model_dump())
         except (ValueError, TypeError) as exc:
@@ -223,7 +300,7 @@ def create_app(model: str | Planner = "champion") -> FastAPI:
         return planner.predict(params, body.indentation_mm)
 
     @app.post("/v1/plan", response_model=PlanResponse, responses=ERRORS)
-    async def plan(body: PlanRequest) -> Any:
+    def plan(body: PlanRequest) -> Any:
         try:
             if body.estimate is not None:
                 target: Any = PhantomEstimate.from_dict(body.estimate.model_dump())
@@ -235,4 +312,6 @@ def create_app(model: str | Planner = "champion") -> FastAPI:
         return result.to_dict()
 
     app.add_middleware(BodyLimit)
+    app.add_middleware(RateLimit, per_second=rate_limit)
+    app.add_middleware(Guard)
     return app

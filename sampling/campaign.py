@@ -72,6 +72,13 @@ def run_points(
     """Evaluate every point not yet in ``store``; return what was done. ``manifest=None``: a store of runs
     that is not one campaign (a cache shared by many callers), so no manifest is written or checked."""
     executor = executor or InProcessExecutor()
+    # One writer per store: a campaign refuses a second one; a shared cache (no manifest) waits its turn.
+    with store.writer(wait=manifest is None):
+        return _run_points(store, points, manifest, executor, progress, compact_every, tracker)
+
+
+def _run_points(store: ResultStore, points: Sequence[tuple[PhantomParams, ModelConfig]], manifest: dict[str, Any] | None,
+                executor: Executor, progress: bool, compact_every: int, tracker: Any) -> CampaignSummary:
     keys = [run_key(p, c) for p, c in points]
     if manifest is not None:
         store.ensure_manifest({**manifest, "n": len(points), "model_version": MODEL_VERSION, "keys": keys})

@@ -14,18 +14,20 @@ drops any duplicate a kill between compaction and cleanup may have left, so noth
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from pyarrow import ArrowException
 
-from fem.io import atomic_write_text
+from fem.io import atomic_write_text, read_json
 from fem.params import ModelConfig, PhantomParams
 from fem.result import FEResult, model_version_of
 
@@ -113,6 +115,24 @@ def failure_rows(key: str, index: int, params: PhantomParams, config: ModelConfi
     return pd.DataFrame([row])
 
 
+LOCK = ".writer.lock"
+QUARANTINE = "damaged"
+
+
+class StoreError(ValueError):
+    """A store file that cannot be read: the message names it and how to recover."""
+
+
+class StoreBusy(ValueError):
+    """Another process holds the store's writer lock."""
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -121,6 +141,7 @@ def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
         df.to_parquet(tmp, index=False)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a store is shared like any file the user writes
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -128,7 +149,11 @@ def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
 
 
 class ResultStore:
-    """The Parquet store of one campaign directory."""
+    """The Parquet store of one campaign directory.
+
+    One writer at a time: ``writer()`` holds an exclusive file lock (released by the system if the process
+    dies) while a campaign runs, writes its manifest and compacts. Readers take no lock: every file is
+    replaced atomically, and a part file that a compaction removes while it is read is found in the table."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
@@ -137,13 +162,42 @@ class ResultStore:
     def name(self) -> str:
         return self.root.name
 
+    @contextlib.contextmanager
+    def writer(self, wait: bool = False) -> Iterator[None]:
+        """Hold the store's writer lock; a second writer waits (``wait``) or is refused (``StoreBusy``)."""
+        from filelock import FileLock, Timeout
+
+        self.root.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(self.root / LOCK, timeout=-1 if wait else 0)
+        try:
+            lock.acquire()
+        except Timeout:
+            holder = (self.root / f"{LOCK}.pid").read_text().strip() if (self.root / f"{LOCK}.pid").exists() else "?"
+            raise StoreBusy(f"campaign {self.name!r} ({self.root}) is being written by another process (pid {holder}); "
+                            "wait for it to finish, or choose another --name") from None
+        try:
+            atomic_write_text(self.root / f"{LOCK}.pid", f"{os.getpid()}\n")
+            yield
+        finally:
+            lock.release()
+
     # --- manifest -----------------------------------------------------------------------------------
     def manifest(self) -> dict[str, Any] | None:
         path = self.root / MANIFEST
-        return json.loads(path.read_text()) if path.exists() else None
+        if not path.exists():
+            return None
+        try:
+            doc = read_json(path)
+        except (ValueError, OSError) as exc:
+            raise StoreError(f"{exc}; the campaign's manifest is damaged: remove {path} and run the campaign again "
+                             "with the same design and seed (its stored runs are kept)") from None
+        if not isinstance(doc, dict):
+            raise StoreError(f"{path}: holds {type(doc).__name__}; expected the campaign's manifest (a JSON object)")
+        return doc
 
     def ensure_manifest(self, manifest: Mapping[str, Any]) -> None:
-        """Write the manifest of a new campaign, or check that a resumed one is the same campaign."""
+        """Write the manifest of a new campaign, or check that a resumed one is the same campaign (under
+        ``writer()``, so the check and the write cannot interleave with another process's)."""
         existing = self.manifest()
         if existing is None:
             atomic_write_text(self.root / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
@@ -167,12 +221,43 @@ class ResultStore:
         d = self.root / PARTS
         return sorted(d.glob("*.parquet")) if d.exists() else []
 
+    def _read(self, path: Path, **kwargs: Any) -> pd.DataFrame:
+        """One Parquet file of the store; a damaged one is a ``StoreError`` naming it and the repair."""
+        if path.is_dir():
+            raise StoreError(f"{path}: is a directory, not a Parquet file; {self._repair_hint()}")
+        try:
+            df = pd.read_parquet(path, **kwargs)
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError, ArrowException) as exc:
+            raise StoreError(f"{path}: unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
+                             f"{self._repair_hint()}") from None
+        if "key" not in df.columns and "columns" not in kwargs:
+            raise StoreError(f"{path}: not a result table of this toolkit (no 'key' column); {self._repair_hint()}")
+        return df
+
+    def _repair_hint(self) -> str:
+        return (f"run 'targetmotion campaign repair {self.name} --root {self.root.parent}' to set the damaged files "
+                f"aside (in {self.root / QUARANTINE}) and run their points again")
+
+    def _read_parts(self) -> tuple[list[pd.DataFrame], bool]:
+        """The part files' tables, and whether one vanished while read (a compaction moved it into the table)."""
+        frames, vanished = [], False
+        for p in self._parts():
+            try:
+                frames.append(self._read(p))
+            except FileNotFoundError:
+                vanished = True
+        return frames, vanished
+
     def table(self) -> pd.DataFrame:
         """Every stored row, one copy per run key."""
-        frames = []
-        if (self.root / RESULTS).exists():
-            frames.append(pd.read_parquet(self.root / RESULTS))
-        frames.extend(pd.read_parquet(p) for p in self._parts())
+        for _ in range(3):  # a compaction that ran while we read: read again
+            frames = [self._read(self.root / RESULTS)] if (self.root / RESULTS).exists() else []
+            parts, vanished = self._read_parts()
+            if not vanished:
+                break
+        frames.extend(parts)
         if not frames:
             return pd.DataFrame(columns=["key", "design_index", "status", "step"])
         df = pd.concat(frames, ignore_index=True)
@@ -182,18 +267,45 @@ class ResultStore:
     def run_rows(self, key: str) -> pd.DataFrame:
         """The stored rows of one run (its part file, else its rows in the compacted table); empty if none."""
         part = self.root / PARTS / f"{key}.parquet"
-        if part.exists():
-            return pd.read_parquet(part)
+        try:
+            if part.exists():
+                return self._read(part)
+        except FileNotFoundError:
+            pass  # compacted meanwhile
         if (self.root / RESULTS).exists():
-            return pd.read_parquet(self.root / RESULTS, filters=[("key", "==", key)])
+            return self._read(self.root / RESULTS, filters=[("key", "==", key)])
         return pd.DataFrame(columns=["key", "step", "status"])
 
     def done_keys(self) -> set[str]:
-        keys: set[str] = set()
+        parts = {p.stem for p in self._parts()}  # listed first: a part compacted meanwhile is in the table
+        keys: set[str] = set(parts)
         if (self.root / RESULTS).exists():
-            keys.update(pd.read_parquet(self.root / RESULTS, columns=["key"])["key"])
-        keys.update(p.stem for p in self._parts())
+            keys.update(self._read(self.root / RESULTS, columns=["key"])["key"])
         return keys
+
+    def check(self) -> list[tuple[Path, str]]:
+        """The store's unreadable files, each with what is wrong with it (empty: the store is sound)."""
+        bad = []
+        for path in ([self.root / RESULTS] if (self.root / RESULTS).exists() else []) + self._parts():
+            try:
+                self._read(path)
+            except StoreError as exc:
+                bad.append((path, str(exc).split("; run ", 1)[0]))
+            except FileNotFoundError:
+                continue
+        return bad
+
+    def repair(self) -> list[Path]:
+        """Move every unreadable file into ``damaged/`` (nothing is deleted); their runs are then pending and
+        run again by the next ``campaign run``. Holds the writer lock. Returns the files moved."""
+        moved = []
+        with self.writer():
+            for path, _ in self.check():
+                target = self.root / QUARANTINE / (path.name if path.parent == self.root else f"{PARTS}-{path.name}")
+                target.parent.mkdir(exist_ok=True)
+                os.replace(path, target)
+                moved.append(target)
+        return moved
 
     def compact(self) -> int:
         """Merge the part files into ``results.parquet`` (atomically), then remove them; return how many."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from fem.io import atomic_write_bytes, atomic_write_text, dumps_json
 from validation.compare import Comparison
+from validation.measurements import spreadsheet_safe
 
 logger = logging.getLogger(__name__)
 
@@ -107,8 +108,8 @@ def write_report(c: Comparison, out: str | Path, title: str = "Model against mea
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     made = figures(c, out)
-    made["points"] = atomic_write_text(out / "points.csv", c.points.to_csv(index=False))
-    made["groups"] = atomic_write_text(out / "groups.csv", c.groups.to_csv(index=False))
+    made["points"] = atomic_write_text(out / "points.csv", spreadsheet_safe(c.points).to_csv(index=False))
+    made["groups"] = atomic_write_text(out / "groups.csv", spreadsheet_safe(c.groups).to_csv(index=False))
     made["json"] = atomic_write_text(out / "comparison.json", dumps_json(c.to_dict(), indent=1) + "\n")
     fails = c.where_it_fails()
     body = [f"<h1>{html.escape(title)}</h1>", f"<pre>{html.escape(c.summary())}</pre>",
