@@ -15,12 +15,15 @@ $(STAMP): pyproject.toml
 	touch $@
 
 demo: venv
-	$(VENV)/bin/targetmotion demo
+	$(VENV)/bin/targetmotion demo --out runs/demo
 
 # Default suite, then the slow tests; "no tests collected" (exit 5) is fine for the slow run only.
 test: venv
 	$(VENV)/bin/python -m pytest
 	$(VENV)/bin/python -m pytest -m slow; rc=$$?; if [ $$rc -eq 5 ]; then echo "no slow tests collected"; exit 0; fi; exit $$rc
+
+# The repository's own jobs keep their results under runs/ (an installed toolkit uses its state home).
+bench story: export TARGETMOTION_HOME = $(CURDIR)/runs
 
 bench: venv
 	$(VENV)/bin/python scripts/bench_fem.py

@@ -23,6 +23,7 @@ from typing import Any
 
 from fem.errors import FEError
 from fem.io import atomic_write_text, dumps_json, read_json
+from fem.paths import home_path
 from fem.params import DEFAULT_TARGET_DEPTH_MM, GEOMETRIES, SCHEMA_VERSION, SOLVERS, SUPPORTS, ModelConfig, PhantomParams
 from fem.result import FEResult
 
@@ -35,7 +36,6 @@ _CONFIG = "config."
 CHOICES: dict[str, tuple[str, ...]] = {"geometry": GEOMETRIES, "support": SUPPORTS, "solver": SOLVERS}
 DEMO_DEPTHS_MM = (2.0, 4.0, 6.0)
 """The indentation depths the paper measured at."""
-DEMO_OUT = Path("runs") / "demo" / "fe"
 
 
 # --- flags derived from the records -------------------------------------------------------------------
@@ -132,6 +132,8 @@ def record_flags(
             kwargs.update(choices=CHOICES[f.name])
         elif kind in (int, float):
             kwargs.update(type=_number_parser(rname, f.name, kind), metavar="INT" if kind is int else "X")
+        else:
+            kwargs.update(metavar="TEXT")
         group.add_argument(flag, **kwargs)
 
 
@@ -357,12 +359,12 @@ def format_demo(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str]) ->
 def _demo(args: argparse.Namespace) -> int:
     from fem.cases import CASE_LABELS, paper_cases
 
-    config = ModelConfig() if args.refinement is None else ModelConfig(mesh_refinement=args.refinement)
+    config = ModelConfig() if args.mesh_refinement is None else ModelConfig(mesh_refinement=args.mesh_refinement)
     cases = paper_cases()
     from fem.figures import plot_motion_curves
     from fem.model import simulate
 
-    out = Path(args.out)
+    out = Path(args.out) if args.out else home_path("demo", "fe")
     results: dict[str, FEResult] = {}
     rows = []
     for i, (name, params) in enumerate(cases.items(), 1):
@@ -472,9 +474,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "the default model; print a table and write target_motion.png and cases.json.",
         allow_abbrev=False,
     )
-    demo.add_argument("--out", default=str(DEMO_OUT), metavar="DIR", help=f"output directory (default {DEMO_OUT})")
+    demo.add_argument("--out", metavar="DIR", help="output directory (default demo/fe in the state home)")
     demo.add_argument(
-        "--refinement",
+        "--mesh-refinement",
         type=_number_parser("ModelConfig", "mesh_refinement", float),
         metavar="X",
         help="ModelConfig.mesh_refinement for every case (default: the model's default)",

@@ -18,7 +18,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from fem.params import CUBE_SIZE_MM, HEMISPHERE_INDENT_HEIGHT_MM, HEMISPHERE_RADIUS_MM, PhantomParams
 
@@ -66,6 +65,8 @@ def _segment_cut(radius: float, fraction: float) -> float:
         # Area of {x < c} in a disc of radius R, normalised.
         s = c / radius
         return (math.asin(s) + s * math.sqrt(1.0 - s * s) + 0.5 * math.pi) / math.pi
+
+    from scipy.optimize import brentq  # deferred: SciPy's optimisers take a tenth of a second to import
 
     return brentq(lambda c: area_below(c) - fraction, -radius, radius)
 

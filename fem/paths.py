@@ -8,11 +8,10 @@
   names a path, or ``MLFLOW_TRACKING_URI`` for tracking, overrides it. The repository's own scripts and
   ``make`` targets set ``TARGETMOTION_HOME=runs`` so that their results land in the committed tree.
 
->>> import os
->>> os.environ["TARGETMOTION_HOME"] = "/tmp/tm-home"
->>> str(state_home() / "campaigns")
-'/tmp/tm-home/campaigns'
->>> del os.environ["TARGETMOTION_HOME"]
+>>> home_path("campaigns") == state_home() / "campaigns"
+True
+>>> (package_data("surrogate", "champion") / "surrogate.json").is_file()
+True
 """
 
 from __future__ import annotations

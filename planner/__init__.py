@@ -1,20 +1,37 @@
-"""The planner: target motion in milliseconds and insertion offsets (``from planner import plan``).
+"""The planner: target motion in milliseconds and the aim that compensates it.
 
-The names are imported on first use, so that ``targetmotion`` starts without loading PyTorch.
+>>> from planner import plan, PhantomEstimate
+>>> p = plan(PhantomEstimate(support="partial"))
+>>> p.status, p.naive_motion_mm > p.residual_miss_hi_mm
+('ok', True)
+
+The names are imported on first use (the modules behind them load NumPy and the shipped model), so that
+``import planner`` and the ``targetmotion`` command start fast. No module of this package shares a name
+with a function it exports: ``planner.planning`` holds ``plan``, ``Plan`` and ``Planner``.
 """
 
+from __future__ import annotations
+
+import importlib
 from typing import Any
 
-__all__ = ["Plan", "Planner", "PhantomEstimate", "plan"]
+_EXPORTS = {
+    "Plan": "planner.planning",
+    "Planner": "planner.planning",
+    "plan": "planner.planning",
+    "PhantomEstimate": "planner.estimate",
+}
+__all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str) -> Any:
-    if name in ("Plan", "Planner", "plan"):
-        from planner import plan as module
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'planner' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
 
-        return getattr(module, name)
-    if name == "PhantomEstimate":
-        from planner.estimate import PhantomEstimate
 
-        return PhantomEstimate
-    raise AttributeError(f"module 'planner' has no attribute {name!r}")
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,7 +1,8 @@
 """The ``targetmotion`` command: one dispatcher, one subcommand group per stage.
 
 Each stage's ``cli`` module has a ``register(subparsers)`` that adds its subcommands, each with a handler
-``func(args) -> int`` set through ``set_defaults``; a later stage adds itself to ``REGISTRARS``. Errors end
+``func(args) -> int`` set through ``set_defaults``; ``STAGES`` names the module of every command, and only
+the stage of the command asked for is imported. Errors end
 as one line ``targetmotion: error: <message>`` on stderr, with exit code 2 for bad input and 1 for a failed
 run; the traceback is shown only with ``-v``.
 """
@@ -10,26 +11,40 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
-from elastography import cli as elastography_cli
-from fem import cli as fem_cli
 from fem.errors import FEError
-from planner import commands as planner_cli
-from sampling import cli as sampling_cli
-from surrogate import cli as surrogate_cli
-from validation import cli as validation_cli
 
 PROG = "targetmotion"
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
-REGISTRARS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
-    fem_cli.register, sampling_cli.register, surrogate_cli.register, planner_cli.register, elastography_cli.register,
-    validation_cli.register)
-"""Every stage's ``register``, in the order their subcommands are listed in ``--help``."""
+STAGES = {  # the module whose ``register`` adds a command, and the command's one-line help, in --help's order
+    "effects": ("fem.cli", "the library of optional physical effects, with their parameters"),
+    "simulate": ("fem.cli", "one FE run of an indentation"),
+    "fe-demo": ("fem.cli", "the paper's three cases by full FE: table, figure and JSON"),
+    "report": ("sampling.cli", "reports built from stored campaigns"),
+    "sobol": ("sampling.cli", "Sobol indices of target motion (first order and total, SALib)"),
+    "campaign": ("sampling.cli", "campaigns of FE runs over a design of the parameter space"),
+    "train": ("surrogate.cli", "train the surrogate on FE campaigns (MLflow run, registry)"),
+    "evaluate": ("surrogate.cli", "accuracy and coverage of a surrogate on test campaigns"),
+    "demo": ("planner.commands", "plans for the paper's phantoms with the shipped champion (make demo's job)"),
+    "predict": ("planner.commands", "target motion and force for one phantom and depth (surrogate, milliseconds)"),
+    "plan": ("planner.commands", "predict target motion and propose the insertion offset (surrogate, milliseconds)"),
+    "serve": ("planner.commands", "the HTTP API (FastAPI under uvicorn): /v1/predict, /v1/plan, /v1/model, /v1/health"),
+    "elastography": ("elastography.cli", "strain image -> modulus map -> skin/target parameters (PhantomEstimate)"),
+    "strain": ("elastography.cli", "RF frames -> axial displacement -> strain image (.npz)"),
+    "track": ("elastography.cli", "B-mode sequence -> target motion (DIC) -> measurement file"),
+    "compare": ("validation.cli", "the model against measurements: errors, lack of fit, where it fails"),
+    "diagnose": ("validation.cli", "rank the physical effects that could explain the model's errors"),
+}
+ALL = "*"
+"""Every command, so that ``--help`` and a parse import only the stage of the command asked for (a stage's
+modules load NumPy, SciPy, pandas...; ``targetmotion plan`` needs none but NumPy). A test checks this table
+against what the stages register."""
 
 PACKAGES = ("fem", "sampling", "surrogate", "planner", "elastography", "validation")
 """The toolkit's loggers, which the CLI shows (INFO by default, DEBUG with ``-v``)."""
@@ -78,7 +93,11 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{PROG}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = ALL) -> argparse.ArgumentParser:
+    """The parser with every command listed, and the arguments of ``command``'s stage (every stage's with
+    ``ALL``; none with ``None``, which is enough for the top-level ``--help``)."""
+    import importlib
+
     parser = ArgumentParser(
         prog=PROG,
         description="Target-motion prediction for needle-based interventions.",
@@ -86,10 +105,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="debug logging, and tracebacks on errors")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr")
-    subparsers = parser.add_subparsers(dest="command", metavar="<stage>", required=True)
-    for register in REGISTRARS:
-        register(subparsers)
+    subparsers = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    stages = dict.fromkeys(m for m, _ in STAGES.values()) if command == ALL else (
+        {STAGES[command][0]: None} if command in STAGES else {})
+    for module in stages:
+        importlib.import_module(module).register(subparsers)
+    for name, (module, help) in STAGES.items():
+        if module not in stages:
+            subparsers.add_parser(name, help=help, add_help=False)
+    # --help lists the commands in the table's order, whichever stage was loaded.
+    order = {name: i for i, name in enumerate(STAGES)}
+    subparsers._choices_actions.sort(key=lambda a: order.get(a.dest, len(order)))
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The command named in ``argv`` (its first word that is not an option), if any."""
+    return next((a for a in argv if not a.startswith("-")), None)
 
 
 def _fail(exc: BaseException, code: int, verbose: bool, what: str = "error") -> int:
@@ -102,12 +134,17 @@ def _fail(exc: BaseException, code: int, verbose: bool, what: str = "error") -> 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``targetmotion`` with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, or a usage error argparse has already reported
         return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT if exc.code else EXIT_OK
+    os.environ.setdefault("MLFLOW_LOGGING_LEVEL", "DEBUG" if args.verbose else "WARNING")  # no table-creation chatter
     configure_logging(args.verbose, args.quiet)
+    from sampling import progress
+
+    progress.QUIET = bool(args.quiet)
     verbose = args.verbose > 0
     try:
         return int(args.func(args))

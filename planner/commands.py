@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from pathlib import Path
 from typing import Any
 
 from fem.cli import load_record_file, record_flags
@@ -48,13 +49,32 @@ def target_from_args(args: argparse.Namespace) -> Any:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from planner.plan import Planner
+    from planner.planning import Planner
 
     target = target_from_args(args)
     planner = Planner.load(args.model)
     result = planner.plan(target, args.indentation_mm, tolerance_mm=args.tolerance_mm, samples=args.samples, seed=args.seed)
     print(result.to_json() if args.json else result.summary())
-    return 0 if result.ok or not args.strict else EXIT_REFUSED
+    return 0 if result.ok else EXIT_REFUSED
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from planner.planning import Planner
+
+    flags = {k[len(_PARAM):]: v for k, v in vars(args).items() if k.startswith(_PARAM) and v is not None}
+    params = PhantomParams.from_dict({**load_record_file(args.params_file, "params", "--params"), **flags})
+    out = Planner.load(args.model).predict(params, args.indentation_mm)
+    if args.json:
+        print(json.dumps({"params": params.to_dict(), **out}))
+        return 0
+    u, v, _ = out["displacement_mm"]
+    pct = f"{100 * out['level']:.0f} %"
+    print(f"target motion  {out['motion_mm']:.3f} mm at {out['indentation_mm']:g} mm indentation ({pct} interval "
+          f"{out['motion_lo_mm']:.3f}-{out['motion_hi_mm']:.3f}); lateral {u:+.3f}, axial {v:+.3f} mm\n"
+          f"force          {out['force_n']:.3f} N ({pct} interval {out['force_lo_n']:.3f}-{out['force_hi_n']:.3f})\n"
+          f"model          {out['model_version']}"
+          + "".join(f"\n  outside the trained space: {r}" for r in out["reasons"]))
+    return 0
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -62,10 +82,14 @@ def _serve(args: argparse.Namespace) -> int:
 
     from planner.api import create_app
 
-    import torch
+    from threadpoolctl import threadpool_limits
 
-    torch.set_num_threads(args.threads)  # plans are small batches: one thread answers them fastest
-    app = create_app(args.model)  # loads the model now: a bad model fails here, before the port opens
+    threadpool_limits(args.threads)  # plans are small batches: one BLAS thread answers them fastest
+    if args.openapi and Path(args.openapi).is_dir():
+        raise ValueError(f"--openapi {args.openapi}: is a directory; give the path of the JSON file to write")
+    if args.rate_limit < 0:
+        raise ValueError(f"--rate-limit: got {args.rate_limit:g}; allowed: requests a second >= 0 (0: no limit)")
+    app = create_app(args.model, rate_limit=args.rate_limit)  # loads the model now: a bad model fails here, before the port opens
     if args.openapi:
         from fem.io import atomic_write_text
 
@@ -79,11 +103,16 @@ def _serve(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     from planner import demo
-    from planner.plan import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM
+    from planner.planning import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, MIN_SAMPLES
+    from surrogate.registry import MODEL_CHOICES
 
     demo.register(subparsers)
 
-    pl = subparsers.add_parser("plan", help="predict target motion and propose the insertion offset (surrogate, milliseconds)")
+    pl = subparsers.add_parser(
+        "plan", help="predict target motion and propose the insertion offset (surrogate, milliseconds)",
+        description="Predict where the target moves when the needle indents the skin, and the aim that compensates "
+                    f"it. Exit code 0 for a plan, {EXIT_REFUSED} for a refused one (printed with its reasons and no aim), "
+                    "2 for bad input.")
     inputs = pl.add_argument_group("inputs")
     inputs.add_argument("--params", dest="params_file", metavar="P.json", help="PhantomParams as JSON (fields omitted take the defaults)")
     inputs.add_argument("--elastography", metavar="FILE",
@@ -99,19 +128,33 @@ def register(subparsers: Any) -> None:
                       help=f"skin indentation before the needle punctures (default {DEFAULT_INDENTATION_MM:g})")
     opts.add_argument("--tolerance-mm", type=float, default=DEFAULT_TOLERANCE_MM,
                       help=f"refuse when the residual-miss bound exceeds this (default {DEFAULT_TOLERANCE_MM:g})")
-    opts.add_argument("--samples", type=int, default=256, help="draws of an uncertain (elastography) input (default 256)")
-    opts.add_argument("--seed", type=int, default=0)
-    opts.add_argument("--model", default="champion", help="'champion' (registry alias, else the committed copy) or a model directory")
-    opts.add_argument("--strict", action="store_true", help=f"exit with code {EXIT_REFUSED} when the plan is refused")
+    opts.add_argument("--samples", type=int, default=256, metavar="N",
+                      help=f"draws of an uncertain (elastography) input, at least {MIN_SAMPLES} (default 256)")
+    opts.add_argument("--seed", type=int, default=0, metavar="S", help="seed of those draws (default 0)")
+    opts.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES} (default champion)")
     pl.add_argument("--json", action="store_true", help="print the Plan record as JSON")
     pl.set_defaults(func=_plan)
 
+    pr = subparsers.add_parser("predict", help="target motion and force for one phantom and depth (surrogate, milliseconds)",
+                               description="The surrogate's prediction for one phantom, with the needle entering at the "
+                                           "skin face's centre line (offset_mm is the target's distance from it).")
+    pr.add_argument("--params", dest="params_file", metavar="P.json", help="PhantomParams as JSON (fields omitted take the defaults)")
+    record_flags(pr.add_argument_group("phantom (PhantomParams fields)"), PhantomParams, _PARAM)
+    pr.add_argument("--indentation-mm", type=float, default=DEFAULT_INDENTATION_MM, metavar="MM",
+                    help=f"skin indentation (default {DEFAULT_INDENTATION_MM:g})")
+    pr.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES} (default champion)")
+    pr.add_argument("--json", action="store_true", help="print one JSON object")
+    pr.set_defaults(func=_predict)
+
     sv = subparsers.add_parser("serve", help="the HTTP API (FastAPI under uvicorn): /v1/predict, /v1/plan, /v1/model, /v1/health")
     sv.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, this machine only)")
-    sv.add_argument("--port", type=int, default=8000)
-    sv.add_argument("--model", default="champion", help="'champion' or a model directory, loaded once at start")
-    sv.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"))
-    sv.add_argument("--access-log", action="store_true")
-    sv.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default 1)")
+    sv.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    sv.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES}, loaded once at start (default champion)")
+    sv.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"),
+                    help="uvicorn's log level (default warning)")
+    sv.add_argument("--access-log", action="store_true", help="log every request")
+    sv.add_argument("--threads", type=int, default=1, metavar="N", help="BLAS threads for the surrogate (default 1)")
+    sv.add_argument("--rate-limit", type=float, default=0.0, metavar="PER_S",
+                    help="most requests a second from one client address, the rest answered 429 (default 0: no limit)")
     sv.add_argument("--openapi", metavar="PATH", help="write the OpenAPI schema to PATH and exit (planner/openapi.json is the committed one)")
     sv.set_defaults(func=_serve)

@@ -1,9 +1,9 @@
 """``targetmotion demo``: the main job of ``make demo``, offline, on the committed champion.
 
-Loads the champion (the registry's ``champion`` alias if a registry is there, else the committed copy under
-``runs/models/champion``), plans for the paper's baseline phantom and its three experimental cases at the
-paper's 6 mm indentation, prints the plans, and writes ``runs/demo/index.html`` (a table and a figure) and
-``runs/demo/plans.json``. The baseline phantom of Table I is also case 1's phantom (cube, full support).
+Loads the champion shipped with the package, plans for the paper's baseline phantom and its three
+experimental cases at the paper's 6 mm indentation, prints the plans, and writes ``index.html`` (a table
+and a figure) and ``plans.json`` to ``--out`` (default ``demo/`` in the state home; ``make demo`` names
+``runs/demo``). The baseline phantom of Table I is also case 1's phantom (cube, full support).
 """
 
 from __future__ import annotations
@@ -17,15 +17,13 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from matplotlib.figure import Figure
-
 from fem.cases import CASE_LABELS, paper_cases
 from fem.io import atomic_write_text
+from fem.paths import home_path
 from fem.params import PhantomParams
 
 logger = logging.getLogger(__name__)
 
-OUT = Path("runs") / "demo"
 
 
 def demo_phantoms() -> dict[str, tuple[str, PhantomParams]]:
@@ -36,6 +34,8 @@ def demo_phantoms() -> dict[str, tuple[str, PhantomParams]]:
 
 
 def _figure(plans: dict[str, Any]) -> str:
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(8, 3.2))
     ax = fig.add_subplot(1, 2, 1)
     names = list(plans)
@@ -57,11 +57,15 @@ def _figure(plans: dict[str, Any]) -> str:
     return base64.b64encode(buf.getvalue()).decode()
 
 
+def _signed(value: float | None) -> str:
+    return "refused" if value is None else f"{value:+.3f}"
+
+
 def write_html(plans: dict[str, Any], labels: dict[str, str], path: Path, version: str) -> Path:
     rows = "".join(
         f"<tr><td>{html.escape(labels[n])}</td><td>{p.status}</td><td>{p.motion_mm:.3f} [{p.motion_lo_mm:.3f}, {p.motion_hi_mm:.3f}]</td>"
-        f"<td>{p.displacement_mm[0]:+.3f} / {p.displacement_mm[1]:+.3f}</td><td>{p.entry_shift_mm:+.3f}</td>"
-        f"<td>{p.depth_correction_mm:+.3f}</td><td>{p.naive_miss_mm:.3f}</td><td>{p.residual_miss_mm:.3f} (&le; {p.residual_miss_hi_mm:.3f})</td>"
+        f"<td>{p.displacement_mm[0]:+.3f} / {p.displacement_mm[1]:+.3f}</td><td>{_signed(p.entry_shift_mm)}</td>"
+        f"<td>{_signed(p.depth_correction_mm)}</td><td>{p.naive_miss_mm:.3f}</td><td>{p.residual_miss_mm:.3f} (&le; {p.residual_miss_hi_mm:.3f})</td>"
         f"<td>{html.escape('; '.join(p.reasons))}</td></tr>"
         for n, p in plans.items()
     )
@@ -80,12 +84,12 @@ plane's lateral axis, the depth correction advances the needle beyond the planne
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from planner.plan import Planner
+    from planner.planning import Planner
 
     planner = Planner.load(args.model)
     phantoms = demo_phantoms()
     plans = {name: planner.plan(p, args.indentation_mm) for name, (_, p) in phantoms.items()}
-    out = Path(args.out)
+    out = Path(args.out) if args.out else home_path("demo")
     labels = {n: label for n, (label, _) in phantoms.items()}
     atomic_write_text(out / "plans.json", json.dumps({n: p.to_dict() for n, p in plans.items()}, indent=1))
     page = write_html(plans, labels, out / "index.html", planner.version)
@@ -101,9 +105,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    d = subparsers.add_parser("demo", help="plans for the paper's phantoms with the committed champion (make demo's job)")
-    d.add_argument("--model", default="champion", help="'champion' (registry alias, else the committed copy) or a model directory")
-    d.add_argument("--indentation-mm", type=float, default=6.0)
-    d.add_argument("--out", default=str(OUT), metavar="DIR")
-    d.add_argument("--json", action="store_true")
+    d = subparsers.add_parser("demo", help="plans for the paper's phantoms with the shipped champion (make demo's job)")
+    from surrogate.registry import MODEL_CHOICES
+
+    d.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES} (default champion)")
+    d.add_argument("--indentation-mm", type=float, default=6.0, metavar="MM", help="skin indentation before puncture (default 6)")
+    d.add_argument("--out", metavar="DIR", help="where the page and plans.json go (default: demo/ in the state home, "
+                                                "$TARGETMOTION_HOME)")
+    d.add_argument("--json", action="store_true", help="print the plans as one JSON object")
     d.set_defaults(func=_demo)

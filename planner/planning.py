@@ -6,12 +6,17 @@ plane holds the axis and the lateral direction (``lateral``) along which ``Phant
 the target. Before it punctures, the needle indents the skin by ``indentation_mm`` and the target moves by
 ``(u, v)`` (lateral, axial into the tissue; out of plane zero by the phantoms' mirror symmetry).
 
-- Naive aiming: enter at the planned entry point (no shift) and advance to the target's planned depth
-  ``d``. The tip ends at ``(0, d)``, the target at ``(o + u(o), d + v(o))``: the miss is their distance.
-- The plan shifts the entry point laterally by ``s``, which changes the needle/target misalignment to
-  ``o' = o - s`` and so the motion itself, and advances the needle by ``d + v(o')``. ``s`` solves
-  ``o' + u(o') = 0`` (the displaced target on the needle path), found over the surrogate by one batched
-  evaluation on a grid of shifts and linear interpolation of the root, then checked by a second call.
+- The miss of an aim is the distance from where the needle tip ends to where the target ends, in the image
+  plane (the target's rest position is where the planner was told it is, so a misaligned phantom is not a
+  miss in itself).
+- Naive aiming: enter on the skin straight above the target's rest position (lateral position ``o``, the
+  phantom's ``offset_mm``) and advance to its planned depth ``d``. The tip ends at ``(o, d)``, the target at
+  ``(o + u(0), d + v(0))``: the naive miss is ``hypot(u(0), v(0))``, the motion at the naive entry.
+- The plan enters at lateral position ``e`` instead (``entry_shift_mm = e - o`` from the naive entry), which
+  changes the needle/target misalignment to ``o' = o - e`` and so the motion itself, and advances the needle
+  by ``d + v(o')``. ``e`` solves ``o' + u(o') = 0`` (the displaced target on the needle path), found over the
+  surrogate by one batched evaluation on a grid of entries and linear interpolation of the root, then
+  checked by a second call.
   The shift stays inside the offsets the surrogate was trained on for the case; a root outside them leaves
   a residual lateral miss.
 - Shifting the entry point is modelled as shifting the target the other way (the FE model keeps the
@@ -48,7 +53,9 @@ from planner.estimate import PhantomEstimate
 if TYPE_CHECKING:
     from surrogate.model import Surrogate
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+VECTORS = ("displacement_mm", "naive_displacement_mm", "entry_point_mm", "naive_entry_point_mm", "needle_direction",
+           "lateral_axis")
 STATUSES = ("ok", "refused")
 DEFAULT_INDENTATION_MM = 6.0
 DEFAULT_TOLERANCE_MM = 1.0
@@ -56,6 +63,11 @@ GRID = 161
 """Shifts evaluated in the first batched call."""
 GRID_SAMPLED, ROOT_DRAWS = 17, 64
 """With sampled inputs: shifts of the first call, and the draws it uses (all draws go into the second)."""
+MIN_SAMPLES, MAX_SAMPLES = 16, 65536
+"""Fewest and most draws of an uncertain input that any caller (Python, CLI, HTTP) may ask for."""
+TAIL_DRAWS = 10
+"""A bound at level ``L`` from ``n`` draws needs at least this many draws beyond it, ``n (1 - L) >= TAIL_DRAWS``
+(256 draws at 90 %: 25.6); fewer and the plan is refused, since its bound would rest on a handful of draws."""
 EXTRAPOLATING_FRACTION = 0.05
 """With sampled inputs, the plan extrapolates if more than this fraction of the draws lie outside."""
 
@@ -73,18 +85,21 @@ class Plan(Record):
     params: PhantomParams
     indentation_mm: float
     motion_mm: float
-    """Predicted in-plane target motion with the proposed aim."""
+    """Predicted in-plane target motion with the needle at the planned entry point."""
     motion_lo_mm: float
     motion_hi_mm: float
     displacement_mm: tuple[float, float, float]
     """Predicted (lateral u, axial v, out-of-plane w) target displacement with the proposed aim."""
-    entry_shift_mm: float
-    """Lateral shift of the entry point on the skin, along ``lateral_axis``."""
-    depth_correction_mm: float
+    entry_shift_mm: float | None
+    """Lateral shift of the planned entry point from the naive one (straight above the target), along
+    ``lateral_axis``."""
+    depth_correction_mm: float | None
     """How much further than the planned target depth to advance the needle."""
-    insertion_depth_mm: float
+    insertion_depth_mm: float | None
     """Planned target depth plus the correction, along the needle from the original skin surface."""
-    entry_point_mm: tuple[float, float, float]
+    entry_point_mm: tuple[float, float, float] | None
+    """The planned entry point in the phantom's frame. The aim (this, the shift, the depth) is ``None`` in a
+    refused plan: nothing an aiming system could act on."""
     needle_direction: tuple[float, float, float]
     lateral_axis: tuple[float, float, float]
     residual_miss_mm: float
@@ -92,12 +107,17 @@ class Plan(Record):
     residual_miss_hi_mm: float
     """Bound on that distance at the interval level (the surrogate's intervals, and the input draws)."""
     naive_motion_mm: float
+    """Predicted in-plane target motion with the needle at the naive entry (straight above the target)."""
     naive_miss_mm: float
-    """Expected miss of naive aiming (no shift, planned depth), for comparison."""
+    """Expected miss of naive aiming (entry above the target, advanced to its planned depth)."""
     level: float
     tolerance_mm: float
     extrapolating: bool
     model_version: str
+    naive_displacement_mm: tuple[float, float, float]
+    """Predicted (lateral, axial, out-of-plane) target displacement with the needle at the naive entry."""
+    naive_entry_point_mm: tuple[float, float, float]
+    """The naive entry point (straight above the target at rest) in the phantom's frame."""
     input_samples: int = 0
     """Draws of an uncertain input (0: explicit parameters)."""
     elapsed_ms: float = 0.0
@@ -108,7 +128,17 @@ class Plan(Record):
         if not isinstance(self.params, PhantomParams):
             raise TypeError(f"Plan.params: got {type(self.params).__name__}; expected PhantomParams")
         object.__setattr__(self, "reasons", tuple(str(r) for r in self.reasons))
-        for name in ("displacement_mm", "entry_point_mm", "needle_direction", "lateral_axis"):
+        aim = (self.entry_shift_mm, self.depth_correction_mm, self.insertion_depth_mm, self.entry_point_mm)
+        if self.ok and any(a is None for a in aim):
+            raise ValueError("Plan: an ok plan needs its aim (entry_shift_mm, depth_correction_mm, insertion_depth_mm, entry_point_mm)")
+        if not self.ok and any(a is not None for a in aim):
+            raise ValueError("Plan: a refused plan carries no aim (entry_shift_mm ... entry_point_mm must be null)")
+        for name in ("entry_shift_mm", "depth_correction_mm", "insertion_depth_mm"):
+            if getattr(self, name) is not None:
+                check_number("Plan", name, getattr(self, name))
+        for name in VECTORS:
+            if getattr(self, name) is None:
+                continue
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 3:
                 raise ValueError(f"Plan.{name}: got {len(v)} components; expected 3")
@@ -125,8 +155,8 @@ class Plan(Record):
         out = dataclasses.asdict(self)
         out["params"] = self.params.to_dict()
         out["reasons"] = list(self.reasons)
-        for name in ("displacement_mm", "entry_point_mm", "needle_direction", "lateral_axis"):
-            out[name] = list(out[name])
+        for name in VECTORS:
+            out[name] = None if out[name] is None else list(out[name])
         return out
 
     @classmethod
@@ -140,23 +170,39 @@ class Plan(Record):
         return cls(**body)
 
     def summary(self) -> str:
-        """A readable account for a terminal."""
-        p, u, v, _ = self.params, *self.displacement_mm
+        """A readable account for a terminal; a refused plan gives its reasons and no aim."""
+        p, level = self.params, f"{100 * self.level:.0f} %"
+        nu, nv, _ = self.naive_displacement_mm
+        u, v, _ = self.displacement_mm
         lines = [
-            f"plan for the {p.geometry} ({p.support} support), target {p.target_diameter_mm:g} mm at {p.target_depth_mm:g} mm depth, "
-            f"offset {p.offset_mm:g} mm; indentation {self.indentation_mm:g} mm before puncture",
-            f"  status            {self.status.upper()}" + "".join(f"\n    - {r}" for r in self.reasons),
-            f"  target motion     {self.motion_mm:.3f} mm  ({100 * self.level:.0f} % interval {self.motion_lo_mm:.3f}-{self.motion_hi_mm:.3f}); "
-            f"lateral {u:+.3f}, axial {v:+.3f}",
-            f"  aim               shift the entry point {self.entry_shift_mm:+.3f} mm along ({', '.join(f'{c:g}' for c in self.lateral_axis)}), "
-            f"advance {self.insertion_depth_mm:.3f} mm ({self.depth_correction_mm:+.3f} mm beyond the planned depth)",
-            f"  entry point       ({', '.join(f'{c:.3f}' for c in self.entry_point_mm)}) mm, direction ({', '.join(f'{c:g}' for c in self.needle_direction)})",
-            f"  residual miss     {self.residual_miss_mm:.3f} mm expected, <= {self.residual_miss_hi_mm:.3f} mm at {100 * self.level:.0f} % "
-            f"(tolerance {self.tolerance_mm:g} mm); naive aiming would miss by {self.naive_miss_mm:.3f} mm",
-            f"  model             {self.model_version}" + (f"; {self.input_samples} input draws" if self.input_samples else "")
+            f"plan for the {p.geometry} ({p.support} support): target {p.target_diameter_mm:g} mm across, "
+            f"{p.target_depth_mm:g} mm deep, {p.offset_mm:g} mm off the skin face's centre line; "
+            f"the needle indents the skin {self.indentation_mm:g} mm before it punctures",
+            f"  status         {self.status.upper()}" + (": no aim is given" if not self.ok else "")
+            + "".join(f"\n    - {r}" for r in self.reasons),
+            f"  naive aim      enter straight above the target at {_vec(self.naive_entry_point_mm)} mm: the target moves "
+            f"{self.naive_motion_mm:.3f} mm (lateral {nu:+.3f}, axial {nv:+.3f}) and the needle tip misses it by "
+            f"{self.naive_miss_mm:.3f} mm",
+        ]
+        if self.ok:
+            lines += [
+                f"  planned aim    enter {self.entry_shift_mm:+.3f} mm along {_vec(self.lateral_axis, 'g')} from there, at "
+                f"{_vec(self.entry_point_mm)} mm, and advance {self.insertion_depth_mm:.3f} mm along "
+                f"{_vec(self.needle_direction, 'g')} ({self.depth_correction_mm:+.3f} mm beyond the target's planned depth)",
+                f"  target motion  {self.motion_mm:.3f} mm with the needle at the planned entry ({level} interval "
+                f"{self.motion_lo_mm:.3f}-{self.motion_hi_mm:.3f}; lateral {u:+.3f}, axial {v:+.3f})",
+            ]
+        lines += [
+            f"  residual miss  {self.residual_miss_mm:.3f} mm expected, at most {self.residual_miss_hi_mm:.3f} mm at {level} "
+            f"(tolerance {self.tolerance_mm:g} mm); miss = distance from where the tip ends to where the target ends",
+            f"  model          {self.model_version}" + (f"; {self.input_samples} input draws" if self.input_samples else "")
             + f"; {self.elapsed_ms:.2f} ms",
         ]
         return "\n".join(lines)
+
+
+def _vec(v: tuple[float, ...], fmt: str = ".3f") -> str:
+    return "(" + ", ".join(f"{c:{fmt}}" for c in v) + ")"
 
 
 def _tile(cols: Mapping[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
@@ -206,6 +252,8 @@ class Planner:
         tic = time.perf_counter()
         _check_indentation(indentation_mm)
         check_number("plan", "tolerance_mm", tolerance_mm, low=0.0, low_open=True)
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or not MIN_SAMPLES <= samples <= MAX_SAMPLES:
+            raise ValueError(f"plan.samples: got {samples!r}; allowed: a whole number from {MIN_SAMPLES} to {MAX_SAMPLES}")
         if isinstance(target, PhantomEstimate) and target.uncertain:
             params = target.mean_params()
             draws = target.sample_columns(samples, seed)
@@ -220,19 +268,21 @@ class Planner:
         d = base["target_depth_mm"].astype(float)
         case = f"{params.geometry}_{params.support}"
         lo, hi = self.model.case_range(case, "offset_mm")
-        # Shifts that keep the (mean) misalignment o - s inside the trained offsets of the case.
+        # Entry points (lateral positions e in the phantom's frame) that keep the (mean) misalignment o - e
+        # inside the trained offsets of the case.
         k, m = (GRID, 1) if draws is None else (GRID_SAMPLED, min(n, ROOT_DRAWS))
-        shifts = params.offset_mm - np.linspace(lo, hi, k)
+        entries = params.offset_mm - np.linspace(lo, hi, k)
         grid = _tile({c: v[:m] for c, v in base.items()}, k)
-        grid["offset_mm"] = np.tile(o[:m], k) - np.repeat(shifts, m)
+        grid["offset_mm"] = np.tile(o[:m], k) - np.repeat(entries, m)
         grid["indentation_mm"] = np.full(k * m, float(indentation_mm))
         g = self.model.predict_columns(grid, explain=False)
         lateral = (grid["offset_mm"] + g.u_mm).reshape(k, m).mean(axis=1)  # mean lateral target position off the needle
-        s = _root(shifts, lateral)
+        s = _root(entries, lateral)
+        naive_entry = params.offset_mm  # straight above the target's (mean) rest position
 
         # Second call: the plan's aim and the naive one, checked together.
         final = _tile(base, 2)
-        final["offset_mm"] = np.concatenate([o - s, o])
+        final["offset_mm"] = np.concatenate([o - s, o - naive_entry])
         final["indentation_mm"] = np.full(2 * n, float(indentation_mm))
         f = self.model.predict_columns(final, explain=draws is None)
         rng = np.random.default_rng(seed + 1)
@@ -244,16 +294,18 @@ class Planner:
             zq = _z(level)
             u = f.u_mm + rng.standard_normal(2 * n) * uw / zq
             v = f.v_mm + rng.standard_normal(2 * n) * vw / zq
-        lat = np.concatenate([o - s, o]) + u  # target's lateral position relative to the needle
+        lat = final["offset_mm"] + u  # the target's final lateral position relative to the needle
         depth_planned = params.target_depth_mm
         tip = depth_planned + float(np.mean(v[:n]))  # insertion depth: where the target is expected to be
-        miss_plan = np.hypot(lat[:n], d + v[:n] - tip)
-        miss_naive = np.hypot(lat[n:], v[n:])
+        miss_plan = np.hypot(lat[:n], d + v[:n] - tip)  # tip's end to the target's end
+        miss_naive = np.hypot(lat[n:], d + v[n:] - depth_planned)
         if draws is None:
             expected = float(abs(lat[0]))
             bound = float(math.hypot(abs(lat[0]) + uw[0], vw[0]))
             motion, mlo, mhi = float(f.motion_mm[0]), float(f.motion_lo_mm[0]), float(f.motion_hi_mm[0])
             disp = (float(f.u_mm[0]), float(f.v_mm[0]), 0.0)
+            naive_disp = (float(f.u_mm[1]), float(f.v_mm[1]), 0.0)
+            naive_motion = float(f.motion_mm[1])  # the model's motion output, as ``predict`` gives it
             extrap_rows = f.extrapolating[:1]  # the plan's aim; the naive aim is only a comparison
             reasons = sorted(f.reasons[0])
         else:
@@ -262,6 +314,8 @@ class Planner:
             mag = np.hypot(u[:n], v[:n])
             motion, mlo, mhi = float(mag.mean()), float(np.quantile(mag, (1 - level) / 2)), float(np.quantile(mag, (1 + level) / 2))
             disp = (float(u[:n].mean()), float(v[:n].mean()), 0.0)
+            naive_disp = (float(u[n:].mean()), float(v[n:].mean()), 0.0)
+            naive_motion = float(np.hypot(u[n:], v[n:]).mean())
             extrap_rows = f.extrapolating[:n]
             first = np.flatnonzero(extrap_rows)[:3]
             reasons = [] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
@@ -271,17 +325,24 @@ class Planner:
         if extrapolating:
             share = "" if draws is None else f" ({100 * extrap_rows.mean():.0f} % of {n} input draws)"
             why.append("inputs outside the surrogate's trained space" + share + ": " + "; ".join(reasons[:4]))
+        if draws is not None and n * (1 - level) < TAIL_DRAWS - 1e-9:
+            need = math.ceil(TAIL_DRAWS / (1 - level) - 1e-9)
+            why.append(f"{n} input draws are too few for a {100 * level:.0f} % bound (at least {need} needed)")
         if bound > tolerance_mm:
             why.append(f"residual miss bound {bound:.3f} mm exceeds the tolerance {tolerance_mm:g} mm")
         geom = phantom_geometry(params)
         entry = geom.axis_origin + s * geom.lateral
+        naive_point = geom.axis_origin + naive_entry * geom.lateral
+        aim = {} if why else {"entry_shift_mm": float(s - naive_entry), "depth_correction_mm": tip - depth_planned,
+                              "insertion_depth_mm": tip, "entry_point_mm": tuple(entry)}
         return Plan(
             status="refused" if why else "ok", reasons=tuple(why), params=params, indentation_mm=float(indentation_mm),
             motion_mm=motion, motion_lo_mm=mlo, motion_hi_mm=mhi, displacement_mm=disp,
-            entry_shift_mm=float(s), depth_correction_mm=tip - depth_planned, insertion_depth_mm=tip,
-            entry_point_mm=tuple(entry), needle_direction=tuple(geom.axis), lateral_axis=tuple(geom.lateral),
+            entry_shift_mm=aim.get("entry_shift_mm"), depth_correction_mm=aim.get("depth_correction_mm"),
+            insertion_depth_mm=aim.get("insertion_depth_mm"), entry_point_mm=aim.get("entry_point_mm"), needle_direction=tuple(geom.axis), lateral_axis=tuple(geom.lateral),
             residual_miss_mm=expected, residual_miss_hi_mm=bound,
-            naive_motion_mm=float(np.mean(np.hypot(u[n:], v[n:]))), naive_miss_mm=float(miss_naive.mean()),
+            naive_motion_mm=naive_motion, naive_miss_mm=float(miss_naive.mean()),
+            naive_displacement_mm=naive_disp, naive_entry_point_mm=tuple(naive_point),
             level=level, tolerance_mm=float(tolerance_mm), extrapolating=extrapolating, model_version=self.version,
             input_samples=0 if draws is None else n, elapsed_ms=1e3 * (time.perf_counter() - tic),
         )

@@ -9,12 +9,14 @@ from typing import Any
 
 from fem.io import dumps_json, read_json
 from fem.params import GEOMETRIES, SUPPORTS, ModelConfig
+from fem.paths import home_path
 from sampling.executors import EXECUTORS, make_executor
 from sampling.store import ResultStore
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_ROOT = Path("runs") / "campaigns"
+EXIT_DAMAGED = 4
+"""``campaign status --check``: the store has damaged files."""
 
 
 def campaign_design(args: argparse.Namespace):  # noqa: ANN201 - a sampling.designs.Design
@@ -91,7 +93,19 @@ def _run(args: argparse.Namespace) -> int:
 def _status(args: argparse.Namespace) -> int:
     from sampling.campaign import status
 
-    s = status(ResultStore(Path(args.root) / args.name))
+    store = ResultStore(Path(args.root) / args.name)
+    if args.check:
+        bad = store.check()
+        if args.json:
+            print(dumps_json({"name": store.name, "damaged": [{"file": str(p), "problem": why} for p, why in bad]}))
+        else:
+            print(f"campaign {store.name}: " + ("every file reads" if not bad else f"{len(bad)} damaged file(s)"))
+            for _, why in bad:
+                print(f"  {why}")
+            if bad:
+                print(f"  repair: targetmotion campaign repair {store.name} --root {store.root.parent}")
+        return EXIT_DAMAGED if bad else 0
+    s = status(store)
     if args.json:
         print(dumps_json(s))
         return 0
@@ -101,6 +115,21 @@ def _status(args: argparse.Namespace) -> int:
         print(f"  failed point {f['design_index']}: {f['reason'][:200]}")
     if len(s["failures"]) > 20:
         print(f"  ... and {len(s['failures']) - 20} more (--json lists all)")
+    return 0
+
+
+def _repair(args: argparse.Namespace) -> int:
+    store = ResultStore(Path(args.root) / args.name)
+    if store.manifest() is None and not (store.root / "parts").exists():
+        raise ValueError(f"campaign {args.name!r}: no such campaign under {args.root}")
+    moved = store.repair()
+    if args.json:
+        print(dumps_json({"name": store.name, "moved": [str(p) for p in moved]}))
+    elif moved:
+        print(f"campaign {store.name}: {len(moved)} damaged file(s) moved to {store.root / 'damaged'}; "
+              f"their runs are pending again: rerun the campaign (same design, seed and --name) to run them")
+    else:
+        print(f"campaign {store.name}: every file reads; nothing to repair")
     return 0
 
 
@@ -226,71 +255,96 @@ def _report_sensitivity(args: argparse.Namespace) -> int:
 
 
 def _default_surrogate_sobol() -> str | None:
-    path = Path("runs") / "reports" / "sobol" / "sobol_surrogate_cube_full_N16384_s0.csv"
+    path = home_path("reports", "sobol", "sobol_surrogate_cube_full_N16384_s0.csv")
     return str(path) if path.exists() else None
 
 
+def root_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--root", default=str(home_path("campaigns")), metavar="DIR",
+                        help="where campaign stores live, one directory per name (default campaigns/ in the state home)")
+
+
+def _executor_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--executor", choices=EXECUTORS, default="inprocess",
+                        help="where the FE runs go: this process, a process pool, or Dask (default inprocess)")
+    parser.add_argument("--workers", type=int, default=2, metavar="N", help="worker processes (default 2)")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://HOST:PORT (implies --executor dask)")
+
+
+def _case_flags(parser: argparse.ArgumentParser) -> None:
+    from sampling.space import SPACES
+
+    parser.add_argument("--space", default="table1", choices=sorted(SPACES), help="the parameter space (default table1: the paper's Table I)")
+    parser.add_argument("--geometry", choices=GEOMETRIES, default="cube", help="phantom shape (default cube)")
+    parser.add_argument("--support", choices=SUPPORTS, default="full", help="back support (default full)")
+    parser.add_argument("--mesh-refinement", type=float, default=None, metavar="X",
+                        help="mesh refinement factor of every run (default the ModelConfig's, 1)")
+
+
 def register(subparsers: Any) -> None:
+    from sampling.designs import DESIGNS
+    from sampling.space import SPACES
+
     rep = subparsers.add_parser("report", help="reports built from stored campaigns")
     rsub = rep.add_subparsers(dest="report_command", required=True, metavar="{sensitivity}")
     sens = rsub.add_parser("sensitivity", help="HTML page: Sobol indices, one-at-a-time curves, summary")
-    sens.add_argument("--sobol", default=str(Path("runs") / "reports" / "sobol" / "sobol_fe_cube_full_N64_s0.csv"))
-    sens.add_argument("--oat", default="oat_cube_full", help="name of the one-at-a-time campaign")
-    sens.add_argument("--surrogate-sobol", default=_default_surrogate_sobol(),
-                      help="table of `targetmotion sobol --model surrogate` to compare with (default: the committed one, if any)")
-    sens.add_argument("--root", default=str(DEFAULT_ROOT))
-    sens.add_argument("--out", default=str(Path("runs") / "reports" / "sensitivity"))
-    sens.add_argument("--json", action="store_true")
+    sens.add_argument("--sobol", default=str(home_path("reports", "sobol", "sobol_fe_cube_full_N64_s0.csv")), metavar="CSV",
+                      help="table of `targetmotion sobol --model fe` (default its default output in the state home)")
+    sens.add_argument("--oat", default="oat_cube_full", metavar="NAME", help="name of the one-at-a-time campaign (default oat_cube_full)")
+    sens.add_argument("--surrogate-sobol", default=_default_surrogate_sobol(), metavar="CSV",
+                      help="table of `targetmotion sobol --model surrogate` to compare with (default: the state home's, if any)")
+    root_flag(sens)
+    sens.add_argument("--out", default=str(home_path("reports", "sensitivity")), metavar="DIR",
+                      help="report directory (default reports/sensitivity in the state home)")
+    sens.add_argument("--json", action="store_true", help="print one JSON object")
     sens.set_defaults(func=_report_sensitivity)
 
     sob = subparsers.add_parser("sobol", help="Sobol indices of target motion (first order and total, SALib)")
-    sob.add_argument("--model", choices=("fe", "surrogate"), default="fe", help="FE runs, or predictions of a surrogate")
-    sob.add_argument("--surrogate", default="champion", help="with --model surrogate: 'champion' or a model directory")
-    sob.add_argument("--n", type=int, default=64, help="Saltelli base sample N (a power of 2); FE runs = N (D + 2)")
-    sob.add_argument("--seed", type=int, default=0)
-    sob.add_argument("--resamples", type=int, default=None,
+    sob.add_argument("--model", choices=("fe", "surrogate"), default="fe", help="FE runs, or predictions of a surrogate (default fe)")
+    sob.add_argument("--surrogate", default="champion", metavar="MODEL",
+                     help="with --model surrogate: 'champion', 'registry' or a model directory (default champion)")
+    sob.add_argument("--n", type=int, default=64, help="Saltelli base sample N (a power of 2); FE runs = N (D + 2) (default 64)")
+    sob.add_argument("--seed", type=int, default=0, help="seed of the scrambled Sobol' sequence (default 0)")
+    sob.add_argument("--resamples", type=int, default=None, metavar="N",
                      help="bootstrap resamples of the intervals (default 1000 for FE, 100 for the surrogate's large N)")
-    sob.add_argument("--space", default="table1")
-    sob.add_argument("--geometry", choices=GEOMETRIES, default="cube")
-    sob.add_argument("--support", choices=SUPPORTS, default="full")
-    sob.add_argument("--depths", type=float, nargs="+", default=[2.0, 4.0, 6.0], help="indentation depths (mm)")
-    sob.add_argument("--mesh-refinement", type=float, default=None)
-    sob.add_argument("--executor", choices=EXECUTORS, default="inprocess")
-    sob.add_argument("--workers", type=int, default=2)
-    sob.add_argument("--scheduler")
-    sob.add_argument("--root", default=str(DEFAULT_ROOT))
-    sob.add_argument("--out", default=str(Path("runs") / "reports" / "sobol"))
-    sob.add_argument("--json", action="store_true")
+    _case_flags(sob)
+    sob.add_argument("--depths", type=float, nargs="+", default=[2.0, 4.0, 6.0], metavar="MM", help="indentation depths (default 2 4 6)")
+    _executor_flags(sob)
+    root_flag(sob)
+    sob.add_argument("--out", default=str(home_path("reports", "sobol")), metavar="DIR",
+                     help="where the index tables go (default reports/sobol in the state home)")
+    sob.add_argument("--json", action="store_true", help="print one JSON object")
     sob.set_defaults(func=_sobol)
 
     camp = subparsers.add_parser("campaign", help="campaigns of FE runs over a design of the parameter space")
-    sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,refine,status}")
+    sub = camp.add_subparsers(dest="campaign_command", required=True, metavar="{run,refine,status,repair}")
     run = sub.add_parser("run", help="evaluate (or resume) a campaign")
-    run.add_argument("--design", required=True, help="sobol, lhs, random (independent uniform), saltelli or oat")
+    run.add_argument("--design", required=True, choices=list(DESIGNS),
+                     help="sobol, lhs, random (independent uniform), saltelli or oat (one at a time)")
     run.add_argument("--n", type=int, required=True, help="number of points (Saltelli: base sample N, a power of 2)")
     run.add_argument("--name", required=True, help="the campaign's name: its store is ROOT/NAME")
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--space", default="table1")
-    run.add_argument("--geometry", choices=GEOMETRIES, default="cube")
-    run.add_argument("--support", choices=SUPPORTS, default="full")
+    run.add_argument("--seed", type=int, default=0, help="seed of the design (default 0); a campaign keeps the seed it started with")
+    _case_flags(run)
     run.add_argument("--range", action="append", metavar="NAME=LOW:HIGH",
                      help="override one dimension's range (repeatable), e.g. offset_mm=-5:0")
-    run.add_argument("--config", help="a ModelConfig JSON file for every run")
-    run.add_argument("--mesh-refinement", type=float, default=None)
-    run.add_argument("--executor", choices=EXECUTORS, default="inprocess")
-    run.add_argument("--workers", type=int, default=2)
-    run.add_argument("--scheduler", help="address of an existing Dask scheduler (implies --executor dask)")
-    run.add_argument("--root", default=str(DEFAULT_ROOT))
+    run.add_argument("--config", metavar="C.json", help="a ModelConfig JSON file for every run")
+    _executor_flags(run)
+    root_flag(run)
     run.add_argument("--no-mlflow", action="store_true", help="do not record the campaign as an MLflow run")
-    run.add_argument("--json", action="store_true")
+    run.add_argument("--json", action="store_true", help="print one JSON object")
     run.set_defaults(func=_run)
     from surrogate.cli import register_refine
 
     register_refine(sub, EXECUTORS)
     st = sub.add_parser("status", help="done / failed / pending runs of a campaign, with the reasons")
-    st.add_argument("name")
-    st.add_argument("--root", default=str(DEFAULT_ROOT))
-    st.add_argument("--json", action="store_true")
+    st.add_argument("name", help="the campaign's name")
+    root_flag(st)
+    st.add_argument("--check", action="store_true",
+                    help=f"read every file of the store and list the damaged ones (exit code {EXIT_DAMAGED} if any)")
+    st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=_status)
-
-
+    rp = sub.add_parser("repair", help="set a campaign's unreadable files aside so that their runs are made again")
+    rp.add_argument("name", help="the campaign's name")
+    root_flag(rp)
+    rp.add_argument("--json", action="store_true", help="print one JSON object")
+    rp.set_defaults(func=_repair)

@@ -1,8 +1,8 @@
 """MLflow tracking of campaigns (and, later, trainings): the project's defaults in one place.
 
-The tracking URI defaults to ``sqlite:///runs/mlflow.db`` (relative to the working directory) with
-artifacts under ``runs/mlartifacts``; ``MLFLOW_TRACKING_URI`` overrides it, so a real MLflow server works
-unchanged. Experiments are created before any worker starts (SQLite would otherwise report a locked
+The tracking URI defaults to a SQLite file in the state home (``fem.paths``: ``$TARGETMOTION_HOME/mlflow.db``)
+with artifacts under ``$TARGETMOTION_HOME/mlartifacts``; ``MLFLOW_TRACKING_URI`` overrides it, so a real
+MLflow server works unchanged. Experiments are created before any worker starts (SQLite would otherwise report a locked
 database).
 """
 
@@ -15,12 +15,17 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_URI = "sqlite:///runs/mlflow.db"
-ARTIFACTS = Path("runs") / "mlartifacts"
-
-
 def tracking_uri() -> str:
-    return os.environ.get("MLFLOW_TRACKING_URI", DEFAULT_URI)
+    """``MLFLOW_TRACKING_URI`` if set, else the SQLite store in the state home."""
+    from fem.paths import home_path
+
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{home_path('mlflow.db').resolve()}"
+
+
+def artifacts_dir() -> Path:
+    from fem.paths import home_path
+
+    return home_path("mlartifacts").resolve()
 
 
 def ensure_sqlite_store(path: Path) -> None:
@@ -56,7 +61,7 @@ def experiment(name: str) -> str:
     found = mlflow.get_experiment_by_name(name)
     if found is not None:
         return found.experiment_id
-    location = None if "://" in uri and not uri.startswith("sqlite") else ARTIFACTS.resolve().as_uri()
+    location = None if "://" in uri and not uri.startswith("sqlite") else artifacts_dir().as_uri()
     return mlflow.create_experiment(name, artifact_location=location)
 
 

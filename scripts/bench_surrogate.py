@@ -1,6 +1,6 @@
 """Benchmark of a saved surrogate against one FE run, measured in one process (issue 5's speed goals).
 
-    .venv/bin/python scripts/bench_surrogate.py [--model runs/models/champion] [--calls 2000] [--batch 10000]
+    .venv/bin/python scripts/bench_surrogate.py [--model surrogate/champion] [--calls 2000] [--batch 10000]
                                                 [--threads 1] [--fe-s SECONDS] [--profile] [--seed 0]
 
 Trains nothing. Loads the model with ``Surrogate.load`` and measures
@@ -105,7 +105,7 @@ def profile_single(model: Surrogate, calls: int = 2000, top: int = 15) -> str:
     return buf.getvalue()
 
 
-def main(model_dir: str | Path = "runs/models/champion", calls: int = 2000, batch: int = 10_000, threads: int = 1,
+def main(model_dir: str | Path = "surrogate/champion", calls: int = 2000, batch: int = 10_000, threads: int = 1,
          fe_s: float | None = None, profile: bool = False, seed: int = 0) -> dict:
     """Run the benchmark; return its numbers (``profile`` text under ``"profile"`` when asked)."""
     torch.set_num_threads(threads)
@@ -119,7 +119,7 @@ def main(model_dir: str | Path = "runs/models/champion", calls: int = 2000, batc
     p50, p99 = (float(np.percentile(single, q)) for q in (50, 99))
     out = {
         "model": str(model_dir),
-        "members": model.net.members,
+        "members": model.weights.members,
         "torch_threads": torch.get_num_threads(),
         "load_s": load_s,
         "single_calls": calls,
@@ -165,7 +165,7 @@ def _summary(r: dict) -> str:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default="runs/models/champion", help="saved surrogate directory")
+    ap.add_argument("--model", default="surrogate/champion", help="saved surrogate directory")
     ap.add_argument("--calls", type=int, default=2000, help="timed single queries")
     ap.add_argument("--batch", type=int, default=10_000, help="queries in the batch")
     ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")

@@ -5,6 +5,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 TM=".venv/bin/targetmotion"
+export TARGETMOTION_HOME=${TARGETMOTION_HOME:-runs}  # the repository's results land in the committed tree
 run() { "$TM" campaign run --executor process --workers 2 "$@"; }
 run --design sobol --n 1024 --seed 1   --geometry cube       --support full    --name train_cube_full
 run --design lhs   --n 256  --seed 101 --geometry cube       --support full    --name test_cube_full

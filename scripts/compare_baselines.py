@@ -1,6 +1,6 @@
 """The neural surrogate against its baselines on the committed test campaigns, in one table (issue 5).
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/compare_baselines.py [--model runs/models/champion]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/compare_baselines.py [--model surrogate/champion]
         [--gp-rows 2000] [--gp-steps 4] [--degree 3] [--out runs/reports/surrogate]
 
 The Gaussian process (scikit-learn, ARD RBF + noise) and the polynomial ridge model are fitted on the same
@@ -50,7 +50,7 @@ def scores(name: str, motion: np.ndarray, df: pd.DataFrame, fit_s: float, predic
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--model", default=str(Path("runs") / "models" / "champion"))
+    ap.add_argument("--model", default="surrogate/champion", help="a saved surrogate directory (default the shipped champion)")
     ap.add_argument("--gp-rows", type=int, default=2000)
     ap.add_argument("--gp-steps", type=int, default=4)
     ap.add_argument("--degree", type=int, default=3)

@@ -1,6 +1,6 @@
 """Recompute a saved model's split-conformal quantiles on its own calibration runs (weights untouched).
 
-    .venv/bin/python scripts/recalibrate.py [--model runs/models/champion]
+    .venv/bin/python scripts/recalibrate.py [--model surrogate/champion]
 
 For a model trained before a change of the calibration (``surrogate.train.calibrate``): the calibration runs
 are the same ones training set aside (the split is drawn as the training drew it: its seed, campaigns and fit-only campaigns,
@@ -20,7 +20,7 @@ from surrogate.train import calibrate
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--model", default=str(Path("runs") / "models" / "champion"))
+    ap.add_argument("--model", default="surrogate/champion", help="a saved surrogate directory (default the shipped champion)")
     ap.add_argument("--root", default=str(Path("runs") / "campaigns"))
     args = ap.parse_args()
     model = Surrogate.load(args.model)

@@ -12,6 +12,7 @@ OUT=${1:-runs/story}
 PY=${PY:-python}
 TM=${TM:-targetmotion}
 mkdir -p "$OUT"
+export TARGETMOTION_HOME=${TARGETMOTION_HOME:-runs}  # the repository's results land in the committed tree
 export MLFLOW_TRACKING_URI=${MLFLOW_TRACKING_URI:-sqlite:///$OUT/mlflow.db}
 CACHE=${CACHE:-runs/cache/diagnose}  # FE runs of compare and diagnose (the truth's go to runs/cache/truth)
 

@@ -4,6 +4,7 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 TM=".venv/bin/targetmotion"
+export TARGETMOTION_HOME=${TARGETMOTION_HOME:-runs}  # the repository's results land in the committed tree
 "$TM" campaign run --design oat --n 5 --name oat_cube_full --executor process --workers 2
 "$TM" sobol --model fe --n 64 --seed 0 --executor process --workers 2
 "$TM" report sensitivity

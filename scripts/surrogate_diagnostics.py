@@ -1,6 +1,6 @@
 """Two checks behind the surrogate's calibration and active-learning rules, printed as tables.
 
-    .venv/bin/python scripts/surrogate_diagnostics.py [--model runs/models/champion]
+    .venv/bin/python scripts/surrogate_diagnostics.py [--model surrogate/champion]
                                                       [--campaigns al_base al2_refine_r1 al2_refine_r2 al4_refine_r1 ...]
 
 1. Coverage of the model's 90 % interval on its own calibration rows, per case and campaign (the partial
@@ -34,7 +34,7 @@ from surrogate.pipeline import training_split
 def calibration_coverage(model: Surrogate, root: Path) -> pd.DataFrame:
     tables, data, (_, _, ca) = training_split(model, root)
     keys = set(np.unique(data.run[ca]))
-    pooled = Surrogate(model.net, {k: v for k, v in copy.deepcopy(model.meta).items() if k != "conformal_q_sides"})
+    pooled = Surrogate(model.weights, {k: v for k, v in copy.deepcopy(model.meta).items() if k != "conformal_q_sides"})
     rows = []
     for label, m in (("per side", model), ("one quantile for both sides", pooled)):
         p = pd.concat([predictions(m, t).assign(campaign=n) for n, t in tables.items()], ignore_index=True)
@@ -75,7 +75,7 @@ def spread_by_depth(model: Surrogate, root: Path, depths: tuple[float, ...] = (0
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--model", default=str(Path("runs") / "models" / "champion"))
+    ap.add_argument("--model", default="surrogate/champion", help="a saved surrogate directory (default the shipped champion)")
     ap.add_argument("--root", default=str(Path("runs") / "campaigns"))
     ap.add_argument("--campaigns", nargs="+", default=["al_base", "al_random_r1", "al2_refine_r1", "al2_refine_r2",
                                                        "al4_refine_r1", "al4_refine_r2"])

@@ -1,6 +1,6 @@
 """The planner verified by full FE, not by the surrogate (issue 6): planned against naive aiming.
 
-    .venv/bin/python scripts/verify_plans.py [--model runs/models/champion] [--n 24] [--seed 7]
+    .venv/bin/python scripts/verify_plans.py [--model champion] [--n 24] [--seed 7]
                                              [--indentation-mm 6] [--out runs/reports/plan_verification]
 
 Configurations with asymmetric target motion are drawn from the Table I space (maximin LHS, ``--seed``):
@@ -33,7 +33,7 @@ from sampling.designs import lhs_design
 from sampling.executors import make_executor
 from sampling.space import table_i
 from sampling.store import ResultStore, run_key
-from planner.plan import Planner
+from planner.planning import Planner
 
 # (label, geometry, support, offset range or None for centred, share of the configurations)
 GROUPS = (
@@ -60,7 +60,7 @@ def configurations(n: int, seed: int) -> list[tuple[str, PhantomParams]]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--model", default=str(Path("runs") / "models" / "champion"))
+    ap.add_argument("--model", default="champion", help="'champion' (shipped) or a model directory")
     ap.add_argument("--n", type=int, default=24)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--indentation-mm", type=float, default=6.0)

@@ -9,10 +9,10 @@ from pathlib import Path
 from typing import Any
 
 from fem.io import atomic_write_text, dumps_json
+from fem.paths import home_path
 
 logger = logging.getLogger(__name__)
 
-ROOT = Path("runs") / "campaigns"
 TRAIN = ("train_cube_full", "train_cube_partial", "train_hemisphere", "train_cube_partial_neg", "train_hemisphere_neg")
 TEST = ("test_cube_full", "test_cube_partial", "test_hemisphere")
 
@@ -41,7 +41,7 @@ def _train(args: argparse.Namespace) -> int:
                       patience=args.patience, threads=args.threads, lr=args.lr, batch=args.batch, split_seed=args.split_seed,
                       bootstrap=args.bootstrap)
     r = train_evaluate_log(train_tables, test_tables, cfg, Path(args.out), mlflow=not args.no_mlflow, promote=not args.no_promote,
-                           fit_only=fit_only_of(list(train_tables), root, args.fit_only or ()))
+                           fit_only=fit_only_of(list(train_tables), root, args.fit_only or ()), progress=not args.json)
     m, history, info = r["metrics"], r["history"], r["mlflow"]
     if args.json:
         print(dumps_json({"model": str(r["model_dir"]), "epochs": history["epochs"], "train_s": history["train_s"],
@@ -71,36 +71,42 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
+    from sampling.cli import root_flag as _root_flag
+
     tr = subparsers.add_parser("train", help="train the surrogate on FE campaigns (MLflow run, registry)")
-    tr.add_argument("--campaign", action="append", help=f"training campaign (repeatable; default {', '.join(TRAIN)})")
-    tr.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
-    tr.add_argument("--root", default=str(ROOT))
-    tr.add_argument("--out", default=str(Path("runs") / "models" / "latest"))
-    tr.add_argument("--members", type=int, default=5)
-    tr.add_argument("--width", type=int, default=128)
-    tr.add_argument("--depth", type=int, default=3)
-    tr.add_argument("--epochs", type=int, default=2500)
-    tr.add_argument("--patience", type=int, default=200)
-    tr.add_argument("--lr", type=float, default=3e-3, help="AdamW learning rate (halved on validation plateaus)")
-    tr.add_argument("--batch", type=int, default=512)
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--campaign", action="append", metavar="NAME", help=f"training campaign (repeatable; default {', '.join(TRAIN)})")
+    tr.add_argument("--test-campaign", action="append", metavar="NAME", help=f"test campaign (repeatable; default {', '.join(TEST)})")
+    _root_flag(tr)
+    tr.add_argument("--out", default=str(home_path("models", "latest")), metavar="DIR",
+                    help="where the trained model is saved (default models/latest in the state home)")
+    tr.add_argument("--members", type=int, default=5, metavar="N", help="networks in the ensemble (default 5)")
+    tr.add_argument("--width", type=int, default=128, metavar="N", help="units per hidden layer (default 128)")
+    tr.add_argument("--depth", type=int, default=3, metavar="N", help="hidden layers (default 3)")
+    tr.add_argument("--epochs", type=int, default=2500, metavar="N", help="most epochs (default 2500)")
+    tr.add_argument("--patience", type=int, default=200, metavar="N",
+                    help="stop after this many epochs without a better validation loss (default 200)")
+    tr.add_argument("--lr", type=float, default=3e-3, help="AdamW learning rate (halved on validation plateaus; default 0.003)")
+    tr.add_argument("--batch", type=int, default=512, metavar="N", help="rows per minibatch (default 512)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the initialisation and data order (default 0)")
     tr.add_argument("--split-seed", type=int, default=None, help="seed of the split by run (default: --seed)")
     tr.add_argument("--fit-only", action="append", metavar="CAMPAIGN",
                     help="a training campaign whose runs are only fitted, never validate or calibrate (repeatable; "
                          "refinements, picked by a model, always are)")
     tr.add_argument("--bootstrap", action="store_true", help="each member fits its own bootstrap resample of the training runs "
                     "(bagging: the spread then also says where runs are thin; a committee for campaign refine, which retrains alike)")
-    tr.add_argument("--threads", type=int, default=0)
-    tr.add_argument("--no-mlflow", action="store_true")
+    tr.add_argument("--threads", type=int, default=0, metavar="N", help="PyTorch threads (default 0: PyTorch's choice)")
+    tr.add_argument("--no-mlflow", action="store_true", help="do not record the training as an MLflow run")
     tr.add_argument("--no-promote", action="store_true", help="register the model but never move the champion alias")
-    tr.add_argument("--json", action="store_true")
+    tr.add_argument("--json", action="store_true", help="print one JSON object")
     tr.set_defaults(func=_train)
     ev = subparsers.add_parser("evaluate", help="accuracy and coverage of a surrogate on test campaigns")
-    ev.add_argument("--model", default="champion", help="'champion' (registry alias, else the committed copy) or a model directory")
-    ev.add_argument("--campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
-    ev.add_argument("--root", default=str(ROOT))
-    ev.add_argument("--out", default=None, help="write metrics and figures here")
-    ev.add_argument("--json", action="store_true")
+    from surrogate.registry import MODEL_CHOICES
+
+    ev.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES} (default champion)")
+    ev.add_argument("--campaign", action="append", metavar="NAME", help=f"test campaign (repeatable; default {', '.join(TEST)})")
+    _root_flag(ev)
+    ev.add_argument("--out", default=None, metavar="DIR", help="write metrics and figures here")
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.set_defaults(func=_evaluate)
 
 
@@ -157,10 +163,10 @@ def refine(args: argparse.Namespace) -> int:
             tc["seed"] = args.train_seed
         # The model's own fit-only campaigns stay so, and every refinement is.
         fit_only = fit_only_of(base + [name], root, [c for c in model.meta.get("fit_only_campaigns", []) if c in base])
-        r = train_evaluate_log(train_tables, test_tables, TrainConfig(**tc), Path(args.out or Path("runs") / "models" / name),
+        r = train_evaluate_log(train_tables, test_tables, TrainConfig(**tc), Path(args.out) if args.out else home_path("models", name),
                                mlflow=not args.no_mlflow, promote=not args.no_promote,
                                tags={"purpose": "refine", "refine_campaign": name, "base_campaigns": ",".join(base)},
-                               fit_only=fit_only)
+                               fit_only=fit_only, progress=not args.json)
         out.update(model=str(r["model_dir"]), trained_runs=r["n_runs"], test=r["metrics"]["overall"],
                    per_case=r["metrics"]["per_case"], mlflow=r["mlflow"])
     if args.json:
@@ -176,26 +182,31 @@ def refine(args: argparse.Namespace) -> int:
 
 
 def register_refine(campaign_subparsers: Any, executors: tuple[str, ...]) -> None:
+    from sampling.cli import root_flag as _root_flag
+
     rf = campaign_subparsers.add_parser("refine", help="active learning: FE runs where the surrogate's ensemble disagrees most, then retrain")
-    rf.add_argument("--model", default="champion", help="'champion' or a model directory")
+    from surrogate.registry import MODEL_CHOICES
+
+    rf.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES} (default champion)")
     rf.add_argument("--n", type=int, required=True, help="number of FE points to add")
-    rf.add_argument("--campaign", action="append", help="base campaigns (repeatable; default: those the model was trained on)")
-    rf.add_argument("--test-campaign", action="append", help=f"test campaign (repeatable; default {', '.join(TEST)})")
+    rf.add_argument("--campaign", action="append", metavar="NAME", help="base campaigns (repeatable; default: those the model was trained on)")
+    rf.add_argument("--test-campaign", action="append", metavar="NAME", help=f"test campaign (repeatable; default {', '.join(TEST)})")
     rf.add_argument("--name", help="the refinement campaign's name (default refine_<data hash>_n<N>)")
-    rf.add_argument("--pool", type=int, default=4096, help="candidates per space (scrambled Sobol')")
+    rf.add_argument("--pool", type=int, default=4096, metavar="N", help="candidates per space (scrambled Sobol'; default 4096)")
     rf.add_argument("--rule", choices=("covering", "mixed", "peak"), default="covering",  # surrogate.active.RULES (not imported: torch)
                     help="covering: the disagreement each pick removes from the pool (default); mixed: covering with every other pick "
                          "the largest remaining disagreement; peak: the largest disagreements, spread apart")
     rf.add_argument("--seed", type=int, default=None, help="seed of the candidate pool (default: from the model's data hash)")
     rf.add_argument("--train-seed", type=int, default=None,
                     help="seed of the retraining's initialisation (default: the model's; the split stays the model's)")
-    rf.add_argument("--out", help="where the retrained model goes (default runs/models/<name>)")
-    rf.add_argument("--executor", choices=executors, default="process")
-    rf.add_argument("--workers", type=int, default=2)
-    rf.add_argument("--scheduler")
-    rf.add_argument("--root", default=str(ROOT))
+    rf.add_argument("--out", metavar="DIR", help="where the retrained model goes (default models/<name> in the state home)")
+    rf.add_argument("--executor", choices=executors, default="process",
+                    help="where the FE runs go: this process, a process pool, or Dask (default process)")
+    rf.add_argument("--workers", type=int, default=2, metavar="N", help="worker processes (default 2)")
+    rf.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://HOST:PORT (implies --executor dask)")
+    _root_flag(rf)
     rf.add_argument("--no-retrain", action="store_true", help="only run the FE points")
-    rf.add_argument("--no-mlflow", action="store_true")
+    rf.add_argument("--no-mlflow", action="store_true", help="do not record the refinement as MLflow runs")
     rf.add_argument("--no-promote", action="store_true", help="register the retrained model but never move the champion alias")
-    rf.add_argument("--json", action="store_true")
+    rf.add_argument("--json", action="store_true", help="print one JSON object")
     rf.set_defaults(func=refine)

@@ -22,47 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from surrogate.features import BASE_FEATURES, OPTIONAL_FEATURES, TARGETS, feature_columns
+
 logger = logging.getLogger(__name__)
 
-BASE_FEATURES = (
-    "skin_thickness_mm",
-    "log_skin_ratio",
-    "log_target_ratio",
-    "target_diameter_mm",
-    "target_depth_mm",
-    "offset_mm",
-    "indentation_mm",
-    "is_hemisphere",
-    "is_partial",
-)
-OPTIONAL_FEATURES = ("log_gel_modulus_kpa", "poisson_ratio", "support_removed_fraction")
-TARGETS = ("log_motion_per_mm", "u_per_mm", "v_per_mm", "log_force_per_mm")
 MIN_RUNS = 20
 """Fewer successful runs than this is not a training set."""
-
-
-def feature_columns(cols) -> dict[str, np.ndarray]:  # noqa: ANN001 - a mapping of column arrays
-    """All candidate feature columns from campaign (or query) columns, in plain numpy (fast for one query)."""
-    f = {k: np.asarray(cols[k], dtype=float) for k in (
-        "skin_thickness_mm", "skin_modulus_mpa", "target_modulus_mpa", "gel_modulus_kpa", "target_diameter_mm",
-        "target_depth_mm", "offset_mm", "indentation_mm", "poisson_ratio", "support_removed_fraction")}
-    gel_mpa = 1e-3 * f["gel_modulus_kpa"]
-    partial = np.asarray(cols["support"]) == "partial"
-    return {
-        "skin_thickness_mm": f["skin_thickness_mm"],
-        "log_skin_ratio": np.log(f["skin_modulus_mpa"] / gel_mpa),
-        "log_target_ratio": np.log(f["target_modulus_mpa"] / gel_mpa),
-        "target_diameter_mm": f["target_diameter_mm"],
-        "target_depth_mm": f["target_depth_mm"],
-        "offset_mm": f["offset_mm"],
-        "indentation_mm": f["indentation_mm"],
-        "is_hemisphere": (np.asarray(cols["geometry"]) == "hemisphere").astype(float),
-        "is_partial": partial.astype(float),
-        "log_gel_modulus_kpa": np.log(f["gel_modulus_kpa"]),
-        "poisson_ratio": f["poisson_ratio"],
-        # The removed fraction only means something with partial support.
-        "support_removed_fraction": np.where(partial, f["support_removed_fraction"], 0.0),
-    }
 
 
 def feature_frame(df: pd.DataFrame) -> pd.DataFrame:

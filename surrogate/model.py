@@ -1,29 +1,35 @@
 """The trained surrogate: the ensemble plus everything that travels with it (scalings, conformal quantiles,
-the trained space), saved without pickles and loaded with ``torch.load(weights_only=True)``.
+the trained space), saved without pickles and evaluated in NumPy (no PyTorch needed to predict).
 
-Files of a saved model directory: ``weights.pt`` (the state dict) and ``surrogate.json`` (the rest).
+Files of a saved model directory: ``weights.npz`` (the arrays, ``surrogate.ensemble``), ``surrogate.json``
+(the rest) and optionally ``test_metrics.json``. A save writes a complete new directory beside the old one
+and swaps it in by renames, so a reader (or a crash) sees the old model or the new one, never a mix.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from fem.io import atomic_write_text
+from fem.io import read_json
 from fem.params import PhantomParams
-from surrogate.dataset import TARGETS, feature_columns
-from surrogate.network import EnsembleMLP
+from surrogate.features import TARGETS, feature_columns
+from surrogate.ensemble import EnsembleWeights, WeightsError
 
 logger = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
-WEIGHTS, META = "weights.pt", "surrogate.json"
+WEIGHTS, META = "weights.npz", "surrogate.json"
+LEGACY_WEIGHTS = "weights.pt"
+"""PyTorch state dict of models saved before the NumPy path (read with PyTorch, ``weights_only=True``)."""
 METRICS = "test_metrics.json"
 """Optional: the model's scores on its test campaigns, read into ``meta["test_metrics"]``."""
 BOUND_SLACK = 0.02
@@ -31,6 +37,54 @@ BOUND_SLACK = 0.02
 (a space-filling design of the Table I box comes that close to its faces)."""
 OFFSET_SIDES = ("negative", "positive")
 """The target's side of the indentor axis (offset < 0, >= 0): conformal cells of their own where calibrated."""
+
+
+_USER_TERMS = {  # feature -> (what the user calls it, unit, feature value -> the user's value)
+    "skin_thickness_mm": ("skin thickness", "mm", None),
+    "log_skin_ratio": ("skin modulus", "MPa", "ratio"),
+    "log_target_ratio": ("target modulus", "MPa", "ratio"),
+    "target_diameter_mm": ("target diameter", "mm", None),
+    "target_depth_mm": ("target depth", "mm", None),
+    "offset_mm": ("target offset from the needle axis", "mm", None),
+    "indentation_mm": ("indentation", "mm", None),
+    "log_gel_modulus_kpa": ("gel modulus", "kPa", "exp"),
+    "poisson_ratio": ("Poisson ratio", "", None),
+    "support_removed_fraction": ("removed fraction of the back support", "", None),
+    "is_hemisphere": ("geometry", "", "case"),
+    "is_partial": ("support", "", "case"),
+}
+
+
+def _user_value(feature: str, value: float, row: dict[str, float]) -> float:
+    kind = _USER_TERMS.get(feature, (feature, "", None))[2]
+    if kind == "ratio":  # log(E / E_gel) -> E in MPa at this row's gel modulus
+        return float(np.exp(value) * 1e-3 * np.exp(row["log_gel_modulus_kpa"]))
+    if kind == "exp":
+        return float(np.exp(value))
+    return float(value)
+
+
+def _amount(value: float, unit: str, digits: int = 3) -> str:
+    return f"{value:.{digits}g}" + (f" {unit}" if unit else "")
+
+
+def outside_message(feature: str, value: float, low: float, high: float, row: dict[str, float]) -> str:
+    """``skin modulus 50 MPa is outside the trained range 0.05 to 5 MPa``: the parameter in the user's unit."""
+    label, unit, kind = _USER_TERMS.get(feature, (feature, "", None))
+    if kind == "case":
+        names = ("cube", "hemisphere") if feature == "is_hemisphere" else ("full", "partial")
+        return f"{label} {names[int(value > 0.5)]}: this case was not in the model's training data"
+    lo, hi = sorted((_user_value(feature, low, row), _user_value(feature, high, row)))
+    where = " (at the given gel modulus)" if kind == "ratio" else ""
+    return (f"{label} {_amount(_user_value(feature, value, row), unit)} is outside the trained range "
+            f"{_amount(lo, '', 2)} to {_amount(hi, unit, 2)}{where}")
+
+
+def fixed_message(feature: str, value: float, trained: float, row: dict[str, float]) -> str:
+    """``Poisson ratio 0.45, but the model was trained at 0.3 only``."""
+    label, unit, _ = _USER_TERMS.get(feature, (feature, "", None))
+    return (f"{label} {_amount(_user_value(feature, value, row), unit)}, but the model was trained at "
+            f"{_amount(_user_value(feature, trained, row), unit)} only")
 
 
 class ModelFileError(ValueError):
@@ -68,12 +122,12 @@ class Prediction:
 class Surrogate:
     """Predict FE target motion and force for phantoms and indentation depths, with a calibrated interval."""
 
-    def __init__(self, net: EnsembleMLP, meta: dict[str, Any]) -> None:
-        self.net = net.eval()
+    def __init__(self, weights: EnsembleWeights, meta: dict[str, Any]) -> None:
+        self.weights = weights
         self.meta = meta
         self.features = tuple(meta["features"])
-        self._x_mean = torch.tensor(meta["x_mean"], dtype=torch.float32)
-        self._x_std = torch.tensor(meta["x_std"], dtype=torch.float32)
+        self._x_mean = np.asarray(meta["x_mean"], dtype=np.float32)
+        self._x_std = np.asarray(meta["x_std"], dtype=np.float32)
         self._y_mean = np.asarray(meta["y_mean"])
         self._y_std = np.asarray(meta["y_std"])
         self._lo = np.asarray(meta["bounds_low"])
@@ -85,9 +139,8 @@ class Surrogate:
     # --- raw ensemble ----------------------------------------------------------------------------------
     def members(self, X: np.ndarray, chunk: int = 2048) -> np.ndarray:
         """(E, n, n_targets) member predictions in target units for feature rows ``X`` (in cache-sized chunks)."""
-        with torch.inference_mode():
-            x = (torch.as_tensor(X, dtype=torch.float32) - self._x_mean) / self._x_std
-            z = torch.cat([self.net(x[i : i + chunk]) for i in range(0, max(x.shape[0], 1), chunk)], dim=1).numpy()
+        x = (np.asarray(X, dtype=np.float32) - self._x_mean) / self._x_std  # standardised in float32, as trained
+        z = np.concatenate([self.weights.forward(x[i : i + chunk]) for i in range(0, max(x.shape[0], 1), chunk)], axis=1)
         return z * self._y_std + self._y_mean
 
     def mean_and_spread(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,11 +181,12 @@ class Surrogate:
             flagged |= off
         reasons: list[list[str]] = [[] for _ in range(X.shape[0])]
         for i in np.flatnonzero(flagged) if explain else ():  # strings only for the rows that need them
+            row = {k: float(v[i]) for k, v in allf.items()}
             for j in np.flatnonzero(out[i]):
-                reasons[i].append(f"{self.features[j]}={X[i, j]:.4g} outside the trained range [{lo[i, j]:.4g}, {hi[i, j]:.4g}]")
+                reasons[i].append(outside_message(self.features[j], X[i, j], lo[i, j], hi[i, j], row))
             for name, off in fixed_off.items():
                 if off[i]:
-                    reasons[i].append(f"{name}={allf[name][i]:.4g} but the model was trained at {self._fixed[name]:.4g} only")
+                    reasons[i].append(fixed_message(name, row[name], self._fixed[name], row))
         return flagged, reasons
 
     def predict_columns(self, cols: dict[str, Any], explain: bool = True) -> Prediction:
@@ -207,38 +261,144 @@ class Surrogate:
 
     # --- files -------------------------------------------------------------------------------------------
     def save(self, directory: str | Path) -> Path:
+        """Write the model to ``directory`` as a whole: built in a temporary directory beside it (fsynced),
+        then swapped in by two renames, so the directory holds the old model or the new one at any moment."""
         d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        tmp = d / f".{WEIGHTS}.tmp"
-        torch.save(self.net.state_dict(), tmp)
-        tmp.replace(d / WEIGHTS)
-        atomic_write_text(d / META, json.dumps({"schema_version": SCHEMA_VERSION, "network": self.net.config, **self.meta}, indent=1))
+        d.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.new."))
+        try:
+            mode = 0o777 & ~_umask()
+            os.chmod(tmp, mode)
+            meta = {k: v for k, v in self.meta.items() if k != "test_metrics"}
+            doc = {"schema_version": SCHEMA_VERSION, "network": dict(self.weights.config), **meta}
+            with open(tmp / WEIGHTS, "wb") as fh:
+                self.weights.save(fh)
+            (tmp / META).write_text(json.dumps(doc, indent=1))
+            if "test_metrics" in self.meta:
+                (tmp / METRICS).write_text(json.dumps(self.meta["test_metrics"], indent=1))
+            for name in os.listdir(tmp):
+                os.chmod(tmp / name, 0o666 & ~_umask())
+                _fsync(tmp / name)
+            _fsync(tmp)
+            _swap_in(tmp, d)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         return d
 
     @classmethod
     def load(cls, directory: str | Path) -> Surrogate:
-        d = Path(directory)
-        for name in (META, WEIGHTS):
-            if not (d / name).is_file():
-                raise ModelFileError(f"model {d}: {name} is missing; a saved surrogate has {META} and {WEIGHTS}")
+        d = recover(directory)
+        if not d.is_dir():
+            raise ModelFileError(f"model {d}: no such directory; a saved surrogate is a directory with {META} and {WEIGHTS}")
+        weights_file = d / WEIGHTS if (d / WEIGHTS).is_file() else d / LEGACY_WEIGHTS
+        for path in (d / META, weights_file):
+            if not path.is_file():
+                raise ModelFileError(f"model {d}: {path.name if path.name == META else WEIGHTS} is missing; "
+                                     f"a saved surrogate has {META} and {WEIGHTS}")
         try:
-            meta = json.loads((d / META).read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ModelFileError(f"model {d}: {META} is not valid JSON ({exc})") from exc
+            meta = read_json(d / META)
+        except ValueError as exc:
+            raise ModelFileError(f"model {d}: {exc}") from None
+        if not isinstance(meta, dict):
+            raise ModelFileError(f"model {d}: {META} holds {type(meta).__name__}; expected a JSON object")
         if meta.get("schema_version") != SCHEMA_VERSION:
             raise ModelFileError(f"model {d}: schema_version {meta.get('schema_version')!r}; this version reads {SCHEMA_VERSION}")
+        config = meta.get("network")
+        if not isinstance(config, dict):
+            raise ModelFileError(f"model {d}: {META} has no network configuration")
         try:
-            state = torch.load(d / WEIGHTS, map_location="cpu", weights_only=True)
-            net = EnsembleMLP(**meta["network"])
-            net.load_state_dict(state)
-        except Exception as exc:  # noqa: BLE001 - any failure here means a corrupt file
-            raise ModelFileError(f"model {d}: {WEIGHTS} could not be loaded ({type(exc).__name__}: {exc})") from exc
-        if not all(bool(torch.isfinite(t).all()) for t in net.state_dict().values()):
-            raise ModelFileError(f"model {d}: {WEIGHTS} holds non-finite weights")
+            weights = (EnsembleWeights.load(weights_file, config) if weights_file.name == WEIGHTS
+                       else _legacy_weights(weights_file, config))
+        except WeightsError as exc:
+            raise ModelFileError(f"model {d}: {exc}") from None
         meta = {k: v for k, v in meta.items() if k not in ("schema_version", "network")}
         if (d / METRICS).is_file():
             try:
-                meta["test_metrics"] = json.loads((d / METRICS).read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise ModelFileError(f"model {d}: {METRICS} is not valid JSON ({exc})") from exc
-        return cls(net, meta)
+                meta["test_metrics"] = read_json(d / METRICS)
+            except ValueError as exc:
+                raise ModelFileError(f"model {d}: {exc}") from None
+        missing = [k for k in ("features", "x_mean", "x_std", "y_mean", "y_std", "bounds_low", "bounds_high", "fixed",
+                               "spread_floor", "conformal_q", "level") if k not in meta]
+        if missing:
+            raise ModelFileError(f"model {d}: {META} lacks {missing[0]!r}")
+        try:
+            return cls(weights, meta)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ModelFileError(f"model {d}: {META} is inconsistent ({type(exc).__name__}: {exc})") from None
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _swap_in(new: Path, target: Path) -> None:
+    """Put the complete directory ``new`` at ``target`` in one step where the system allows it.
+
+    Linux exchanges the two directories atomically (``renameat2`` with ``RENAME_EXCHANGE``); elsewhere the
+    old directory is renamed aside first, and ``recover`` puts it back if a crash came between the renames."""
+    if target.exists() and _exchange(new, target):
+        _fsync(target.parent)
+        shutil.rmtree(new, ignore_errors=True)  # ``new`` now holds the old model
+        return
+    old = None
+    if target.exists():
+        old = target.with_name(f".{target.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.rename(target, old)
+    os.rename(new, target)
+    _fsync(target.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux ``renameat2(RENAME_EXCHANGE)``); False where that is not available."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    return rc == 0
+
+
+def recover(directory: str | Path) -> Path:
+    """A model directory left absent by a crash between ``save``'s two renames gets its old model back."""
+    d = Path(directory)
+    old = d.with_name(f".{d.name}.old")
+    if not d.exists() and old.is_dir():
+        os.rename(old, d)
+        logger.warning("model %s: restored the previous model after an interrupted save", d)
+    return d
+
+
+def _legacy_weights(path: Path, config: dict[str, Any]) -> EnsembleWeights:
+    """Weights of a model saved as a PyTorch state dict (before ``weights.npz``); needs PyTorch."""
+    try:
+        import torch
+    except ImportError:  # pragma: no cover - torch is a dependency
+        raise WeightsError(f"{path.name}: a PyTorch state dict, and PyTorch is not installed") from None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any failure here means a corrupt file
+        raise WeightsError(f"{path.name} could not be loaded ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict):
+        raise WeightsError(f"{path.name}: holds {type(state).__name__}; expected a state dict")
+    return EnsembleWeights.from_state(config, {k: v.numpy() for k, v in state.items()})

@@ -2,15 +2,20 @@
 
 Deep ensembles (Lakshminarayanan, Pritzel & Blundell 2017, arXiv:1612.01474): members differ by their random
 initialisation and the order they see the data in; their spread is the epistemic part of the uncertainty,
-calibrated afterwards by split-conformal prediction (``surrogate.conformal``).
+calibrated afterwards by split-conformal prediction (``surrogate.train.calibrate``). Prediction runs in NumPy
+(``surrogate.ensemble``) from the weights ``to_weights`` takes out of the trained network.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
+
+from surrogate.ensemble import EnsembleWeights
 
 
 class EnsembleLinear(nn.Module):
@@ -45,3 +50,35 @@ class EnsembleMLP(nn.Module):
         for layer in self.hidden:
             h = nn.functional.silu(layer(h))
         return self.out(h)
+
+
+def to_weights(net: EnsembleMLP) -> EnsembleWeights:
+    """The trained network's weights as NumPy arrays (what a saved model holds and predicts with)."""
+    state = {k: v.detach().cpu().numpy().astype("float32") for k, v in net.state_dict().items()}
+    return EnsembleWeights.from_state(net.config, state)
+
+
+def from_weights(weights: EnsembleWeights) -> EnsembleMLP:
+    """A PyTorch network holding ``weights`` (to train further, or to check the NumPy forward pass)."""
+    net = EnsembleMLP(**weights.config)
+    net.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in weights.state().items()})
+    return net.eval()
+
+
+def torch_evaluated(model: Any) -> Any:
+    """A copy of a ``Surrogate`` whose ensemble runs in PyTorch instead of NumPy, every other step the same
+    (the benchmark and the tests check the NumPy forward pass against it)."""
+    from surrogate.model import Surrogate
+
+    net = from_weights(model.weights)
+    x_mean = torch.tensor(model.meta["x_mean"], dtype=torch.float32)
+    x_std = torch.tensor(model.meta["x_std"], dtype=torch.float32)
+
+    class TorchSurrogate(Surrogate):
+        def members(self, X: np.ndarray, chunk: int = 2048) -> np.ndarray:
+            with torch.inference_mode():
+                x = (torch.as_tensor(X, dtype=torch.float32) - x_mean) / x_std
+                z = torch.cat([net(x[i : i + chunk]) for i in range(0, max(x.shape[0], 1), chunk)], dim=1).numpy()
+            return z * self._y_std + self._y_mean
+
+    return TorchSurrogate(model.weights, model.meta)

@@ -62,15 +62,42 @@ def fit_only_of(names: list[str], root: Path, named: Sequence[str] = ()) -> list
 
 def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Mapping[str, pd.DataFrame], cfg: TrainConfig,
                        out: Path, mlflow: bool = True, promote: bool = True, tags: Mapping[str, str] | None = None,
-                       fit_only: Sequence[str] = ()) -> dict[str, Any]:
+                       fit_only: Sequence[str] = (), progress: bool = False) -> dict[str, Any]:
     """Train on ``train_tables`` (those named in ``fit_only`` only fitted: ``surrogate.train``), save under
     ``out/model``, evaluate on ``test_tables`` (metrics and figures under ``out``) and, with ``mlflow``, log and
-    register the run (champion only if ``promote`` and it is better)."""
+    register the run (champion only if ``promote`` and it is better). The MLflow run starts before the training,
+    so its losses appear as it goes; ``progress`` shows a bar over the epochs."""
+    from sampling.progress import progress_bar
+
     overlap = set(train_tables) & set(test_tables)
     if overlap:
         raise ValueError(f"--test-campaign: {', '.join(sorted(overlap))} is also a training campaign")
     data = from_tables(list(train_tables.values()), list(train_tables), fit_only=fit_only)
-    model, history = train(data, cfg)
+    run_id, log_epoch = None, None
+    if mlflow:
+        from surrogate.registry import start_training_run
+
+        run_id, log_epoch = start_training_run(tags)
+    bar = progress_bar(cfg.max_epochs, enabled=progress, desc="training", unit="epoch")
+
+    def on_epoch(epoch: int, train_loss: float, val_loss: float) -> None:
+        bar.update()
+        bar.set_postfix(val_loss=f"{val_loss:.3g}")
+        if log_epoch is not None:
+            log_epoch(epoch, train_loss, val_loss)
+
+    try:
+        model, history = train(data, cfg, on_epoch=on_epoch)
+    except BaseException:
+        if run_id is not None:
+            from surrogate.registry import end_training_run
+
+            end_training_run(run_id, "FAILED")
+        raise
+    finally:
+        bar.close()
+        if log_epoch is not None:
+            log_epoch.flush()
     out = Path(out)
     model.save(out / "model")
     metrics, pred = evaluate(model, test_tables)
@@ -86,6 +113,6 @@ def train_evaluate_log(train_tables: Mapping[str, pd.DataFrame], test_tables: Ma
         # The champion is judged on the same test campaigns as the new model.
         current = None if champion is None else evaluate(champion, test_tables)[0]["overall"]["p95_rel_error"]
         info = log_training(model, out / "model", history, metrics, figs, cfg.seed, promote=promote, champion_score=current,
-                            tags=tags)
+                            tags=tags, run_id=run_id)
     return {"model": model, "model_dir": out / "model", "history": history, "metrics": metrics, "n_runs": data.n_runs,
             "campaigns": list(train_tables), "mlflow": info}

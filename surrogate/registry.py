@@ -3,8 +3,8 @@
 A training is one MLflow run: parameters (architecture, data hash, campaigns, seed), per-epoch losses,
 test metrics, the evaluation figures, and the model (pyfunc from code, with a signature and an input
 example). The new version becomes ``champion`` only if it beats the current champion on the test set
-(the overall 95th-percentile relative error of target motion). ``load`` reads the champion, or any saved
-model directory, without unpickling anything.
+(the overall 95th-percentile relative error of target motion). ``load`` reads the shipped champion, the
+registry's champion, or any saved model directory, without unpickling anything.
 """
 
 from __future__ import annotations
@@ -22,17 +22,68 @@ logger = logging.getLogger(__name__)
 
 REGISTERED = "target-motion"
 ALIAS = "champion"
-COMMITTED_CHAMPION = Path("runs") / "models" / "champion"
+SHIPPED = "champion"
+"""``--model champion``: the champion shipped inside the package (no MLflow needed, so plans start fast)."""
+REGISTRY = "registry"
+"""``--model registry``: the tracking store's ``target-motion@champion`` (what ``train`` last promoted)."""
+MODEL_CHOICES = f"'{SHIPPED}' (shipped with the toolkit), '{REGISTRY}' (the MLflow registry's champion) or a model directory"
+
+
+def shipped_champion_dir() -> Path:
+    """Where the champion that ships with the toolkit lives (inside the installed ``surrogate`` package)."""
+    from fem.paths import package_data
+
+    return package_data("surrogate", "champion")
 SCORE = "test_p95_rel_error"
+
+
+class EpochLogger:
+    """Logs the epoch losses of a running training to its MLflow run, in batches of ``every`` epochs."""
+
+    def __init__(self, run_id: str, every: int = 25) -> None:
+        from mlflow.tracking import MlflowClient
+
+        self.run_id, self.every, self._client, self._pending = run_id, every, MlflowClient(), []
+
+    def __call__(self, epoch: int, train_loss: float, val_loss: float) -> None:
+        import time
+
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self._pending += [Metric("train_loss", float(train_loss), now, epoch), Metric("val_loss", float(val_loss), now, epoch)]
+        if len(self._pending) >= 2 * self.every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._pending:
+            self._client.log_batch(self.run_id, metrics=self._pending)
+            self._pending = []
+
+
+def start_training_run(tags: Mapping[str, str] | None = None) -> tuple[str, EpochLogger]:
+    """Open the MLflow run of a training before it starts (closed by ``log_training``), and its epoch logger."""
+    from mlflow.tracking import MlflowClient
+
+    exp = experiment("surrogate")
+    run = MlflowClient().create_run(exp, run_name=(tags or {}).get("purpose", "train"), tags=dict(tags or {}))
+    return run.info.run_id, EpochLogger(run.info.run_id)
+
+
+def end_training_run(run_id: str, status: str) -> None:
+    from mlflow.tracking import MlflowClient
+
+    MlflowClient().set_terminated(run_id, status)
 
 
 def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics: dict, figures: dict[str, Path],
                  seed: int, promote: bool = True, champion_score: float | None = None,
-                 tags: Mapping[str, str] | None = None) -> dict[str, Any]:
+                 tags: Mapping[str, str] | None = None, run_id: str | None = None) -> dict[str, Any]:
     """Log one training run, register its model, and move the champion alias if it is better.
 
     ``champion_score`` is the current champion's score on the same test campaigns (``None``: no champion);
-    the new version is promoted only if it scores lower."""
+    the new version is promoted only if it scores lower. ``run_id``: the run ``start_training_run`` opened, whose
+    epoch losses are already logged; without it a new run is made and the losses are logged here."""
     import mlflow
     from mlflow.models import infer_signature
     from mlflow.tracking import MlflowClient
@@ -42,7 +93,9 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
 
     exp = experiment("surrogate")
     net = model.meta.get("train_config", {})
-    with mlflow.start_run(experiment_id=exp, run_name=(tags or {}).get("purpose", "train"), tags=dict(tags or {})) as run:
+    started = (mlflow.start_run(run_id=run_id) if run_id is not None
+               else mlflow.start_run(experiment_id=exp, run_name=(tags or {}).get("purpose", "train"), tags=dict(tags or {})))
+    with started as run:
         mlflow.log_params({
             "members": net.get("members"), "width": net.get("width"), "depth": net.get("depth"), "lr": net.get("lr"),
             "batch": net.get("batch"), "seed": seed, "data_hash": model.meta["data_hash"],
@@ -55,7 +108,8 @@ def log_training(model: Surrogate, model_dir: Path, history: dict, test_metrics:
         import time as _t
 
         now = int(_t.time() * 1000)
-        batch = [Metric(k, float(v), now, i) for k in ("train_loss", "val_loss") for i, v in enumerate(history[k])]
+        batch = [] if run_id is not None else [Metric(k, float(v), now, i) for k in ("train_loss", "val_loss")
+                                               for i, v in enumerate(history[k])]
         client = MlflowClient()
         for start in range(0, len(batch), 900):
             client.log_batch(run.info.run_id, metrics=batch[start : start + 900])
@@ -104,17 +158,18 @@ def registered_champion() -> Surrogate | None:
         return Surrogate.load(found.parent) if found is not None else None
 
 
-def load(model: str = ALIAS) -> Surrogate:
-    """``champion`` (the registry alias, else the committed copy under runs/models/champion) or a path."""
-    if model != ALIAS:
-        return Surrogate.load(model)
-    try:
+def load(model: str = SHIPPED) -> Surrogate:
+    """``champion`` (the copy shipped with the package), ``registry`` (the MLflow registry's champion alias)
+    or the path of a saved model directory."""
+    if model == SHIPPED:
+        return Surrogate.load(shipped_champion_dir())
+    if model == REGISTRY:
         found = registered_champion()
-    except Exception as exc:  # noqa: BLE001 - offline or a broken registry: the committed champion
-        logger.info("registry unavailable (%s: %s)", type(exc).__name__, exc)
-        found = None
-    if found is not None:
+        if found is None:
+            raise ValueError(f"--model registry: the tracking store {tracking_uri()} has no {REGISTERED}@{ALIAS}; "
+                             f"train one (targetmotion train) or use --model {SHIPPED}")
         logger.info("loaded the champion %s@%s from %s", REGISTERED, ALIAS, tracking_uri())
         return found
-    logger.info("no registry champion; using %s", COMMITTED_CHAMPION)
-    return Surrogate.load(COMMITTED_CHAMPION)
+    if not Path(model).exists():
+        raise ValueError(f"--model {model}: no such model directory; allowed: {MODEL_CHOICES}")
+    return Surrogate.load(model)

@@ -26,7 +26,7 @@ import torch
 
 from surrogate.dataset import TARGETS, Dataset, split_runs
 from surrogate.model import OFFSET_SIDES, Surrogate
-from surrogate.network import EnsembleMLP
+from surrogate.network import EnsembleMLP, to_weights
 
 logger = logging.getLogger(__name__)
 
@@ -189,8 +189,9 @@ def _train(data: Dataset, cfg: TrainConfig, on_epoch: Callable[[int, float, floa
         "history": {"epochs": history["epochs"], "best_val_loss": best, "train_s": history["train_s"]},
         "conformal_q": {},
     }
-    calibrate(Surrogate(net, meta), data, ca, cfg.level)
-    return Surrogate(net, meta), history
+    model = Surrogate(to_weights(net), meta)
+    calibrate(model, data, ca, cfg.level)
+    return model, history
 
 
 def calibrate(model: Surrogate, data: Dataset, ca: np.ndarray, level: float) -> None:

@@ -1,8 +1,28 @@
 """Fixtures shared across test modules."""
 
 import json
+import os
+from pathlib import Path
 
 import pytest
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _state_home(tmp_path_factory):
+    """Every test writes its state (MLflow store, caches, reports) under a temporary home, never the user's."""
+    import platformdirs
+
+    home = tmp_path_factory.mktemp("home")
+    old = os.environ.get("TARGETMOTION_HOME")
+    default = Path(platformdirs.user_data_dir("targetmotion", appauthor=False))
+    existed = default.exists()
+    os.environ["TARGETMOTION_HOME"] = str(home)
+    yield home
+    if old is None:
+        os.environ.pop("TARGETMOTION_HOME", None)
+    else:
+        os.environ["TARGETMOTION_HOME"] = old
+    assert existed or not default.exists(), f"a test wrote into the user's data directory {default}"
 
 
 @pytest.fixture(scope="session")

@@ -1,6 +1,7 @@
 """The HTTP API on a real uvicorn server over loopback: answers, errors, and a schema-driven fuzz."""
 
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -60,7 +61,7 @@ def test_plan_predict_model_and_health(server):
     assert r.status_code == 200
     plan = r.json()
     assert plan["status"] == "ok" and plan["params"]["support"] == "partial" and plan["params"]["skin_modulus_mpa"] == 0.5
-    assert plan["entry_shift_mm"] > 1.0 and plan["residual_miss_mm"] < plan["naive_miss_mm"]
+    assert plan["entry_shift_mm"] > 0.3 and plan["residual_miss_mm"] < plan["naive_miss_mm"]  # shifted from above the target
     r = requests.post(f"{server}/v1/plan", json={"estimate": {"support": "partial", "skin_modulus_ratio_sd": 5.0}, "samples": 64}, timeout=5)
     assert r.status_code == 200 and r.json()["input_samples"] == 64
     p = requests.post(f"{server}/v1/predict", json={"params": {}, "indentation_mm": 3}, timeout=5).json()
@@ -116,10 +117,10 @@ def test_a_corrupt_model_stops_startup_with_a_clear_message(tmp_path, planning_m
     bad.mkdir()
     for f in Path(planning_model_dir).iterdir():
         (bad / f.name).write_bytes(f.read_bytes())
-    (bad / "weights.pt").write_bytes(b"garbage")
+    (bad / "weights.npz").write_bytes(b"garbage")
     proc = _serve(bad, _free_port())
     _, err = proc.communicate(timeout=90)
-    assert proc.returncode == 2 and "weights.pt could not be loaded" in err
+    assert proc.returncode == 2 and "weights.npz: not a weights archive" in err, err
     proc = _serve(tmp_path / "missing", _free_port())
     _, err = proc.communicate(timeout=90)
-    assert proc.returncode == 2 and "surrogate.json is missing" in err
+    assert proc.returncode == 2 and re.search(r"--model \S+missing: no such model directory; allowed: .champion.", err), err

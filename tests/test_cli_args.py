@@ -218,5 +218,68 @@ def test_help_exits_0(capsys):
 
 
 def test_demo_refinement_is_validated_before_any_run(capsys):
-    assert main(["fe-demo", "--refinement", "9"]) == 2
+    assert main(["fe-demo", "--mesh-refinement", "9"]) == 2
     assert "ModelConfig.mesh_refinement: got 9.0; allowed range [0.25, 4.0]" in capsys.readouterr().err
+
+
+def _actions(parser, path=()):
+    import argparse
+
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                yield from _actions(sub, (*path, name))
+        else:
+            yield path, a
+
+
+def test_every_flag_has_help_and_the_command_table_matches_the_stages():
+    """Each option of each command says what it does, no metavar shows an internal dotted name, and the table
+    the dispatcher reads (so that it imports one stage only) lists exactly the commands the stages register."""
+    import argparse
+
+    from planner.cli import ALL, STAGES, build_parser
+
+    parser = build_parser(ALL)
+    missing = [(" ".join(p), a.option_strings or a.dest) for p, a in _actions(parser) if not a.help and a.dest != "help"]
+    assert not missing, missing
+    leaky = [(" ".join(p), a.option_strings) for p, a in _actions(parser)
+             if a.option_strings and a.metavar is None and "." in a.dest and a.nargs != 0 and not a.choices]
+    assert not leaky, leaky
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    assert sorted(sub.choices) == sorted(STAGES)
+    assert [a.dest for a in sub._choices_actions] == list(STAGES)  # --help lists them in the table's order
+    assert {a.dest: a.help for a in sub._choices_actions} == {k: h for k, (_, h) in STAGES.items()}
+
+
+@pytest.mark.parametrize("argv, banned", [
+    (["--help"], ("torch", "mlflow", "pandas", "scipy", "matplotlib", "fastapi")),
+    (["plan", "--json"], ("torch", "mlflow", "pandas", "scipy", "matplotlib", "fastapi")),
+    (["predict", "--json"], ("torch", "mlflow", "pandas", "scipy", "matplotlib", "fastapi")),
+], ids=["help", "plan", "predict"])
+def test_fast_commands_import_nothing_heavy(argv, banned, tmp_path):
+    """``--help`` and the surrogate's commands load neither PyTorch nor MLflow (seconds each) nor the FE stack."""
+    import subprocess
+    import sys
+
+    code = ("import sys, contextlib, io\nfrom planner.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()):\n    rc = main({argv!r})\n"
+            f"print(rc, sorted(m for m in {banned!r} if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True).stdout
+    assert out.split(None, 1)[1].strip() == "[]", out
+    assert list(tmp_path.iterdir()) == []  # nothing written where the user stands
+
+
+def test_quiet_means_quiet_even_when_mlflow_builds_its_store(tmp_path):
+    """``-q``: no progress bar, no log line, and none of MLflow's table-creation chatter on a fresh store."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    env.pop("MLFLOW_LOGGING_LEVEL", None)
+    proc = subprocess.run([sys.executable, "-m", "planner.cli", "-q", "campaign", "run", "--design", "sobol", "--n", "1",
+                           "--name", "q", "--root", str(tmp_path), "--mesh-refinement", "0.3"],
+                          capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == "" and (tmp_path / "mlflow.db").exists()

@@ -1,13 +1,14 @@
 """The planner: aims that put the displaced target on the needle path, refusals, the record and the CLI."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 
 from fem.params import PhantomParams
 from planner.estimate import PhantomEstimate
-from planner.plan import Plan, Planner
+from planner.planning import Plan, Planner
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,8 @@ def test_plan_puts_the_displaced_target_on_the_needle_path(planner, support, off
     params = PhantomParams(support=support, offset_mm=offset)
     plan = planner.plan(params, 6.0)
     assert plan.ok and not plan.extrapolating, plan.reasons
-    lateral, axial = _lateral_after(planner, params, offset - plan.entry_shift_mm)
+    # The needle enters entry_shift_mm beyond the naive entry above the target: misalignment -entry_shift_mm.
+    lateral, axial = _lateral_after(planner, params, -plan.entry_shift_mm)
     # The displaced target lies on the shifted needle's axis, up to what the trained offsets allow (with full
     # support the root sits at offset 0, the edge of the trained range, where a small model is a little off).
     assert plan.residual_miss_mm == pytest.approx(abs(lateral), abs=2e-3)
@@ -36,12 +38,17 @@ def test_plan_puts_the_displaced_target_on_the_needle_path(planner, support, off
     assert plan.residual_miss_mm < 0.1 * plan.naive_miss_mm
     assert plan.residual_miss_hi_mm >= plan.residual_miss_mm
     if support == "partial":  # the sideways push is compensated by aiming to the far side
-        assert plan.entry_shift_mm > offset + 0.3
+        assert plan.entry_shift_mm > 0.3
     else:
-        assert plan.entry_shift_mm == pytest.approx(offset, abs=0.05)
+        assert plan.entry_shift_mm == pytest.approx(0.0, abs=0.05)
+    # The naive aim enters straight above the target, so a misaligned phantom is no miss in itself: its miss is
+    # the motion at that entry.
+    assert plan.naive_entry_point_mm[0] == pytest.approx(offset)
+    assert plan.naive_miss_mm == pytest.approx(plan.naive_motion_mm, rel=0.02)  # hypot(u, v) against the motion output
+    assert plan.naive_motion_mm == pytest.approx(planner.predict(params.replaced(offset_mm=0.0), 6.0)["motion_mm"], rel=1e-6)
     # Entry point and direction in phantom coordinates: the cube's top face, needle along -z.
     assert plan.needle_direction == (0.0, 0.0, -1.0)
-    assert plan.entry_point_mm[0] == pytest.approx(plan.entry_shift_mm) and plan.entry_point_mm[2] == pytest.approx(41.5)
+    assert plan.entry_point_mm[0] == pytest.approx(offset + plan.entry_shift_mm) and plan.entry_point_mm[2] == pytest.approx(41.5)
 
 
 def test_plan_record_round_trips_and_validates(planner):
@@ -57,9 +64,16 @@ def test_plan_record_round_trips_and_validates(planner):
 def test_extrapolation_and_a_tight_tolerance_are_refused_with_reasons(planner):
     outside = planner.plan(PhantomParams(skin_modulus_mpa=40.0))
     assert outside.status == "refused" and outside.extrapolating
-    assert any("log_skin_ratio" in r for r in outside.reasons)
+    # In the user's terms and units, not the model's features.
+    assert re.search(r"skin modulus 40 MPa is outside the trained range 0\.05\d? to (4\.9|5) MPa \(at the given gel modulus\)", outside.reasons[0]), outside.reasons
+    assert outside.entry_shift_mm is None and outside.entry_point_mm is None and outside.insertion_depth_mm is None
+    thick = planner.plan(PhantomParams(skin_thickness_mm=2.6))
+    assert re.search(r"skin thickness 2\.6 mm is outside the trained range 1 to 2 mm$", thick.reasons[0]), thick.reasons
     hemi = planner.plan(PhantomParams(geometry="hemisphere"))
-    assert hemi.status == "refused" and any("is_hemisphere" in r for r in hemi.reasons)
+    assert hemi.status == "refused" and any(re.search(r"geometry hemisphere: this case was not in the model's training data", r)
+                                            for r in hemi.reasons), hemi.reasons
+    poisson = planner.plan(PhantomParams(poisson_ratio=0.45))
+    assert re.search(r"Poisson ratio 0\.45, but the model was trained at 0\.3 only", poisson.reasons[0]), poisson.reasons
     tight = planner.plan(PhantomParams(), tolerance_mm=1e-6)
     assert tight.status == "refused" and "exceeds the tolerance" in tight.reasons[0]
     with pytest.raises(ValueError, match="indentation_mm"):
@@ -102,15 +116,26 @@ def test_plan_command_json_summary_and_bad_input(planning_model_dir, tmp_path, c
     assert doc["status"] == "ok" and doc["params"]["support"] == "partial" and doc["indentation_mm"] == 5.0
     assert main(["plan", "--support", "partial", *model]) == 0
     out = capsys.readouterr().out
-    assert "shift the entry point" in out and "naive aiming would miss" in out
-    assert main(["plan", "--skin-modulus-mpa", "40", "--strict", *model]) == 3
-    assert "REFUSED" in capsys.readouterr().out
+    assert "planned aim    enter +" in out and "naive aim      enter straight above the target" in out
+    assert re.search(r"miss = distance from where the tip ends to where the target ends", out)
+    # A refused plan exits 3 and prints its reasons but no aim.
+    assert main(["plan", "--skin-modulus-mpa", "40", *model]) == 3
+    out = capsys.readouterr().out
+    assert "REFUSED: no aim is given" in out and "planned aim" not in out and "skin modulus 40 MPa" in out
+    assert main(["plan", "--skin-modulus-mpa", "40", *model, "--json"]) == 3
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["status"] == "refused" and doc["entry_point_mm"] is None and doc["entry_shift_mm"] is None
     assert main(["plan", "--target-depth-mm", "3", *model]) == 2
     assert "target_depth_mm" in capsys.readouterr().err
     est = tmp_path / "e.json"
     est.write_text(PhantomEstimate(support="partial", skin_modulus_ratio_sd=5.0).to_json())
     assert main(["plan", "--elastography", str(est), *model, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["input_samples"] == 256
+    # One minimum of draws everywhere; too few for the level's bound is a refusal with the reason.
+    assert main(["plan", "--elastography", str(est), "--samples", "1", *model]) == 2
+    assert re.search(r"plan\.samples: got 1; allowed: a whole number from 16 to 65536", capsys.readouterr().err)
+    assert main(["plan", "--elastography", str(est), "--samples", "16", *model]) == 3
+    assert re.search(r"16 input draws are too few for a 90 % bound \(at least 100 needed\)", capsys.readouterr().out)
     assert main(["plan", "--elastography", str(est), "--skin-modulus-mpa", "1", *model]) == 2
     assert "--skin-modulus-mpa" in capsys.readouterr().err
 

@@ -38,14 +38,19 @@ def test_save_load_round_trip_without_pickles(trained, tmp_path):
     assert (p1.motion_lo_mm < p1.motion_mm).all() and (p1.motion_mm < p1.motion_hi_mm).all()
 
 
-@pytest.mark.parametrize("damage", ["missing-weights", "garbage-weights", "bad-json", "wrong-schema"])
+@pytest.mark.parametrize("damage", ["missing-weights", "garbage-weights", "forged-size", "wrong-shape", "bad-json",
+                                    "wrong-schema"])
 def test_corrupt_model_files_are_clear_errors(trained, tmp_path, damage):
     model, _ = trained
     d = model.save(tmp_path / "m")
     if damage == "missing-weights":
-        (d / "weights.pt").unlink()
+        (d / "weights.npz").unlink()
     elif damage == "garbage-weights":
-        (d / "weights.pt").write_bytes(b"not a torch file")
+        (d / "weights.npz").write_bytes(b"not an archive")
+    elif damage == "forged-size":  # an array whose size is far beyond what the configuration needs
+        np.savez(d / "weights.npz", **{**model.weights.state(), "out.bias": np.zeros((4, 1, 10**6), np.float32)})
+    elif damage == "wrong-shape":
+        np.savez(d / "weights.npz", **{**model.weights.state(), "out.bias": np.zeros((1, 1, 1), np.float32)})
     elif damage == "bad-json":
         (d / "surrogate.json").write_text("{oops")
     else:
@@ -56,6 +61,46 @@ def test_corrupt_model_files_are_clear_errors(trained, tmp_path, damage):
         Surrogate.load(d)
 
 
+def test_numpy_prediction_equals_pytorch_and_needs_no_torch(trained, tmp_path):
+    """The saved ensemble predicts in NumPy; PyTorch's forward pass of the same weights gives every output,
+    intervals included, to float32 rounding; a model saved as a PyTorch state dict (``weights.pt``) still loads;
+    and a prediction in a fresh process never imports PyTorch."""
+    import subprocess
+    import sys
+
+    import torch
+
+    from surrogate.network import torch_evaluated
+
+    model, _ = trained
+    params = [PhantomParams(skin_modulus_mpa=float(e), offset_mm=float(o)) for e in (0.1, 0.5, 2.0) for o in (0.0, 2.0, 4.0)]
+    a, b = model.predict(params, 4.0), torch_evaluated(model).predict(params, 4.0)
+    for name in ("motion_mm", "motion_lo_mm", "motion_hi_mm", "u_mm", "u_lo_mm", "u_hi_mm", "v_mm", "v_lo_mm", "v_hi_mm",
+                 "force_n", "force_lo_n", "force_hi_n"):
+        x, y = getattr(a, name), getattr(b, name)
+        scale = np.maximum(np.abs(y), np.sqrt(np.mean(y**2)))  # as scripts/bench_startup.py measures it
+        assert (np.abs(x - y) <= 1e-5 * scale).all(), name
+    d = model.save(tmp_path / "m")
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "surrogate.json").write_bytes((d / "surrogate.json").read_bytes())
+    torch.save({k: torch.from_numpy(v) for k, v in model.weights.state().items()}, legacy / "weights.pt")
+    assert np.array_equal(Surrogate.load(legacy).predict(params, 4.0).motion_mm, a.motion_mm)
+    code = ("import sys; from surrogate.model import Surrogate; from fem.params import PhantomParams; "
+            f"m = Surrogate.load({str(d)!r}); m.predict(PhantomParams(), 6.0); print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+
+
+def test_a_save_replaces_the_whole_model_directory(trained, tmp_path):
+    model, _ = trained
+    d = model.save(tmp_path / "m")
+    (d / "stray.txt").write_text("left by hand")
+    model.save(d)
+    assert sorted(p.name for p in d.iterdir()) == ["surrogate.json", "weights.npz"]
+    assert [p.name for p in tmp_path.iterdir()] == ["m"]  # no temporary or old directory left beside it
+
+
 def test_extrapolation_is_flagged_with_reasons(trained):
     model, _ = trained
     inside = model.predict(PhantomParams(), 4.0)
@@ -63,9 +108,9 @@ def test_extrapolation_is_flagged_with_reasons(trained):
     outside = model.predict([PhantomParams(skin_modulus_mpa=20.0), PhantomParams(geometry="hemisphere"),
                              PhantomParams(poisson_ratio=0.45)], 4.0)
     assert outside.extrapolating.all()
-    assert "log_skin_ratio" in outside.reasons[0][0]
-    assert any("is_hemisphere" in r for r in outside.reasons[1])
-    assert "poisson_ratio" in outside.reasons[2][0] and "trained at 0.3" in outside.reasons[2][0]
+    assert outside.reasons[0][0].startswith("skin modulus 20 MPa is outside the trained range 0.05")
+    assert "geometry hemisphere: this case was not in the model's training data" in outside.reasons[1]
+    assert outside.reasons[2] == ["Poisson ratio 0.45, but the model was trained at 0.3 only"]
     with pytest.raises(ValueError, match="indentation_mm"):
         model.predict(PhantomParams(), -1.0)
 
@@ -133,7 +178,7 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
 
     out = pyfunc.predict(example_input())
     assert (out["motion_mm"] > 0).all() and "extrapolating" in out
-    assert main(["evaluate", "--model", "champion", "--campaign", "syn_test", "--root", str(tmp_path / "c"), "--json"]) == 0
+    assert main(["evaluate", "--model", "registry", "--campaign", "syn_test", "--root", str(tmp_path / "c"), "--json"]) == 0
     evaluated = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert evaluated["overall"]["p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"], rel=1e-5)
     mlflow.set_tracking_uri(None)
@@ -250,7 +295,7 @@ def test_fit_only_campaigns_only_train_and_leave_the_split_of_the_others_alone(t
         _, rebuilt, (tr, va, ca) = training_split(model, root)
         assert not (va | ca)[rebuilt.fit_only].any() and rebuilt.fit_only.sum() == 240
         # The rebuilt calibration rows are the training's own: calibrated on them anew, the same quantiles.
-        again = Surrogate(model.net, copy.deepcopy(model.meta))
+        again = Surrogate(model.weights, copy.deepcopy(model.meta))
         calibrate(again, rebuilt, ca, float(model.meta["level"]))
         assert again.meta["conformal_q"] == model.meta["conformal_q"]
         splits.append((set(rebuilt.run[va]), set(rebuilt.run[ca])))
@@ -281,3 +326,23 @@ def test_bootstrap_members_resample_runs_and_disagree_more_than_initialisations_
         spreads[bagged] = np.median(model.mean_and_spread(test.X)[1], axis=0)
     # Measured in this setting: 1.45-1.77x wider per output, 1.66x on average.
     assert np.mean(spreads[True] / spreads[False]) > 1.25
+
+
+def test_epoch_losses_reach_mlflow_while_training_runs(tmp_path, monkeypatch):
+    """The training's MLflow run is open before the first epoch and its losses arrive in batches as it goes,
+    so a long training can be watched in the MLflow UI."""
+    from mlflow.tracking import MlflowClient
+
+    from surrogate.registry import end_training_run, start_training_run
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    run_id, log_epoch = start_training_run({"purpose": "test"})
+    for epoch in range(60):
+        log_epoch(epoch, 1.0 / (epoch + 1), 2.0 / (epoch + 1))
+    seen = len(MlflowClient(tracking_uri=uri).get_metric_history(run_id, "val_loss"))
+    assert seen == 50  # two batches of 25 epochs are in while the last 10 wait for the next batch
+    log_epoch.flush()
+    end_training_run(run_id, "FINISHED")
+    client = MlflowClient(tracking_uri=uri)
+    assert len(client.get_metric_history(run_id, "val_loss")) == 60 and client.get_run(run_id).info.status == "FINISHED"

@@ -11,7 +11,6 @@ from fem.io import dumps_json
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_OUT = Path("runs") / "reports" / "compare"
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -58,7 +57,8 @@ def _diagnose(args: argparse.Namespace) -> int:
     effects = [e.strip() for e in args.effects.split(",")] if args.effects else None
     result = diagnose(df, config, base, effects=effects, cache=None if args.no_cache else Path(args.cache),
                       sigma_mm=args.sigma_mm, nuisance=() if args.no_refit else NUISANCE,
-                      mesh_refinement=None if args.diagnosis_mesh <= 0 else args.diagnosis_mesh, workers=args.workers)
+                      mesh_refinement=None if args.mesh_refinement <= 0 else args.mesh_refinement, workers=args.workers,
+                      progress=not args.json)
     doc = result.to_dict()
     if args.apply:
         atomic_write_text(args.apply, dumps_json(result.best_config().to_dict(), indent=1) + "\n")
@@ -82,7 +82,10 @@ def _diagnose(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    from validation.predict import DEFAULT_CACHE, MODEL_KINDS
+    from fem.paths import home_path
+    from validation.predict import MODEL_KINDS, default_cache
+
+    default_out = home_path("reports", "compare")
 
     cp = subparsers.add_parser("compare", help="the model against measurements: errors, lack of fit, where it fails")
     cp.add_argument("--measurements", required=True, metavar="M.csv", help="a measurement file (CSV or Parquet)")
@@ -90,35 +93,38 @@ def register(subparsers: Any) -> None:
     cp.add_argument("--params", metavar="P.json", help="the phantom's parameters where the file's columns do not give them")
     cp.add_argument("--model", choices=MODEL_KINDS, default="auto",
                     help="fe, surrogate, or auto: the surrogate where it covers a condition, else FE (default)")
-    cp.add_argument("--surrogate", default="champion", help="the surrogate to use ('champion' or a model directory)")
-    cp.add_argument("--sigma-mm", type=float, help="measurement uncertainty for conditions with one repeat and no sigma_mm")
-    cp.add_argument("--out", default=str(DEFAULT_OUT), help=f"report directory (default {DEFAULT_OUT})")
-    cp.add_argument("--cache", default=str(DEFAULT_CACHE), help=f"store of FE runs, reused across comparisons (default {DEFAULT_CACHE})")
-    cp.add_argument("--no-cache", action="store_true")
-    cp.add_argument("--experiment", default="validation", help="MLflow experiment (default 'validation')")
-    cp.add_argument("--no-mlflow", action="store_true")
-    cp.add_argument("--step", type=int, default=0, help="the model version's step in the MLflow experiment (0: baseline)")
-    cp.add_argument("--json", action="store_true")
+    cp.add_argument("--surrogate", default="champion", metavar="MODEL",
+                    help="the surrogate to use: 'champion', 'registry' or a model directory (default champion)")
+    cp.add_argument("--sigma-mm", type=float, metavar="MM", help="measurement uncertainty for conditions with one repeat and no sigma_mm")
+    cp.add_argument("--out", default=str(default_out), metavar="DIR", help="report directory (default reports/compare in the state home)")
+    cp.add_argument("--cache", default=str(default_cache()), metavar="DIR",
+                    help="store of FE runs, reused across comparisons (default cache/fe in the state home)")
+    cp.add_argument("--no-cache", action="store_true", help="run every FE run afresh and store none")
+    cp.add_argument("--experiment", default="validation", metavar="NAME", help="MLflow experiment (default 'validation')")
+    cp.add_argument("--no-mlflow", action="store_true", help="do not record the comparison in MLflow")
+    cp.add_argument("--step", type=int, default=0, metavar="N", help="the model version's step in the MLflow experiment (0: baseline)")
+    cp.add_argument("--json", action="store_true", help="print one JSON object")
     cp.set_defaults(func=_compare)
 
     from validation.diagnose import CANDIDATES, DIAGNOSIS_REFINEMENT
 
     dg = subparsers.add_parser("diagnose", help="rank the physical effects that could explain the model's errors")
-    dg.add_argument("--measurements", required=True, metavar="M.csv")
+    dg.add_argument("--measurements", required=True, metavar="M.csv", help="a measurement file (CSV or Parquet)")
     dg.add_argument("--config", metavar="C.json", help="the model configuration to start from (default the paper's)")
-    dg.add_argument("--params", metavar="P.json")
-    dg.add_argument("--effects", help=f"comma-separated candidates (default all: {', '.join(sorted(CANDIDATES))})")
-    dg.add_argument("--sigma-mm", type=float)
-    dg.add_argument("--diagnosis-mesh", type=float, default=DIAGNOSIS_REFINEMENT, metavar="REFINEMENT",
+    dg.add_argument("--params", metavar="P.json", help="the phantom's parameters where the file's columns do not give them")
+    dg.add_argument("--effects", metavar="A,B,...", help=f"comma-separated candidates (default all: {', '.join(sorted(CANDIDATES))})")
+    dg.add_argument("--sigma-mm", type=float, metavar="MM", help="measurement uncertainty for conditions with one repeat and no sigma_mm")
+    dg.add_argument("--mesh-refinement", type=float, default=DIAGNOSIS_REFINEMENT, metavar="X",
                     help=f"mesh refinement of the candidates' runs (default {DIAGNOSIS_REFINEMENT}; corrected by the baseline on "
                          "the configuration's mesh; 0: the configuration's own mesh)")
-    dg.add_argument("--workers", type=int, default=2, help="processes for the FE runs that do not depend on the data (default 2)")
+    dg.add_argument("--workers", type=int, default=2, metavar="N", help="processes for the FE runs that do not depend on the data (default 2)")
     dg.add_argument("--no-refit", action="store_true",
                     help="keep the baseline's uncertain parameters (skin modulus and thickness, target depth, support) fixed")
     dg.add_argument("--apply", metavar="OUT.json", help="write the configuration with the winning effect on at its fitted value")
-    dg.add_argument("--cache", default=str(DEFAULT_CACHE))
-    dg.add_argument("--no-cache", action="store_true")
-    dg.add_argument("--experiment", default="validation")
-    dg.add_argument("--no-mlflow", action="store_true")
-    dg.add_argument("--json", action="store_true")
+    dg.add_argument("--cache", default=str(default_cache()), metavar="DIR",
+                    help="store of FE runs, reused across diagnoses (default cache/fe in the state home)")
+    dg.add_argument("--no-cache", action="store_true", help="run every FE run afresh and store none")
+    dg.add_argument("--experiment", default="validation", metavar="NAME", help="MLflow experiment (default 'validation')")
+    dg.add_argument("--no-mlflow", action="store_true", help="do not record the diagnosis in MLflow")
+    dg.add_argument("--json", action="store_true", help="print one JSON object")
     dg.set_defaults(func=_diagnose)

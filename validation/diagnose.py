@@ -113,7 +113,7 @@ CANDIDATES: dict[str, Candidate] = {
 DIAGNOSIS_REFINEMENT = 0.5
 
 
-"""The diagnosis mesh's refinement (``--diagnosis-mesh``; the reference is the configuration's own mesh)."""
+"""The diagnosis mesh's refinement (``diagnose --mesh-refinement``; the reference is the configuration's own mesh)."""
 
 
 @dataclass
@@ -305,7 +305,7 @@ class Diagnosis:
 def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomParams | None = None,
              effects: Sequence[str] | None = None, cache: Any = None, sigma_mm: float | None = None,
              nuisance: Sequence[Nuisance] = NUISANCE, mesh_refinement: float | None = DIAGNOSIS_REFINEMENT,
-             confirm: bool = True, workers: int = 2) -> Diagnosis:
+             confirm: bool = True, workers: int = 2, progress: bool = False) -> Diagnosis:
     """Rank the candidate effects for the measurements ``df`` (see the module docstring).
 
     ``config`` is the model as the user runs it (its mesh is the reference mesh); the candidates' grids run
@@ -313,7 +313,10 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     the baseline. ``nuisance`` are the baseline's uncertain parameters refitted with every candidate.
     ``confirm`` runs the winner once more at its fitted value on the reference mesh (its scores then use
     that run). The FE runs that do not depend on the data are run up front on ``workers`` processes.
+    ``progress`` shows bars over those runs and over the candidates.
     """
+    from sampling.progress import progress_bar
+
     from fem.effects import REGISTRY
 
     config = config or ModelConfig()
@@ -334,7 +337,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     conditions = qty.per_point(points["condition"])
     W = qty.whitening(m, float(points.attrs.get("motion_force_correlation", 0.0)))
     used = [nu for nu in nuisance if any(nu.applies(p) for p in phantoms.values())]
-    prefetch(_planned_runs(points, phantoms, config, coarse, names, used), cache, workers)
+    prefetch(_planned_runs(points, phantoms, config, coarse, names, used), cache, workers, progress=progress)
     baseline_cmp = compare(df, Predictor(config=config, kind="fe", cache=cache), base, sigma_mm)
     failed = baseline_cmp.points["model"] == "failed"
     if failed.any():
@@ -393,7 +396,10 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     not_run: dict[str, str] = {}
     ranking: list[Scored] = []
     evaluations: dict[str, dict[Any, np.ndarray]] = {}
+    bar = progress_bar(len(names), enabled=progress, desc="diagnose", unit="effect")
     for name in names:
+        bar.update()
+        bar.set_postfix(effect=name)
         cand = CANDIDATES[name]
         evaluated: dict[Any, np.ndarray] = {}
         failures: list[str] = []
@@ -428,6 +434,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                               threshold, J_held, W))
         logger.info("diagnose: %s best %s = %s, objective %.1f (baseline %.1f)", name, cand.parameter,
                     ranking[-1].best, ranking[-1].objective, base_obj)
+    bar.close()
     ranking.sort(key=_rank_key)
     if confirm and ranking and ranking[0].parameter is not None and not any(
             math.isclose(ranking[0].best, v, rel_tol=1e-9) for v in evaluations[ranking[0].name]):

@@ -28,7 +28,11 @@ from fem.params import ModelConfig, PhantomParams
 logger = logging.getLogger(__name__)
 
 MODEL_KINDS = ("auto", "fe", "surrogate")
-DEFAULT_CACHE = Path("runs") / "cache" / "fe"
+def default_cache() -> Path:
+    """The store of FE runs reused across comparisons: ``cache/fe`` in the state home."""
+    from fem.paths import home_path
+
+    return home_path("cache", "fe")
 MOTION_COLUMNS = ("target_motion_mm", "target_motion_3d_mm", "target_u_mm", "target_v_mm", "target_w_mm")
 
 
@@ -83,7 +87,7 @@ class Predictor:
 
     config: ModelConfig = field(default_factory=ModelConfig)
     kind: str = "auto"
-    cache: Path | None = DEFAULT_CACHE
+    cache: Path | None = field(default_factory=default_cache)
     surrogate_ref: str = "champion"
     _surrogate: object | None = None
     _fe_curves: dict[str, Curve] = field(default_factory=dict)
@@ -115,8 +119,12 @@ class Predictor:
         trained = model.meta.get("cases_trained") or {}
         if trained and not trained.get(case, False):
             return False, f"the surrogate was not trained on the {params.geometry} with {params.support} support"
+        pushed = np.asarray(depths, dtype=float)
+        pushed = pushed[pushed > 0]  # at no indentation nothing moves: nothing to ask the surrogate
+        if pushed.size == 0:
+            return True, ""
         try:
-            p = model.predict([params] * len(depths), np.maximum(np.asarray(depths, dtype=float), 1e-6))
+            p = model.predict([params] * pushed.size, pushed)
         except ValueError as exc:
             return False, f"the surrogate cannot answer: {exc}"
         if np.any(p.extrapolating):
@@ -244,7 +252,8 @@ def fe_jobs(points: pd.DataFrame, phantoms: dict[str, PhantomParams], config: Mo
             for pid, rows in points.groupby("phantom_id", sort=False)]
 
 
-def prefetch(jobs: Sequence[tuple[PhantomParams, ModelConfig]], cache: Path | str | None, workers: int = 2) -> int:
+def prefetch(jobs: Sequence[tuple[PhantomParams, ModelConfig]], cache: Path | str | None, workers: int = 2,
+             progress: bool = False) -> int:
     """Run the ``jobs`` that ``cache`` (a result store) does not hold yet on a pool of ``workers``
     processes (the campaign runner, failures recorded too); return how many ran. With one worker nothing
     is done here: the predictions run them as they need them."""
@@ -256,7 +265,7 @@ def prefetch(jobs: Sequence[tuple[PhantomParams, ModelConfig]], cache: Path | st
         return 0
     pool = ProcessPoolExecutor(workers)
     try:
-        summary = run_points(ResultStore(cache), list(jobs), None, pool)
+        summary = run_points(ResultStore(cache), list(jobs), None, pool, progress=progress)
     finally:
         pool.close()
     if summary.ran:

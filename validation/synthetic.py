@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from fem.cli import parse_effect
-    from validation.predict import DEFAULT_CACHE
+    from validation.predict import default_cache
 
     ap = argparse.ArgumentParser(prog="python -m validation.synthetic", description=main.__doc__)
     ap.add_argument("--hidden", default="none", help="the effect the truth has, as for simulate --effect (default none)")
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mesh-refinement", type=float, default=Truth.mesh_refinement)
     ap.add_argument("--force-noise-n", type=float, default=Truth.force_noise_n,
                     help=f"the load cell's noise (default {Truth.force_noise_n} N; a negative value: no force column)")
-    ap.add_argument("--cache", default=str(DEFAULT_CACHE.parent / "truth"), help="result store for the truth's FE runs")
+    ap.add_argument("--cache", default=str(default_cache().parent / "truth"), help="result store for the truth's FE runs")
     args = ap.parse_args(argv)
     try:
         hidden = None if args.hidden == "none" else EffectSpec.from_dict(parse_effect(args.hidden))
