@@ -8,7 +8,9 @@ and their messages come back as field-level 422 errors. NaN, infinities and stri
 carry are refused as 422s whose echo of the input is made JSON-safe. Bodies over ``MAX_BODY_BYTES`` get
 413; more than ``rate_limit`` requests a second from one client (when set) get 429; anything unexpected a
 JSON 500 without a traceback, on a connection that stays usable. Handlers are plain functions, run on
-Starlette's worker threads, so a large plan never queues ``/v1/health`` behind it. The interactive docs
+Starlette's worker threads; plans of ``LARGE_PLAN_DRAWS`` draws or more go to a pool of worker processes
+at a lower scheduling priority, so that neither the GIL nor the CPU queues ``/v1/health`` and small plans
+behind them. The interactive docs
 (``/docs``, ``/redoc``) are served from assets shipped in a package (fastapi-offline), never from a CDN.
 The model is loaded once, at start: a missing or corrupt model makes ``create_app`` fail before a port is
 opened.
@@ -39,6 +41,8 @@ from planner.planning import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, MIN_S
 logger = logging.getLogger(__name__)
 
 API_VERSION = "1"
+LARGE_PLAN_DRAWS = 1024
+"""A plan with this many input draws or more runs in the process pool (``PlanPool``); smaller ones in threads."""
 MAX_BODY_BYTES = 64 * 1024
 _FIELD_IN_MESSAGE = re.compile(r"^(?:PhantomParams|PhantomEstimate|plan)\.(\w+):")
 
@@ -270,11 +274,77 @@ def _replay(messages: list[dict], receive: Any) -> Any:
     return replay
 
 
-def create_app(model: str | Planner = "champion", rate_limit: float = 0.0) -> FastAPI:
+_WORKER_PLANNER: Planner | None = None
+
+
+def _init_worker(ref: str) -> None:
+    """A plan worker: niced (the server's own process answers first), one BLAS thread, its planner loaded once."""
+    global _WORKER_PLANNER
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    os.nice(10)
+    threadpool_limits(1)
+    _WORKER_PLANNER = Planner.load(ref)
+
+
+def _plan_in_worker(estimate: dict, indentation_mm: float, tolerance_mm: float, samples: int, seed: int) -> dict:
+    assert _WORKER_PLANNER is not None
+    return _WORKER_PLANNER.plan(PhantomEstimate.from_dict(estimate), indentation_mm, tolerance_mm=tolerance_mm,
+                                samples=samples, seed=seed).to_dict()
+
+
+class PlanPool:
+    """Worker processes for large sampled plans, started on first use (``spawn``: no state forked from the
+    server's threads)."""
+
+    def __init__(self, ref: str, workers: int) -> None:
+        self.ref, self.workers, self._pool = ref, workers, None
+
+    async def run(self, *args: Any) -> dict:
+        """``_plan_in_worker(*args)`` in a worker; a pool broken by a worker's death is replaced once."""
+        import asyncio
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        for attempt in range(2):
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_init_worker, initargs=(self.ref,))
+            try:
+                return await asyncio.get_running_loop().run_in_executor(self._pool, _plan_in_worker, *args)
+            except BrokenProcessPool:
+                logger.warning("a plan worker died; starting a new pool")
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+                if attempt:
+                    raise
+        raise AssertionError("unreachable")
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_workers: int = 2) -> FastAPI:
     """The app with its planner loaded (a model reference, or a ``Planner``); ``rate_limit`` requests a second
-    per client (0: no limit)."""
+    per client (0: no limit); ``plan_workers`` processes for large plans (0, or a ``Planner``: threads only)."""
+    import contextlib
+
+    from starlette.concurrency import run_in_threadpool
+
     planner = model if isinstance(model, Planner) else Planner.load(model)
-    app = FastAPIOffline(title="targetmotion planner", version=API_VERSION,
+    pool = PlanPool(model, plan_workers) if isinstance(model, str) and plan_workers > 0 else None
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> Any:
+        yield
+        if pool is not None:
+            pool.close()
+
+    app = FastAPIOffline(title="targetmotion planner", version=API_VERSION, lifespan=lifespan,
                          description="Target-motion prediction and insertion offsets for needle-based interventions.")
     app.state.planner = planner
 
@@ -300,7 +370,7 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0) -> Fa
         return planner.predict(params, body.indentation_mm)
 
     @app.post("/v1/plan", response_model=PlanResponse, responses=ERRORS)
-    def plan(body: PlanRequest) -> Any:
+    async def plan(body: PlanRequest) -> Any:
         try:
             if body.estimate is not None:
                 target: Any = PhantomEstimate.from_dict(body.estimate.model_dump())
@@ -308,7 +378,11 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0) -> Fa
                 target = PhantomParams.from_dict(body.params.model_dump() if body.params is not None else {})
         except (ValueError, TypeError) as exc:
             return _record_error(exc, "estimate" if body.estimate is not None else "params")
-        result = planner.plan(target, body.indentation_mm, tolerance_mm=body.tolerance_mm, samples=body.samples, seed=body.seed)
+        args = (body.indentation_mm, body.tolerance_mm, body.samples, body.seed)
+        if pool is not None and isinstance(target, PhantomEstimate) and target.uncertain and body.samples >= LARGE_PLAN_DRAWS:
+            return await pool.run(target.to_dict(), *args)
+        result = await run_in_threadpool(planner.plan, target, body.indentation_mm, tolerance_mm=body.tolerance_mm,
+                                         samples=body.samples, seed=body.seed)
         return result.to_dict()
 
     app.add_middleware(BodyLimit)

@@ -89,7 +89,9 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--openapi {args.openapi}: is a directory; give the path of the JSON file to write")
     if args.rate_limit < 0:
         raise ValueError(f"--rate-limit: got {args.rate_limit:g}; allowed: requests a second >= 0 (0: no limit)")
-    app = create_app(args.model, rate_limit=args.rate_limit)  # loads the model now: a bad model fails here, before the port opens
+    if args.plan_workers < 0:
+        raise ValueError(f"--plan-workers: got {args.plan_workers}; allowed: a number of processes >= 0")
+    app = create_app(args.model, rate_limit=args.rate_limit, plan_workers=args.plan_workers)  # loads the model now: a bad model fails here, before the port opens
     if args.openapi:
         from fem.io import atomic_write_text
 
@@ -154,6 +156,8 @@ def register(subparsers: Any) -> None:
                     help="uvicorn's log level (default warning)")
     sv.add_argument("--access-log", action="store_true", help="log every request")
     sv.add_argument("--threads", type=int, default=1, metavar="N", help="BLAS threads for the surrogate (default 1)")
+    sv.add_argument("--plan-workers", type=int, default=2, metavar="N",
+                    help="processes for plans of 1024 draws or more, so they never hold up the rest (default 2; 0: threads)")
     sv.add_argument("--rate-limit", type=float, default=0.0, metavar="PER_S",
                     help="most requests a second from one client address, the rest answered 429 (default 0: no limit)")
     sv.add_argument("--openapi", metavar="PATH", help="write the OpenAPI schema to PATH and exit (planner/openapi.json is the committed one)")

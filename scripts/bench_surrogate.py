@@ -16,7 +16,7 @@ Trains nothing. Loads the model with ``Surrogate.load`` and measures
   the script out).
 
 ``--profile`` adds a cProfile of the single-query path (the top functions by own time). Prints a summary
-and one JSON line. Times are machine- and load-dependent; torch runs with ``--threads`` intra-op threads.
+and one JSON line. Times are machine- and load-dependent; the NumPy forward pass runs with ``--threads`` BLAS threads.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
+from threadpoolctl import threadpool_limits
 
 from fem.params import PhantomParams
 from sampling.space import table_i
@@ -108,7 +108,7 @@ def profile_single(model: Surrogate, calls: int = 2000, top: int = 15) -> str:
 def main(model_dir: str | Path = "surrogate/champion", calls: int = 2000, batch: int = 10_000, threads: int = 1,
          fe_s: float | None = None, profile: bool = False, seed: int = 0) -> dict:
     """Run the benchmark; return its numbers (``profile`` text under ``"profile"`` when asked)."""
-    torch.set_num_threads(threads)
+    threadpool_limits(threads)
     tic = time.perf_counter()
     model = Surrogate.load(model_dir)
     load_s = time.perf_counter() - tic
@@ -120,7 +120,7 @@ def main(model_dir: str | Path = "surrogate/champion", calls: int = 2000, batch:
     out = {
         "model": str(model_dir),
         "members": model.weights.members,
-        "torch_threads": torch.get_num_threads(),
+        "blas_threads": threads,
         "load_s": load_s,
         "single_calls": calls,
         "single_p50_ms": p50,
@@ -151,7 +151,7 @@ def _summary(r: dict) -> str:
     ok = {True: "ok", False: "MISSED"}
     p = r["pass"]
     lines = [
-        f"model {r['model']}: {r['members']} members, loaded in {r['load_s'] * 1e3:.0f} ms, torch threads {r['torch_threads']}",
+        f"model {r['model']}: {r['members']} members, loaded in {r['load_s'] * 1e3:.0f} ms, BLAS threads {r['blas_threads']}",
         f"single query ({r['single_calls']} calls): p50 {r['single_p50_ms']:.3f} ms, p99 {r['single_p99_ms']:.3f} ms, "
         f"mean {r['single_mean_ms']:.3f} ms   goal p99 <= {GOALS['single_p99_ms']:g} ms: {ok[p['single_p99']]}",
         f"batch of {r['batch_n']:,} Table I queries: {r['batch_ms']:.1f} ms (median of {len(r['batch_ms_repeats'])}; "
@@ -168,7 +168,7 @@ if __name__ == "__main__":
     ap.add_argument("--model", default="surrogate/champion", help="saved surrogate directory")
     ap.add_argument("--calls", type=int, default=2000, help="timed single queries")
     ap.add_argument("--batch", type=int, default=10_000, help="queries in the batch")
-    ap.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    ap.add_argument("--threads", type=int, default=1, help="BLAS threads (default 1)")
     ap.add_argument("--fe-s", type=float, default=None, help="FE wall time to use instead of measuring one run")
     ap.add_argument("--profile", action="store_true", help="cProfile the single-query path")
     ap.add_argument("--seed", type=int, default=0, help="seed of the batch queries")

@@ -75,25 +75,21 @@ class EnsembleWeights:
         return self.config["members"]
 
     def forward(self, x: np.ndarray) -> np.ndarray:
-        """(B, n_in) standardised inputs -> (E, B, n_out) standardised outputs.
+        """(B, n_in) standardised inputs -> (E, B, n_out) standardised outputs, in float32 as trained.
 
-        The float32 weights are applied in float64: a row's result then does not depend on the batch it came
-        in (float32 products differ by the BLAS kernel's blocking, which moved a member spread by 4e-6), and
-        it agrees with PyTorch's float32 pass to that pass's rounding."""
-        h = np.asarray(x, dtype=np.float64)[None]
-        layers = self._float64()
-        for w, b in layers[:-1]:
-            h = np.matmul(h, w) + b
-            h = h / (1.0 + np.exp(-h))  # SiLU
-        w, b = layers[-1]
-        return np.matmul(h, w) + b
-
-    def _float64(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-        cached = self.__dict__.get("_layers64")
-        if cached is None:
-            cached = tuple((w.astype(np.float64), b.astype(np.float64)) for w, b in self.layers)
-            object.__setattr__(self, "_layers64", cached)
-        return cached
+        A row's last digits can depend on the batch it came in (the BLAS kernel's blocking differs with the
+        batch's size): results agree across batches to float32 rounding, about 1e-6 relative."""
+        h = np.asarray(x, dtype=np.float32)[None]
+        for w, b in self.layers[:-1]:
+            h = np.matmul(h, w)
+            h += b
+            e = np.exp(-h)
+            e += 1.0
+            h /= e  # SiLU: h * sigmoid(h)
+        w, b = self.layers[-1]
+        out = np.matmul(h, w)
+        out += b
+        return out
 
     # --- state dicts (the PyTorch side) and files ------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:

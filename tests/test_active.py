@@ -130,11 +130,12 @@ def test_refine_picks_where_the_ensemble_disagrees_runs_them_retrains_and_resume
     assert picked.min() > np.median(pool)
     # The scores stored are those of the picked points under the covering rule's reduction over depth.
     picked_units = Design.from_dict(manifest["designs"][0]).unit
-    np.testing.assert_allclose(picked, disagreement(m0, space, picked_units, depths_of(model, k), reduce), rtol=1e-6)
+    np.testing.assert_allclose(picked, disagreement(m0, space, picked_units, depths_of(model, k), reduce), rtol=2e-5)
     # The covering rule's score integrates the spread over depth: the root mean square of each depth's spread.
     each = np.stack([disagreement(m0, space, unit, [d]) for d in depths_of(model, k)])
-    np.testing.assert_allclose(pool, np.sqrt(np.mean(each**2, axis=0)), rtol=1e-6)
-    np.testing.assert_allclose(disagreement(m0, space, unit, depths_of(model, k), "max"), each.max(axis=0), rtol=1e-6)
+    # (float32 ensemble: a row's spread may differ in its last digits with the batch it is evaluated in)
+    np.testing.assert_allclose(pool, np.sqrt(np.mean(each**2, axis=0)), rtol=2e-5)
+    np.testing.assert_allclose(disagreement(m0, space, unit, depths_of(model, k), "max"), each.max(axis=0), rtol=2e-5)
     with pytest.raises(ValueError, match="reduce: got 'mean'"):
         disagreement(m0, space, unit, depths_of(model, k), "mean")
 

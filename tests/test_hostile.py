@@ -454,3 +454,17 @@ def test_a_dicom_header_claiming_a_huge_image_is_refused_before_decoding(tmp_pat
     assert code == 2
     _one_line_error(err, re.escape(str(path)) + r": the DICOM header claims 60000 x 60000 pixels in 10 frame\(s\) "
                     r"\(268\.2 GiB decoded\); at most 2\.0 GiB is read")
+
+
+def test_large_plans_run_in_worker_processes_and_equal_the_in_process_plan(api, planning_model_dir):
+    """A 4096-draw plan goes to the server's worker pool (niced processes) and comes back as the same plan."""
+    from planner.estimate import PhantomEstimate
+    from planner.planning import Planner
+
+    est = {"support": "partial", "skin_modulus_ratio_sd": 5.0}
+    conn = http.client.HTTPConnection(*api, timeout=60)
+    status, _, doc = _post(conn, "/v1/plan", json.dumps({"estimate": est, "samples": 4096, "seed": 3}))
+    assert status == 200, doc
+    local = Planner.load(str(planning_model_dir)).plan(PhantomEstimate(**est), samples=4096, seed=3).to_dict()
+    for k in ("entry_shift_mm", "residual_miss_hi_mm", "motion_mm", "status", "input_samples"):
+        assert doc[k] == pytest.approx(local[k], rel=1e-12) if isinstance(local[k], float) else doc[k] == local[k], k
