@@ -71,6 +71,11 @@ def test_the_installed_package_plans_from_an_empty_directory(installed, tmp_path
     doc = json.loads(plan.stdout)
     assert doc["status"] == "ok" and doc["entry_shift_mm"] > 0 and doc["model_version"].startswith("champion")
 
+    refused = run(str(bin_dir / "targetmotion"), "plan", "--skin-modulus-mpa", "50")
+    assert refused.returncode == 3, refused.stderr
+    assert "skin modulus 50 MPa is outside the trained range 0.05 to 5 MPa (at the given gel modulus)" in refused.stdout
+    assert "REFUSED: no aim is given" in refused.stdout and "planned aim" not in refused.stdout
+
     predict = run(str(bin_dir / "targetmotion"), "predict", "--json")
     assert predict.returncode == 0, predict.stderr
     assert json.loads(predict.stdout)["motion_mm"] > 0
