@@ -15,7 +15,7 @@ import gmsh
 import numpy as np
 
 from fem.geometry import PhantomGeometry
-from fem.params import CUBE_SIZE_MM, HEMISPHERE_INDENT_HEIGHT_MM, HEMISPHERE_RADIUS_MM
+from fem.params import CUBE_SIZE_MM, HEMISPHERE_RADIUS_MM
 
 logger = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ def build_phantom(g: PhantomGeometry) -> dict[int, int]:
         shell = occ.addSphere(0.0, 0.0, 0.0, outer, -1, 0.0, 0.5 * math.pi, math.pi)
         skin = occ.cut([(3, shell)], [(3, gel)], removeObject=True, removeTool=False)[0][0][1]
         # Through the shell along the axis: the deepest point of the inner sphere on the cylinder r = R.
-        inner_x = math.sqrt(HEMISPHERE_RADIUS_MM**2 - (HEMISPHERE_INDENT_HEIGHT_MM + R) ** 2)
+        inner_x = math.sqrt(HEMISPHERE_RADIUS_MM**2 - (g.axis_origin[2] + R) ** 2)
         plug_length = g.axis_origin[0] - inner_x + 2.0
     # The indentor cylinder, from 1 mm outside the skin through it; the parts outside the skin are dropped.
     start = g.axis_origin - 1.0 * g.axis

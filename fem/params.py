@@ -34,6 +34,9 @@ gives 20 mm for the cube and says only that the hemisphere's target lay deeper; 
 of Table I's range, so that the default hemisphere lies inside the sampled space."""
 FIT_MARGIN_MM = 0.5
 """Least clearance between the target and the skin, the phantom's faces, or the support."""
+ENTRY_MARGIN_MM = 5.0
+"""Least distance from the indentor's rim to the cube's side faces, or to the hemisphere's base: the
+usable area of the skin for an entry point (``PhantomParams.entry_mm``)."""
 
 
 PHANTOM_BOUNDS = {
@@ -45,6 +48,7 @@ PHANTOM_BOUNDS = {
     "target_diameter_mm": (1.0, 20.0),
     "target_depth_mm": (2.0, 80.0),
     "offset_mm": (-15.0, 15.0),
+    "entry_mm": (-15.0, 15.0),
     "indentor_diameter_mm": (0.5, 10.0),
     # The baseline model is linear elastic; nu -> 0.5 needs the near_incompressible effect.
     "poisson_ratio": (0.0, 0.49),
@@ -94,9 +98,12 @@ class Record:
 class PhantomParams(Record):
     """Geometry, materials and alignment of one phantom.
 
-    The target sits on the indentor axis at ``target_depth_mm`` below the outer skin surface, shifted by
-    ``offset_mm`` along the image plane's lateral axis (indentor/target misalignment). ``target_depth_mm``
-    left as ``None`` takes the geometry's default (``DEFAULT_TARGET_DEPTH_MM``).
+    Positions are in the phantom's frame, along the image plane's lateral axis from the reference line (the
+    cube's face centre line, or the hemisphere's indentation height): the target lies ``offset_mm`` to the
+    side of it, at ``target_depth_mm`` below the outer skin surface along the indentor axis; the indentor (the
+    needle's entry point) enters the skin at ``entry_mm`` (default 0: on the reference line), so the
+    needle/target misalignment is ``offset_mm - entry_mm``. ``target_depth_mm`` left as ``None`` takes the
+    geometry's default (``DEFAULT_TARGET_DEPTH_MM``).
     """
 
     geometry: str = "cube"
@@ -111,6 +118,8 @@ class PhantomParams(Record):
     offset_mm: float = 0.0
     indentor_diameter_mm: float = 2.0
     poisson_ratio: float = 0.3
+    entry_mm: float = 0.0
+    """Lateral position of the indentor on the skin (the needle's entry point) from the reference line."""
 
     def __post_init__(self) -> None:
         n = "PhantomParams"
@@ -158,7 +167,15 @@ class PhantomParams(Record):
                     f"{n}.indentor_diameter_mm: got {self.indentor_diameter_mm!r}; allowed up to "
                     f"{0.5 * CUBE_SIZE_MM:g} mm on the {CUBE_SIZE_MM:g} mm cube"
                 )
-        else:
+        reach = 0.5 * CUBE_SIZE_MM - self.indentor_radius_mm - ENTRY_MARGIN_MM
+        if abs(self.entry_mm) > reach:
+            where = "side faces" if self.geometry == "cube" else "base (and as far towards the pole)"
+            raise ValueError(
+                f"{n}.entry_mm: got {self.entry_mm!r}; the indentor's rim must stay {ENTRY_MARGIN_MM:g} mm inside the "
+                f"skin's usable area (from the {where}), so |entry_mm| must be <= {reach:g} mm for a "
+                f"{self.indentor_diameter_mm:g} mm indentor"
+            )
+        if self.geometry != "cube":
             h = HEMISPHERE_INDENT_HEIGHT_MM
             outer = HEMISPHERE_RADIUS_MM + t
             surface_x = math.sqrt(outer**2 - h**2)

@@ -19,9 +19,12 @@ the target. Before it punctures, the needle indents the skin by ``indentation_mm
   checked by a second call.
   The shift stays inside the offsets the surrogate was trained on for the case; a root outside them leaves
   a residual lateral miss.
-- Shifting the entry point is modelled as shifting the target the other way (the FE model keeps the
-  indentor at the phantom's centre); the phantom's boundaries are 20 mm or more away, so a shift of a few
-  mm changes little, but an asymmetric support is not translation-invariant and this is an approximation.
+- The surrogate was trained with the indentor on the reference line, so an entry at ``e`` is modelled as the
+  target shifted by ``-e``. The FE model with the indentor itself moved (``PhantomParams.entry_mm``) shows
+  what that costs (``scripts/entry_approximation.py``): per mm of ``e`` up to 0.29 mm laterally and 0.20 mm
+  in depth with partial support, 0.023 and 0.007 mm with full support, 0.003 and 0.029 mm in the hemisphere.
+  Until the surrogate learns the entry position, that error (``planner/entry_error.json``, scaled with the
+  indentation) is added to the bound (``Plan.approximation_mm``).
 
 Uncertainty. With explicit parameters the surrogate's calibrated intervals (``level``, 90 % by default)
 bound the residual miss. With a ``PhantomEstimate`` (elastography), ``samples`` draws of the parameters go
@@ -118,6 +121,8 @@ class Plan(Record):
     """Predicted (lateral, axial, out-of-plane) target displacement with the needle at the naive entry."""
     naive_entry_point_mm: tuple[float, float, float]
     """The naive entry point (straight above the target at rest) in the phantom's frame."""
+    approximation_mm: float = 0.0
+    """The part of the bound that covers modelling the entry shift as a target shift (``entry_error``)."""
     input_samples: int = 0
     """Draws of an uncertain input (0: explicit parameters)."""
     elapsed_ms: float = 0.0
@@ -176,7 +181,7 @@ class Plan(Record):
         u, v, _ = self.displacement_mm
         lines = [
             f"plan for the {p.geometry} ({p.support} support): target {p.target_diameter_mm:g} mm across, "
-            f"{p.target_depth_mm:g} mm deep, {p.offset_mm:g} mm off the skin face's centre line; "
+            f"{p.target_depth_mm:g} mm deep, {p.offset_mm:g} mm off the reference line; "
             f"the needle indents the skin {self.indentation_mm:g} mm before it punctures",
             f"  status         {self.status.upper()}" + (": no aim is given" if not self.ok else "")
             + "".join(f"\n    - {r}" for r in self.reasons),
@@ -194,7 +199,9 @@ class Plan(Record):
             ]
         lines += [
             f"  residual miss  {self.residual_miss_mm:.3f} mm expected, at most {self.residual_miss_hi_mm:.3f} mm at {level} "
-            f"(tolerance {self.tolerance_mm:g} mm); miss = distance from where the tip ends to where the target ends",
+            f"(tolerance {self.tolerance_mm:g} mm); miss = distance from where the tip ends to where the target ends"
+            + (f"\n                 the bound includes up to {self.approximation_mm:.3f} mm for the entry modelled as the "
+               "target moved the other way" if self.approximation_mm >= 5e-4 else ""),
             f"  model          {self.model_version}" + (f"; {self.input_samples} input draws" if self.input_samples else "")
             + f"; {self.elapsed_ms:.2f} ms",
         ]
@@ -298,10 +305,11 @@ class Planner:
         depth_planned = params.target_depth_mm
         tip = depth_planned + float(np.mean(v[:n]))  # insertion depth: where the target is expected to be
         miss_plan = np.hypot(lat[:n], d + v[:n] - tip)  # tip's end to the target's end
+        approx_u, approx_v = entry_error(case, s, indentation_mm)
         miss_naive = np.hypot(lat[n:], d + v[n:] - depth_planned)
         if draws is None:
             expected = float(abs(lat[0]))
-            bound = float(math.hypot(abs(lat[0]) + uw[0], vw[0]))
+            bound = float(math.hypot(abs(lat[0]) + uw[0] + approx_u, vw[0] + approx_v))
             motion, mlo, mhi = float(f.motion_mm[0]), float(f.motion_lo_mm[0]), float(f.motion_hi_mm[0])
             disp = (float(f.u_mm[0]), float(f.v_mm[0]), 0.0)
             naive_disp = (float(f.u_mm[1]), float(f.v_mm[1]), 0.0)
@@ -310,7 +318,7 @@ class Planner:
             reasons = sorted(f.reasons[0])
         else:
             expected = float(miss_plan.mean())
-            bound = float(np.quantile(miss_plan, level))
+            bound = float(np.quantile(np.hypot(np.abs(lat[:n]) + approx_u, np.abs(d + v[:n] - tip) + approx_v), level))
             mag = np.hypot(u[:n], v[:n])
             motion, mlo, mhi = float(mag.mean()), float(np.quantile(mag, (1 - level) / 2)), float(np.quantile(mag, (1 + level) / 2))
             disp = (float(u[:n].mean()), float(v[:n].mean()), 0.0)
@@ -329,10 +337,19 @@ class Planner:
             need = math.ceil(TAIL_DRAWS / (1 - level) - 1e-9)
             why.append(f"{n} input draws are too few for a {100 * level:.0f} % bound (at least {need} needed)")
         if bound > tolerance_mm:
-            why.append(f"residual miss bound {bound:.3f} mm exceeds the tolerance {tolerance_mm:g} mm")
+            approx = math.hypot(approx_u, approx_v)
+            why.append(f"residual miss bound {bound:.3f} mm exceeds the tolerance {tolerance_mm:g} mm"
+                       + (f", {approx:.3f} mm of it because the surrogate models the entry {s:+.2f} mm from the reference "
+                          "line as the target moved the other way (it does not know the entry position yet)"
+                          if approx > 0.5 * bound else ""))
+        try:  # the entry point on the skin itself (the hemisphere's curves away from the reference line)
+            entry = phantom_geometry(params.replaced(entry_mm=round(s, 9))).axis_origin
+        except ValueError as exc:
+            why.append(f"the planned entry point {s:+.2f} mm from the reference line would leave the skin's usable "
+                       f"area ({str(exc).split('; ', 1)[-1]})")
+            entry = None
+        naive_point = _entry_point(params, naive_entry)
         geom = phantom_geometry(params)
-        entry = geom.axis_origin + s * geom.lateral
-        naive_point = geom.axis_origin + naive_entry * geom.lateral
         aim = {} if why else {"entry_shift_mm": float(s - naive_entry), "depth_correction_mm": tip - depth_planned,
                               "insertion_depth_mm": tip, "entry_point_mm": tuple(entry)}
         return Plan(
@@ -343,9 +360,39 @@ class Planner:
             residual_miss_mm=expected, residual_miss_hi_mm=bound,
             naive_motion_mm=naive_motion, naive_miss_mm=float(miss_naive.mean()),
             naive_displacement_mm=naive_disp, naive_entry_point_mm=tuple(naive_point),
+            approximation_mm=float(math.hypot(approx_u, approx_v)),
             level=level, tolerance_mm=float(tolerance_mm), extrapolating=extrapolating, model_version=self.version,
             input_samples=0 if draws is None else n, elapsed_ms=1e3 * (time.perf_counter() - tic),
         )
+
+
+_ENTRY_ERROR: dict | None = None
+
+
+def entry_error(case: str, entry_mm: float, indentation_mm: float) -> tuple[float, float]:
+    """The lateral and depth error of modelling an entry at ``entry_mm`` as the target moved the other way:
+    the measured slope per mm of entry for the case (``planner/entry_error.json``, at its indentation), scaled
+    linearly with the indentation (the model is linear in it); a case not measured takes the largest slopes."""
+    global _ENTRY_ERROR
+    if _ENTRY_ERROR is None:
+        from fem.io import read_json
+        from fem.paths import package_data
+
+        _ENTRY_ERROR = read_json(package_data("planner", "entry_error.json"))
+    per_case = _ENTRY_ERROR["per_case"]
+    slopes = per_case.get(case) or {k: max(c[k] for c in per_case.values()) for k in ("lateral_per_mm", "depth_per_mm")}
+    scale = abs(entry_mm) * indentation_mm / float(_ENTRY_ERROR["indentation_mm"])
+    return slopes["lateral_per_mm"] * scale, slopes["depth_per_mm"] * scale
+
+
+def _entry_point(params: PhantomParams, entry_mm: float) -> np.ndarray:
+    """Where an entry ``entry_mm`` from the reference line lies on the skin; beyond the usable area, on the
+    reference plane (only for reporting a naive aim that could not be made)."""
+    try:
+        return phantom_geometry(params.replaced(entry_mm=round(entry_mm, 9))).axis_origin
+    except ValueError:
+        geom = phantom_geometry(params)
+        return geom.axis_origin + entry_mm * geom.lateral
 
 
 def _root(shifts: np.ndarray, lateral: np.ndarray) -> float:

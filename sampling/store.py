@@ -55,10 +55,16 @@ STEP_COLUMNS = (
 )
 
 
+KEYLESS_DEFAULTS = {"entry_mm": 0.0}
+"""Fields added to ``PhantomParams`` after runs were stored: at their default they stay out of the key, so a
+stored run keeps its key (and a campaign resumes rather than running everything again)."""
+
+
 def run_key(params: PhantomParams, config: ModelConfig, model_version: str | None = None) -> str:
     """Hash of a run's inputs and the model version (hex, 20 characters)."""
     version = model_version_of(params) if model_version is None else model_version
-    doc = {"params": params.to_dict(), "config": config.to_dict(), "model_version": version}
+    pdoc = {k: v for k, v in params.to_dict().items() if not (k in KEYLESS_DEFAULTS and v == KEYLESS_DEFAULTS[k])}
+    doc = {"params": pdoc, "config": config.to_dict(), "model_version": version}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:20]
 
 
@@ -261,6 +267,8 @@ class ResultStore:
         if not frames:
             return pd.DataFrame(columns=["key", "design_index", "status", "step"])
         df = pd.concat(frames, ignore_index=True)
+        for name, default in KEYLESS_DEFAULTS.items():  # rows stored before the field existed
+            df[name] = df[name].fillna(default) if name in df else default
         # A key stored twice (killed between compaction and cleanup) has identical rows: keep one copy.
         return df.drop_duplicates(subset=["key", "step"], keep="first").reset_index(drop=True)
 
