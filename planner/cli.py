@@ -152,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(exc, EXIT_BAD_INPUT, verbose)
     except FEError as exc:
         return _fail(exc, EXIT_FAILED, verbose)
+    except BrokenPipeError:  # the reader went away (``targetmotion plan | head``): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except OSError as exc:
         return _fail(exc, EXIT_FAILED, verbose)
     except KeyboardInterrupt as exc:

@@ -237,6 +237,13 @@ class Planner:
                 "features": m.get("features"), "cases_trained": m.get("cases_trained"), "level": m.get("level"),
                 "test_metrics": m.get("test_metrics"), "history": m.get("history")}
 
+    def knows_entry(self, case: str) -> bool:
+        """Whether the model was trained with the needle's entry varied for ``case`` (``"cube_partial"``...)."""
+        if "entry_mm" not in self.model.features:
+            return False
+        lo, hi = self.model.case_range(case, "entry_mm")
+        return hi > lo
+
     def predict(self, params: PhantomParams, indentation_mm: float = DEFAULT_INDENTATION_MM) -> dict[str, Any]:
         """Target motion and force for one phantom at one depth, with intervals and the extrapolation flag."""
         _check_indentation(indentation_mm)
@@ -274,22 +281,26 @@ class Planner:
         o = base["offset_mm"].astype(float)
         d = base["target_depth_mm"].astype(float)
         case = f"{params.geometry}_{params.support}"
-        lo, hi = self.model.case_range(case, "offset_mm")
-        # Entry points (lateral positions e in the phantom's frame) that keep the (mean) misalignment o - e
-        # inside the trained offsets of the case.
+        aware = self.knows_entry(case)
         k, m = (GRID, 1) if draws is None else (GRID_SAMPLED, min(n, ROOT_DRAWS))
-        entries = params.offset_mm - np.linspace(lo, hi, k)
+        if aware:  # the model takes the entry itself: search it over its trained range
+            entries = np.linspace(*self.model.case_range(case, "entry_mm"), k)
+        else:  # entries that keep the (mean) misalignment o - e inside the trained offsets of the case
+            lo, hi = self.model.case_range(case, "offset_mm")
+            entries = params.offset_mm - np.linspace(lo, hi, k)
         grid = _tile({c: v[:m] for c, v in base.items()}, k)
-        grid["offset_mm"] = np.tile(o[:m], k) - np.repeat(entries, m)
+        e_rows = np.repeat(entries, m)
+        grid.update(_aim_columns(np.tile(o[:m], k), e_rows, aware))
         grid["indentation_mm"] = np.full(k * m, float(indentation_mm))
         g = self.model.predict_columns(grid, explain=False)
-        lateral = (grid["offset_mm"] + g.u_mm).reshape(k, m).mean(axis=1)  # mean lateral target position off the needle
+        lateral = (np.tile(o[:m], k) - e_rows + g.u_mm).reshape(k, m).mean(axis=1)  # mean target position off the needle
         s = _root(entries, lateral)
         naive_entry = params.offset_mm  # straight above the target's (mean) rest position
 
         # Second call: the plan's aim and the naive one, checked together.
         final = _tile(base, 2)
-        final["offset_mm"] = np.concatenate([o - s, o - naive_entry])
+        aims = np.concatenate([np.full(n, s), np.full(n, naive_entry)])
+        final.update(_aim_columns(np.tile(o, 2), aims, aware))
         final["indentation_mm"] = np.full(2 * n, float(indentation_mm))
         f = self.model.predict_columns(final, explain=draws is None)
         rng = np.random.default_rng(seed + 1)
@@ -301,11 +312,11 @@ class Planner:
             zq = _z(level)
             u = f.u_mm + rng.standard_normal(2 * n) * uw / zq
             v = f.v_mm + rng.standard_normal(2 * n) * vw / zq
-        lat = final["offset_mm"] + u  # the target's final lateral position relative to the needle
+        lat = np.tile(o, 2) - aims + u  # the target's final lateral position relative to the needle
         depth_planned = params.target_depth_mm
         tip = depth_planned + float(np.mean(v[:n]))  # insertion depth: where the target is expected to be
         miss_plan = np.hypot(lat[:n], d + v[:n] - tip)  # tip's end to the target's end
-        approx_u, approx_v = entry_error(case, s, indentation_mm)
+        approx_u, approx_v = (0.0, 0.0) if aware else entry_error(case, s, indentation_mm)
         miss_naive = np.hypot(lat[n:], d + v[n:] - depth_planned)
         if draws is None:
             expected = float(abs(lat[0]))
@@ -364,6 +375,14 @@ class Planner:
             level=level, tolerance_mm=float(tolerance_mm), extrapolating=extrapolating, model_version=self.version,
             input_samples=0 if draws is None else n, elapsed_ms=1e3 * (time.perf_counter() - tic),
         )
+
+
+def _aim_columns(target_mm: np.ndarray, entry_mm: np.ndarray, aware: bool) -> dict[str, np.ndarray]:
+    """The query columns of a needle at ``entry_mm`` and a target at ``target_mm``: as they are for a model that
+    knows the entry, else the target moved by ``-entry_mm`` with the needle on the reference line."""
+    if aware:
+        return {"offset_mm": np.asarray(target_mm, float), "entry_mm": np.asarray(entry_mm, float)}
+    return {"offset_mm": np.asarray(target_mm, float) - entry_mm, "entry_mm": np.zeros(np.size(entry_mm))}
 
 
 _ENTRY_ERROR: dict | None = None

@@ -35,19 +35,23 @@ def campaign_design(args: argparse.Namespace):  # noqa: ANN201 - a sampling.desi
 
 
 def parse_range(text: str, space):  # noqa: ANN001, ANN201 - ParameterSpace -> Dimension
-    """``NAME=LOW:HIGH``: a new range for one of the space's dimensions (its scale kept)."""
-    from sampling.space import Dimension
+    """``NAME=LOW:HIGH``: a new range for one of the space's dimensions (its scale kept), or a dimension added
+    for another numeric field (``entry_mm``, ``support_removed_fraction``, ``config.friction``; linear)."""
+    from sampling.space import CONFIG_FIELDS, PHANTOM_FIELDS, Dimension
 
     name, sep, bounds = text.partition("=")
     low, sep2, high = bounds.partition(":")
     if not sep or not sep2:
         raise ValueError(f"--range: got {text!r}; expected NAME=LOW:HIGH, e.g. offset_mm=-5:0")
-    if name not in space.names:
-        raise ValueError(f"--range: {name!r} is not a dimension of the space; allowed: {', '.join(space.names)}")
+    if name not in space.names and name not in PHANTOM_FIELDS + CONFIG_FIELDS:
+        raise ValueError(f"--range: {name!r} is neither a dimension of the space ({', '.join(space.names)}) nor a "
+                         f"numeric field to add ({', '.join(PHANTOM_FIELDS + CONFIG_FIELDS)})")
     try:
         lo, hi = float(low), float(high)
     except ValueError:
         raise ValueError(f"--range: got {text!r}; LOW and HIGH must be numbers") from None
+    if name not in space.names:
+        return Dimension(name, lo, hi, "linear", note=f"added: {lo:g}-{hi:g}")
     old = space.dimensions[space.names.index(name)]
     return Dimension(name, lo, hi, old.scale, note=f"{old.note}; range overridden to {lo:g}-{hi:g}")
 
@@ -326,7 +330,8 @@ def register(subparsers: Any) -> None:
     run.add_argument("--seed", type=int, default=0, help="seed of the design (default 0); a campaign keeps the seed it started with")
     _case_flags(run)
     run.add_argument("--range", action="append", metavar="NAME=LOW:HIGH",
-                     help="override one dimension's range (repeatable), e.g. offset_mm=-5:0")
+                     help="override one dimension's range, or add a dimension for another numeric field (repeatable), "
+                          "e.g. offset_mm=-5:0, entry_mm=-10:10, config.friction=0:1.2")
     run.add_argument("--config", metavar="C.json", help="a ModelConfig JSON file for every run")
     _executor_flags(run)
     root_flag(run)

@@ -21,8 +21,27 @@ BASE_FEATURES = (
     "is_hemisphere",
     "is_partial",
 )
-OPTIONAL_FEATURES = ("log_gel_modulus_kpa", "poisson_ratio", "support_removed_fraction")
+OPTIONAL_FEATURES = ("log_gel_modulus_kpa", "poisson_ratio", "support_removed_fraction", "entry_mm", "friction")
 TARGETS = ("log_motion_per_mm", "u_per_mm", "v_per_mm", "log_force_per_mm")
+DEFAULT_FRICTION = 0.1
+"""The paper's Coulomb coefficient: a query (or a table) that names no friction has it."""
+BONDED_AS = 1.2
+"""The coefficient that stands for the bonded law as a feature: on the partial-support cube with the target
+2.5 mm off the axis the motion reaches the bonded limit there (lateral 0.299 mm at 1.2, 2 and bonded; 0.310 at
+0.8; production mesh, 6 mm)."""
+
+
+def friction_values(values) -> np.ndarray:  # noqa: ANN001 - strings or numbers, as stored or queried
+    """Coulomb coefficients as numbers: ``"bonded"`` is ``BONDED_AS``, a missing value ``DEFAULT_FRICTION``."""
+    out = []
+    for v in np.atleast_1d(np.asarray(values, dtype=object)).ravel():
+        if v is None or (isinstance(v, float) and np.isnan(v)):
+            out.append(DEFAULT_FRICTION)
+        elif isinstance(v, str) and v.strip() == "bonded":
+            out.append(BONDED_AS)
+        else:
+            out.append(float(v))
+    return np.asarray(out, dtype=float)
 
 def feature_columns(cols) -> dict[str, np.ndarray]:  # noqa: ANN001 - a mapping of column arrays
     """All candidate feature columns from campaign (or query) columns, in plain numpy (fast for one query)."""
@@ -31,6 +50,9 @@ def feature_columns(cols) -> dict[str, np.ndarray]:  # noqa: ANN001 - a mapping 
         "target_depth_mm", "offset_mm", "indentation_mm", "poisson_ratio", "support_removed_fraction")}
     gel_mpa = 1e-3 * f["gel_modulus_kpa"]
     partial = np.asarray(cols["support"]) == "partial"
+    n = f["offset_mm"].size
+    entry = np.asarray(cols["entry_mm"], dtype=float) if "entry_mm" in cols else np.zeros(n)
+    friction = friction_values(cols["friction"]) if "friction" in cols else np.full(n, DEFAULT_FRICTION)
     return {
         "skin_thickness_mm": f["skin_thickness_mm"],
         "log_skin_ratio": np.log(f["skin_modulus_mpa"] / gel_mpa),
@@ -45,4 +67,6 @@ def feature_columns(cols) -> dict[str, np.ndarray]:  # noqa: ANN001 - a mapping 
         "poisson_ratio": f["poisson_ratio"],
         # The removed fraction only means something with partial support.
         "support_removed_fraction": np.where(partial, f["support_removed_fraction"], 0.0),
+        "entry_mm": entry,
+        "friction": friction,
     }

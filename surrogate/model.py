@@ -50,6 +50,8 @@ _USER_TERMS = {  # feature -> (what the user calls it, unit, feature value -> th
     "log_gel_modulus_kpa": ("gel modulus", "kPa", "exp"),
     "poisson_ratio": ("Poisson ratio", "", None),
     "support_removed_fraction": ("removed fraction of the back support", "", None),
+    "entry_mm": ("needle entry", "mm from the reference line", None),
+    "friction": ("indentor/skin friction coefficient", "", None),
     "is_hemisphere": ("geometry", "", "case"),
     "is_partial": ("support", "", "case"),
 }

@@ -8,12 +8,23 @@ from fem.params import PhantomParams
 DEPTHS = np.linspace(0.6, 6.0, 10)
 
 
-def synthetic_table(n_runs, seed, geometry="cube", support="full", offset=(0.0, 5.0)):
+SIDE_PER_ENTRY = 0.03
+
+
+def synthetic_lateral(offset_mm, entry_mm, support, depth_mm):
+    """The synthetic truth's lateral target motion (mm)."""
+    side = (0.15 + SIDE_PER_ENTRY * entry_mm) if support == "partial" else 0.0
+    return (0.02 * (offset_mm - entry_mm) + side) * depth_mm
+
+
+def synthetic_table(n_runs, seed, geometry="cube", support="full", offset=(0.0, 5.0), entry=None):
     """Rows of ``n_runs`` runs of 10 load steps each, with 0.2 % multiplicative noise.
 
     Axial motion grows with the skin/gel modulus ratio, the skin thickness and shallower targets; the
-    lateral motion is odd in the offset with full support, and partial support adds a sideways push
-    (``0.15`` per mm of indentation), as the FE model shows.
+    lateral motion is odd in the needle/target misalignment with full support, and partial support adds a
+    sideways push (``0.15`` per mm of indentation), as the FE model shows. ``entry`` (a range) varies the
+    needle's entry too: the push then grows by ``SIDE_PER_ENTRY`` per mm of entry, as it does in FE when the
+    needle moves towards the free side (``synthetic_lateral`` gives the truth).
     """
     rng = np.random.default_rng(seed)
     rows = []
@@ -22,15 +33,14 @@ def synthetic_table(n_runs, seed, geometry="cube", support="full", offset=(0.0, 
             geometry=geometry, support=support, target_depth_mm=float(rng.uniform(15, 25)),
             skin_thickness_mm=float(rng.uniform(1, 2)), skin_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))),
             target_modulus_mpa=float(np.exp(rng.uniform(np.log(0.05), np.log(5)))), target_diameter_mm=float(rng.uniform(6, 10)),
-            offset_mm=float(rng.uniform(*offset)),
+            offset_mm=float(rng.uniform(*offset)), entry_mm=0.0 if entry is None else float(rng.uniform(*entry)),
         )
         ratio = p.skin_modulus_mpa / (1e-3 * p.gel_modulus_kpa)
         per_mm = 0.16 * ratio**0.2 * np.exp(-(p.target_depth_mm - 20) / 15) * (p.skin_thickness_mm / 1.5) ** 0.5
-        side = 0.15 if support == "partial" else 0.0
         for k, d in enumerate(DEPTHS, 1):
             noise = 1 + 0.002 * rng.standard_normal()
             v = per_mm * d * (1 + 0.02 * d) * noise
-            u = (0.02 * p.offset_mm + side) * d
+            u = synthetic_lateral(p.offset_mm, p.entry_mm, support, d)
             rows.append(p.to_dict() | {
                 "key": f"{geometry}{support}{seed}-{r}", "design_index": r, "status": "ok", "step": k,
                 "indentation_mm": d, "target_motion_mm": float(np.hypot(u, v)), "target_u_mm": u,

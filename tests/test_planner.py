@@ -151,3 +151,33 @@ def test_demo_plans_the_paper_phantoms_and_writes_the_summary(planning_model_dir
     page = (tmp_path / "index.html").read_text()
     assert "case 2: cube, partial support" in page and "data:image/png;base64," in page
     assert json.loads((tmp_path / "plans.json").read_text())["baseline"]["params"]["support"] == "full"
+
+
+def test_a_model_that_knows_the_entry_plans_over_it_with_no_approximation():
+    """Trained with the needle's entry varied (as the FE model moves it), the planner searches the entry itself:
+    no target-shift approximation in the bound, and the synthetic truth's target ends on the needle path,
+    where the target-shift model (trained at entry 0) would miss it by the entry's extra push."""
+    from surrogate.dataset import from_tables
+    from surrogate.train import TrainConfig, train
+    from synthetic import synthetic_lateral, synthetic_table
+
+    tables = [synthetic_table(160, 31), synthetic_table(300, 32, support="partial", offset=(-5.0, 5.0), entry=(-8.0, 8.0))]
+    model, _ = train(from_tables(tables, ["full", "partial_entry"]), TrainConfig(members=4, width=48, depth=2, max_epochs=600,
+                                                                              patience=80, threads=1))
+    aware = Planner(model)
+    assert aware.knows_entry("cube_partial") and not aware.knows_entry("cube_full")
+    params = PhantomParams(support="partial", offset_mm=1.0)
+    plan = aware.plan(params, 6.0)
+    assert plan.ok and plan.approximation_mm == 0.0
+    entry = params.offset_mm + plan.entry_shift_mm
+    miss = params.offset_mm + synthetic_lateral(params.offset_mm, entry, "partial", 6.0) - entry
+    assert abs(miss) < 0.02, miss
+    # The same target with a model that never moved the needle: the truth's extra push is a miss.
+    shifted = PhantomParams(support="partial", offset_mm=1.0)
+    blind = Planner(train(from_tables([tables[0], synthetic_table(300, 33, support="partial", offset=(-5.0, 5.0))],
+                                      ["full", "partial"]), TrainConfig(members=4, width=48, depth=2, max_epochs=600,
+                                                                        patience=80, threads=1))[0])
+    other = blind.plan(shifted, 6.0)
+    e2 = shifted.offset_mm + other.entry_shift_mm
+    assert other.approximation_mm > 0
+    assert abs(shifted.offset_mm + synthetic_lateral(shifted.offset_mm, e2, "partial", 6.0) - e2) > 5 * abs(miss)

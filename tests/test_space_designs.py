@@ -280,7 +280,7 @@ def test_design_json_round_trip(name, n):
 
 @pytest.mark.parametrize("text, fragment", [
     ("offset_mm", "expected NAME=LOW:HIGH"),
-    ("colour=1:2", "not a dimension"),
+    ("colour=1:2", "neither a dimension of the space .* nor a numeric field to add"),
     ("offset_mm=a:b", "must be numbers"),
     ("offset_mm=3:1", "inverted or empty"),
 ])
@@ -298,3 +298,20 @@ def test_range_override_keeps_the_scale_and_changes_the_bounds():
     dim = parse_range("offset_mm=-5:0", space)
     assert (dim.low, dim.high, dim.scale) == (-5.0, 0.0, "linear")
     assert parse_range("skin_modulus_mpa=0.1:1", space).scale == "log"
+
+
+def test_range_adds_a_dimension_for_another_field():
+    """``entry_mm`` and ``config.friction`` are not Table I dimensions; --range adds them, linear, and the design's
+    points carry them into the phantom and the model configuration."""
+    from sampling.cli import parse_range
+    from sampling.designs import make_design
+
+    space = table_i("cube", "partial")
+    for text in ("entry_mm=-10:10", "config.friction=0:1.2"):
+        space = space.with_dimension(parse_range(text, space))
+    assert space.names[-2:] == ("entry_mm", "config.friction")
+    points = make_design("sobol", space, 8, 3).points()
+    entries = [p.entry_mm for p, _ in points]
+    frictions = [c.friction for _, c in points]
+    assert min(entries) < -2 and max(entries) > 2 and all(-10 <= e <= 10 for e in entries)
+    assert all(0 <= f <= 1.2 for f in frictions) and len(set(frictions)) == 8

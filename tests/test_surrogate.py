@@ -346,3 +346,21 @@ def test_epoch_losses_reach_mlflow_while_training_runs(tmp_path, monkeypatch):
     end_training_run(run_id, "FINISHED")
     client = MlflowClient(tracking_uri=uri)
     assert len(client.get_metric_history(run_id, "val_loss")) == 60 and client.get_run(run_id).info.status == "FINISHED"
+
+
+def test_friction_and_entry_are_features_when_the_data_vary_them(trained):
+    """Stored friction is text (a coefficient or 'bonded'); a model trained at one friction and entry records
+    them as fixed, and a query at another is refused in the user's terms."""
+    from surrogate.features import BONDED_AS, DEFAULT_FRICTION, feature_columns, friction_values
+
+    assert friction_values(["0.3", "bonded", None, 0.2]).tolist() == [0.3, BONDED_AS, DEFAULT_FRICTION, 0.2]
+    cols = {c: np.array([v]) for c, v in PhantomParams(entry_mm=2.0).to_dict().items() if c != "schema_version"}
+    cols["indentation_mm"] = np.array([6.0])
+    f = feature_columns(cols)
+    assert f["entry_mm"].tolist() == [2.0] and f["friction"].tolist() == [DEFAULT_FRICTION]
+    model, _ = trained
+    assert model.meta["fixed"]["friction"] == DEFAULT_FRICTION and model.meta["fixed"]["entry_mm"] == 0.0
+    cols["entry_mm"], cols["friction"] = np.array([0.0]), np.array(["0.3"])
+    p = model.predict_columns(cols)
+    assert p.extrapolating[0]
+    assert "indentor/skin friction coefficient 0.3, but the model was trained at 0.1 only" in p.reasons[0]
