@@ -99,7 +99,9 @@ class Plan(Record):
     depth_correction_mm: float | None
     """How much further than the planned target depth to advance the needle."""
     insertion_depth_mm: float | None
-    """Planned target depth plus the correction, along the needle from the original skin surface."""
+    """How far to advance the needle from the entry point on the skin, along ``needle_direction``: the planned
+    target depth plus the correction, less how much deeper the entry point lies than the reference line's
+    (on the hemisphere's curved skin; nothing on the cube's flat face)."""
     entry_point_mm: tuple[float, float, float] | None
     """The planned entry point in the phantom's frame. The aim (this, the shift, the depth) is ``None`` in a
     refused plan: nothing an aiming system could act on."""
@@ -247,6 +249,10 @@ class Planner:
     def predict(self, params: PhantomParams, indentation_mm: float = DEFAULT_INDENTATION_MM) -> dict[str, Any]:
         """Target motion and force for one phantom at one depth, with intervals and the extrapolation flag."""
         _check_indentation(indentation_mm)
+        if params.entry_mm != 0.0 and not self.knows_entry(f"{params.geometry}_{params.support}"):
+            raise ValueError(f"PhantomParams.entry_mm: got {params.entry_mm:g}; this model was trained with the needle on "
+                             "the reference line only (entry_mm 0): give the target's position relative to the needle "
+                             "with offset_mm instead")
         cols = phantom_columns(params, 1)
         cols["indentation_mm"] = np.array([float(indentation_mm)])
         p = self.model.predict_columns(cols)
@@ -265,6 +271,10 @@ class Planner:
         """The aim for ``target`` (explicit parameters, or an estimate whose uncertainty is sampled)."""
         tic = time.perf_counter()
         _check_indentation(indentation_mm)
+        given_entry = getattr(target, "entry_mm", 0.0)
+        if given_entry:
+            raise ValueError(f"PhantomParams.entry_mm: got {given_entry:g}; the plan chooses the entry point: give the "
+                             "target's position with offset_mm (from the reference line) and leave entry_mm at 0")
         check_number("plan", "tolerance_mm", tolerance_mm, low=0.0, low_open=True)
         if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or not MIN_SAMPLES <= samples <= MAX_SAMPLES:
             raise ValueError(f"plan.samples: got {samples!r}; allowed: a whole number from {MIN_SAMPLES} to {MAX_SAMPLES}")
@@ -353,8 +363,11 @@ class Planner:
                        + (f", {approx:.3f} mm of it because the surrogate models the entry {s:+.2f} mm from the reference "
                           "line as the target moved the other way (it does not know the entry position yet)"
                           if approx > 0.5 * bound else ""))
+        entry_depth = 0.0
         try:  # the entry point on the skin itself (the hemisphere's curves away from the reference line)
-            entry = phantom_geometry(params.replaced(entry_mm=round(s, 9))).axis_origin
+            at = phantom_geometry(params.replaced(entry_mm=round(s, 9)))
+            entry = at.axis_origin
+            entry_depth = float((at.axis_origin - at.reference_origin) @ at.axis)  # already that deep at the skin
         except ValueError as exc:
             why.append(f"the planned entry point {s:+.2f} mm from the reference line would leave the skin's usable "
                        f"area ({str(exc).split('; ', 1)[-1]})")
@@ -362,7 +375,7 @@ class Planner:
         naive_point = _entry_point(params, naive_entry)
         geom = phantom_geometry(params)
         aim = {} if why else {"entry_shift_mm": float(s - naive_entry), "depth_correction_mm": tip - depth_planned,
-                              "insertion_depth_mm": tip, "entry_point_mm": tuple(entry)}
+                              "insertion_depth_mm": tip - entry_depth, "entry_point_mm": tuple(entry)}
         return Plan(
             status="refused" if why else "ok", reasons=tuple(why), params=params, indentation_mm=float(indentation_mm),
             motion_mm=motion, motion_lo_mm=mlo, motion_hi_mm=mhi, displacement_mm=disp,

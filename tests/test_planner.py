@@ -181,3 +181,22 @@ def test_a_model_that_knows_the_entry_plans_over_it_with_no_approximation():
     e2 = shifted.offset_mm + other.entry_shift_mm
     assert other.approximation_mm > 0
     assert abs(shifted.offset_mm + synthetic_lateral(shifted.offset_mm, e2, "partial", 6.0) - e2) > 5 * abs(miss)
+
+
+def test_the_hemisphere_insertion_depth_is_counted_from_the_entry_point_on_the_skin():
+    """Off the reference line the hemisphere's skin lies deeper along the needle: the needle advances from where
+    it enters, so the tip ends at the planned depth below the reference line."""
+    from fem.geometry import phantom_geometry
+    from planner.planning import Planner
+
+    planner = Planner.load("champion")
+    params = PhantomParams(geometry="hemisphere", offset_mm=2.5)
+    plan = planner.plan(params, 6.0)
+    g = phantom_geometry(params)
+    tip = np.asarray(plan.entry_point_mm) + plan.insertion_depth_mm * np.asarray(plan.needle_direction)
+    assert (tip - g.reference_origin) @ g.axis == pytest.approx(params.target_depth_mm + plan.depth_correction_mm, abs=1e-9)
+    assert plan.insertion_depth_mm < params.target_depth_mm + plan.depth_correction_mm - 1.0  # the skin is ~1.2 mm deeper
+    with pytest.raises(ValueError, match="PhantomParams.entry_mm: got 2; the plan chooses the entry point"):
+        planner.plan(params.replaced(entry_mm=2.0))
+    with pytest.raises(ValueError, match="trained with the needle on the reference line only"):
+        planner.predict(params.replaced(entry_mm=2.0))
