@@ -84,13 +84,17 @@ def _plan_overlay(ax, geometry: str, params: PhantomParams, labels: dict) -> Non
     """Target at rest and displaced, naive and planned entries and paths, and the dimension lines."""
     g = phantom_geometry(params)
     axis, lateral = g.axis[[0, 2]], g.lateral[[0, 2]]
-    origin = g.axis_origin[[0, 2]]
+    origin = g.reference_origin[[0, 2]]
     o, d, r = params.offset_mm, params.target_depth_mm, params.target_radius_mm
     centre = g.target_center[[0, 2]]
-    naive = origin + o * lateral
-    planned = naive + SHIFT_MM * lateral
+    naive_ref = origin + o * lateral  # in the reference plane, where target_depth_mm counts from
+
+    def on_skin(entry: float) -> np.ndarray:  # the entry point on the skin itself (curved on the hemisphere)
+        return phantom_geometry(params.replaced(entry_mm=entry)).axis_origin[[0, 2]]
+
+    naive, planned = on_skin(o), on_skin(o + SHIFT_MM)
     moved = centre + SHIFT_MM * lateral + AXIAL_MM * axis  # u = entry shift: the moved target on the needle path
-    tip = planned + (d + AXIAL_MM) * axis
+    tip = origin + (o + SHIFT_MM) * lateral + (d + AXIAL_MM) * axis
 
     ax.add_patch(Circle(tuple(centre), r, fc=TARGET, ec="#5b3a70", lw=1.2, alpha=0.85, zorder=3))
     ax.add_patch(Circle(tuple(moved), r, fc="none", ec="#5b3a70", lw=1.2, ls="--", zorder=4))
@@ -107,7 +111,7 @@ def _plan_overlay(ax, geometry: str, params: PhantomParams, labels: dict) -> Non
     _point(ax, tuple(naive), NAIVE, "naive entry\n(straight above the target)", labels["naive_text"], labels["naive_ha"])
     _point(ax, tuple(planned), PLANNED, "planned entry\n(entry_point_mm)", labels["planned_text"], labels["planned_ha"])
 
-    # offset_mm: from the FE model's indentor axis to the target's centre, along lateral_axis.
+    # offset_mm: from the reference line to the target's centre, along lateral_axis.
     at = centre + labels["offset_at"] * axis
     _dimension(ax, tuple(at - o * lateral), tuple(at), "offset_mm", offset=labels["offset_text"], ha=labels["offset_ha"])
     # entry shift: from the naive entry to the planned one, along lateral_axis, between the two needle paths.
@@ -116,10 +120,10 @@ def _plan_overlay(ax, geometry: str, params: PhantomParams, labels: dict) -> Non
                offset=labels["shift_text"], ha=labels["shift_ha"])
     # Depths along the needle from the reference surface (skin surface / plane x = x0).
     side = labels["depth_side"] * lateral
-    _dimension(ax, tuple(naive + side), tuple(centre + side), "target_depth_mm", color=NAIVE,
+    _dimension(ax, tuple(naive_ref + side), tuple(centre + side), "target_depth_mm", color=NAIVE,
                offset=labels["depth_text"], ha=labels["depth_ha"])
     side2 = labels["insert_side"] * lateral
-    _dimension(ax, tuple(planned + side2), tuple(tip + side2), "insertion_depth_mm\n= target_depth_mm\n+ depth_correction_mm",
+    _dimension(ax, tuple(planned + side2), tuple(tip + side2), "insertion_depth_mm\n(from the entry point)",
                color=PLANNED, offset=labels["insert_text"], ha=labels["insert_ha"])
 
 
@@ -134,7 +138,7 @@ def draw_cube(ax) -> None:
     ax.text(-half + 0.8, CUBE_SIZE_MM + 0.5 * t, f"skin, {t:g} mm", fontsize=FONT, va="center")
     ax.text(13.0, 3.0, "gel", fontsize=FONT + 1)
     ax.plot([0, 0], [-2.0, top + 22.0], ls="--", color="#777777", lw=0.9)
-    ax.text(-0.6, top + 21.0, "skin face's centre line\n(the FE model's indentor axis, x = 0)", fontsize=FONT,
+    ax.text(-0.6, top + 21.0, "skin face's centre line\n(the reference line, x = 0)", fontsize=FONT,
             ha="right", va="top", color="#555555")
     ax.plot(0.0, 0.0, "ko", ms=5, zorder=8)
     ax.text(-0.8, 0.8, "O", fontsize=FONT + 1, ha="right", va="bottom", fontweight="bold")
@@ -170,11 +174,11 @@ def draw_hemisphere(ax) -> None:
     ax.annotate(f"skin, {t:g} mm", xy=(R * math.cos(1.2) + 0.7, R * math.sin(1.2) + 0.5), xytext=(26.0, 54.0),
                 fontsize=FONT, arrowprops=dict(arrowstyle="-", lw=0.8))
     ax.plot([-2.0, x0 + 24.0], [h, h], ls="--", color="#777777", lw=0.9)
-    ax.text(x0 + 23.5, h - 0.8, f"the FE model's indentor axis\n(z = {h:g} mm)", fontsize=FONT, ha="right", va="top",
+    ax.text(x0 + 23.5, h - 0.8, f"the reference line\n(z = {h:g} mm, entry_mm = 0)", fontsize=FONT, ha="right", va="top",
             color="#555555")
     ax.plot([x0, x0], [h - 12.0, h + 22.0], ls="-.", color="#777777", lw=0.9)
-    ax.text(x0 + 0.6, h - 11.5, f"plane x = x0 = {x0:.2f} mm,\nwhere the axis meets the skin:\n"
-            "depths count from it,\nentry points lie in it", fontsize=FONT, ha="left", va="top", color="#555555")
+    ax.text(x0 + 0.6, h - 11.5, f"plane x = x0 = {x0:.2f} mm,\nwhere the reference line\nmeets the skin:\n"
+            "depths count from it", fontsize=FONT, ha="left", va="top", color="#555555")
     ax.plot(0.0, 0.0, "ko", ms=5, zorder=8)
     ax.text(-0.8, 0.8, "O", fontsize=FONT + 1, ha="right", va="bottom", fontweight="bold")
     _axes_symbol(ax, (0.0, 0.0), (1.0, 0.0), (0.0, 1.0), ("x", "z"), AXES, length=7.0, out_label="y")
