@@ -88,6 +88,15 @@ def test_the_installed_package_plans_from_an_empty_directory(installed, tmp_path
     assert api.returncode == 0, api.stderr
     assert api.stdout.split() == ["ok", "256", "ok"]
 
+    measured = tmp_path / "lab" / "m.csv"  # the user's file, elsewhere; the report goes to the state home
+    measured.parent.mkdir()
+    measured.write_text("condition,geometry,support,indentation_mm,repeat,target_motion_mm\n"
+                        + "".join(f"c6,cube,full,6,{k},{0.98 + 0.01 * k}\n" for k in (1, 2, 3)))
+    compare = run(str(bin_dir / "targetmotion"), "-q", "compare", "--measurements", str(measured), "--no-mlflow", "--json")
+    assert compare.returncode == 0, compare.stderr
+    assert json.loads(compare.stdout)["overall"]
+    assert any(p.parent.name == "compare" for p in home.rglob("index.html"))  # reports/compare in the state home
+
     demo = run(str(bin_dir / "targetmotion"), "-q", "demo", "--json")
     assert demo.returncode == 0, demo.stderr
     page = Path(json.loads(demo.stdout)["html"])
@@ -110,5 +119,5 @@ def test_the_installed_package_plans_from_an_empty_directory(installed, tmp_path
         server.terminate()
         server.wait(timeout=30)
     assert list(cwd.iterdir()) == []  # nothing the user did not name
-    # Planning, predicting and serving never touch MLflow: no tracking store appears in the state home.
+    # Planning, predicting, comparing without tracking and serving never touch MLflow: no tracking store anywhere.
     assert not list(home.rglob("mlflow.db")), list(home.rglob("*"))
