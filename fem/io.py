@@ -115,8 +115,12 @@ def _checked_header(fh: Any, name: str, max_bytes: int) -> None:
         raise ValueError(f"{name}: holds Python objects; only arrays of numbers are read")
     size = int(np.prod(shape, dtype=object)) * dtype.itemsize
     if size > max_bytes:
-        raise ValueError(f"{name}: its header claims an array of shape {shape} ({size / 1024**3:.1f} GiB); "
-                         f"at most {max_bytes / 1024**3:.1f} GiB is read")
+        raise ValueError(f"{name}: its header claims an array of shape {shape} ({_bytes(size)}); "
+                         f"at most {_bytes(max_bytes)} is read")
+
+
+def _bytes(n: int) -> str:
+    return f"{n / 1024**3:.1f} GiB" if n >= 1024**3 else f"{n / 1024**2:.2f} MiB"
 
 
 def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES) -> dict[str, Any]:

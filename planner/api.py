@@ -310,15 +310,17 @@ class PlanPool:
         from concurrent.futures.process import BrokenProcessPool
 
         for attempt in range(2):
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_init_worker, initargs=(self.ref,))
+            pool = self._pool
+            if pool is None:
+                pool = self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                        initializer=_init_worker, initargs=(self.ref,))
             try:
-                return await asyncio.get_running_loop().run_in_executor(self._pool, _plan_in_worker, *args)
+                return await asyncio.get_running_loop().run_in_executor(pool, _plan_in_worker, *args)
             except BrokenProcessPool:
-                logger.warning("a plan worker died; starting a new pool")
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = None
+                if self._pool is pool:  # the first request to see it replaces it; later ones just retry
+                    logger.warning("a plan worker died; starting a new pool")
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    self._pool = None
                 if attempt:
                     raise
         raise AssertionError("unreachable")
@@ -336,7 +338,9 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_
     from starlette.concurrency import run_in_threadpool
 
     planner = model if isinstance(model, Planner) else Planner.load(model)
-    pool = PlanPool(model, plan_workers) if isinstance(model, str) and plan_workers > 0 else None
+    # Workers load the model themselves: only a fixed reference (the shipped champion, a directory) guarantees it is
+    # the server's; the registry's alias may move meanwhile, so its plans stay in threads.
+    pool = PlanPool(model, plan_workers) if isinstance(model, str) and model != "registry" and plan_workers > 0 else None
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> Any:
@@ -365,9 +369,9 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_
     def predict(body: PredictRequest) -> Any:
         try:
             params = PhantomParams.from_dict(body.params.model_dump())
+            return planner.predict(params, body.indentation_mm)
         except (ValueError, TypeError) as exc:
             return _record_error(exc, "params")
-        return planner.predict(params, body.indentation_mm)
 
     @app.post("/v1/plan", response_model=PlanResponse, responses=ERRORS)
     async def plan(body: PlanRequest) -> Any:
@@ -379,10 +383,13 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_
         except (ValueError, TypeError) as exc:
             return _record_error(exc, "estimate" if body.estimate is not None else "params")
         args = (body.indentation_mm, body.tolerance_mm, body.samples, body.seed)
-        if pool is not None and isinstance(target, PhantomEstimate) and target.uncertain and body.samples >= LARGE_PLAN_DRAWS:
-            return await pool.run(target.to_dict(), *args)
-        result = await run_in_threadpool(planner.plan, target, body.indentation_mm, tolerance_mm=body.tolerance_mm,
-                                         samples=body.samples, seed=body.seed)
+        try:
+            if pool is not None and isinstance(target, PhantomEstimate) and target.uncertain and body.samples >= LARGE_PLAN_DRAWS:
+                return JSONResponse(await pool.run(target.to_dict(), *args), headers={"x-plan-runner": "process"})
+            result = await run_in_threadpool(planner.plan, target, body.indentation_mm, tolerance_mm=body.tolerance_mm,
+                                             samples=body.samples, seed=body.seed)
+        except ValueError as exc:  # a record's own check (an entry the plan must choose, ...)
+            return _record_error(exc, "estimate" if body.estimate is not None else "params")
         return result.to_dict()
 
     app.add_middleware(BodyLimit)

@@ -154,6 +154,17 @@ def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
         raise
 
 
+def _comparable(value: Any) -> Any:
+    """A manifest entry with the phantom fields of ``KEYLESS_DEFAULTS`` left out at their defaults (a campaign
+    stored before such a field existed is the same campaign)."""
+    if isinstance(value, Mapping):
+        return {k: _comparable(v) for k, v in value.items()
+                if not (k in KEYLESS_DEFAULTS and v == KEYLESS_DEFAULTS[k])}
+    if isinstance(value, list):
+        return [_comparable(v) for v in value]
+    return value
+
+
 class ResultStore:
     """The Parquet store of one campaign directory.
 
@@ -209,7 +220,7 @@ class ResultStore:
             atomic_write_text(self.root / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
             return
         for field in ("design", "n", "seed", "space", "config"):
-            if existing.get(field) != manifest.get(field):
+            if _comparable(existing.get(field)) != _comparable(manifest.get(field)):
                 raise ValueError(
                     f"campaign {self.name!r} exists with a different {field} "
                     f"({existing.get(field)!r} there, {manifest.get(field)!r} asked); choose another --name"
@@ -246,10 +257,10 @@ class ResultStore:
         return (f"run 'targetmotion campaign repair {self.name} --root {self.root.parent}' to set the damaged files "
                 f"aside (in {self.root / QUARANTINE}) and run their points again")
 
-    def _read_parts(self) -> tuple[list[pd.DataFrame], bool]:
-        """The part files' tables, and whether one vanished while read (a compaction moved it into the table)."""
+    def _read_parts(self, listed: list[Path]) -> tuple[list[pd.DataFrame], bool]:
+        """The ``listed`` part files' tables, and whether one vanished meanwhile (a compaction moved it into the table)."""
         frames, vanished = [], False
-        for p in self._parts():
+        for p in listed:
             try:
                 frames.append(self._read(p))
             except FileNotFoundError:
@@ -259,8 +270,9 @@ class ResultStore:
     def table(self) -> pd.DataFrame:
         """Every stored row, one copy per run key."""
         for _ in range(3):  # a compaction that ran while we read: read again
+            listed = self._parts()  # listed before the table is read: a part compacted meanwhile then vanishes
             frames = [self._read(self.root / RESULTS)] if (self.root / RESULTS).exists() else []
-            parts, vanished = self._read_parts()
+            parts, vanished = self._read_parts(listed)
             if not vanished:
                 break
         frames.extend(parts)
@@ -306,10 +318,17 @@ class ResultStore:
     def repair(self) -> list[Path]:
         """Move every unreadable file into ``damaged/`` (nothing is deleted); their runs are then pending and
         run again by the next ``campaign run``. Holds the writer lock. Returns the files moved."""
+        import time
+
         moved = []
         with self.writer():
             for path, _ in self.check():
-                target = self.root / QUARANTINE / (path.name if path.parent == self.root else f"{PARTS}-{path.name}")
+                stamp = time.strftime("%Y%m%dT%H%M%S")
+                name = path.name if path.parent == self.root else f"{PARTS}-{path.name}"
+                target = self.root / QUARANTINE / f"{stamp}-{name}"
+                k = 1
+                while target.exists():  # an earlier repair's file is never overwritten
+                    target, k = self.root / QUARANTINE / f"{stamp}-{k}-{name}", k + 1
                 target.parent.mkdir(exist_ok=True)
                 os.replace(path, target)
                 moved.append(target)

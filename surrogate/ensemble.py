@@ -117,14 +117,18 @@ class EnsembleWeights:
     @classmethod
     def load(cls, path: str | Path, config: Mapping[str, Any]) -> EnsembleWeights:
         """Read an ``.npz`` written by ``save`` (no pickles), checking names, shapes and finiteness."""
+        from fem.io import load_arrays
+
+        limit = 4 * _elements(config) + 4096 * (2 * int(config.get("depth", 0)) + 2)
         try:
-            limit = 4 * _elements(config) + 4096 * (2 * int(config.get("depth", 0)) + 2)
             with zipfile.ZipFile(path) as zf:
                 size = sum(info.file_size for info in zf.infolist())
-            if size > limit:  # refuse before reading: a forged header could claim any shape
-                raise WeightsError(f"{path}: holds {size} bytes of arrays; a network of this configuration needs at most {limit}")
-            with np.load(path, allow_pickle=False) as z:
-                state = {k: z[k] for k in z.files}
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        except (zipfile.BadZipFile, OSError) as exc:
             raise WeightsError(f"{path}: not a weights archive ({type(exc).__name__}: {exc})") from None
+        if size > limit:  # refuse before reading
+            raise WeightsError(f"{path}: holds {size} bytes of arrays; a network of this configuration needs at most {limit}")
+        try:  # each member's header checked before its array is allocated: a forged header could claim any shape
+            state = load_arrays(path, max_bytes=limit)
+        except ValueError as exc:
+            raise WeightsError(str(exc)) from None
         return cls.from_state(config, state)

@@ -21,7 +21,10 @@ import numpy as np
 
 from fem.io import read_json
 from fem.params import PhantomParams
-from surrogate.features import TARGETS, feature_columns
+from surrogate.features import DEFAULT_FRICTION, TARGETS, feature_columns
+
+NEW_INPUT_DEFAULTS = {"entry_mm": 0.0, "friction": DEFAULT_FRICTION}
+"""Inputs added after models were trained, at the value those models assumed."""
 from surrogate.ensemble import EnsembleWeights, WeightsError
 
 logger = logging.getLogger(__name__)
@@ -134,7 +137,9 @@ class Surrogate:
         self._y_std = np.asarray(meta["y_std"])
         self._lo = np.asarray(meta["bounds_low"])
         self._hi = np.asarray(meta["bounds_high"])
-        self._fixed = dict(meta["fixed"])
+        # Inputs a model saved before they existed never saw vary: held at their defaults, so that a query at
+        # another value is flagged rather than silently answered as if it were the default.
+        self._fixed = {**{k: v for k, v in NEW_INPUT_DEFAULTS.items() if k not in self.features}, **dict(meta["fixed"])}
         self._floor = np.asarray(meta["spread_floor"])
         self._slack = BOUND_SLACK * np.abs(self._hi - self._lo)
 
@@ -354,9 +359,8 @@ def _swap_in(new: Path, target: Path) -> None:
         shutil.rmtree(new, ignore_errors=True)  # ``new`` now holds the old model
         return
     old = None
-    if target.exists():
-        old = target.with_name(f".{target.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
+    if target.exists():  # a name of this save's own: two saves at once never share it
+        old = target.with_name(f".{target.name}.old.{os.getpid()}.{new.name.rsplit('.', 1)[-1]}")
         os.rename(target, old)
     os.rename(new, target)
     _fsync(target.parent)
@@ -384,10 +388,15 @@ def _exchange(a: Path, b: Path) -> bool:
 def recover(directory: str | Path) -> Path:
     """A model directory left absent by a crash between ``save``'s two renames gets its old model back."""
     d = Path(directory)
-    old = d.with_name(f".{d.name}.old")
-    if not d.exists() and old.is_dir():
-        os.rename(old, d)
-        logger.warning("model %s: restored the previous model after an interrupted save", d)
+    if d.exists():
+        return d
+    olds = sorted(d.parent.glob(f".{d.name}.old.*"), key=lambda p: p.stat().st_mtime) if d.parent.is_dir() else []
+    if olds:
+        try:
+            os.rename(olds[-1], d)
+            logger.warning("model %s: restored the previous model after an interrupted save", d)
+        except OSError:  # a save finishing meanwhile put the new model there first
+            pass
     return d
 
 

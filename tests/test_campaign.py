@@ -248,3 +248,31 @@ def test_a_process_killed_while_mlflow_builds_its_sqlite_store_leaves_no_half_st
 
     ensure_sqlite_store(db)  # an existing store is left as it is
     assert db.stat().st_ino == inode
+
+
+def test_stored_runs_keep_their_keys_and_old_campaigns_resume(tmp_path):
+    """A field added to PhantomParams (entry_mm) must not change the keys of runs stored before it, nor make a
+    stored campaign's manifest differ from the same campaign asked for again."""
+    import json as _json
+    import shutil
+    from pathlib import Path as _Path
+
+    from fem.params import ModelConfig as _MC, PhantomParams as _PP
+    from sampling.store import PARAM_FIELDS
+
+    committed = _Path(__file__).resolve().parents[1] / "runs" / "campaigns" / "test_cube_full"
+    stored = ResultStore(committed)
+    runs = stored.table().drop_duplicates("key")
+    for _, row in runs.head(20).iterrows():
+        p = _PP.from_dict({f: row[f] for f in PARAM_FIELDS if f in row and f != "entry_mm"})
+        assert run_key(p, _MC.from_dict(_json.loads(row["config_json"])), row["model_version"]) == row["key"]
+    copy = tmp_path / "old"
+    shutil.copytree(committed, copy, ignore=shutil.ignore_patterns(".writer.lock*"))
+    old = ResultStore(copy).manifest()
+    assert "entry_mm" not in old["space"]["base"]
+    again = _json.loads(_json.dumps(old))
+    again["space"]["base"]["entry_mm"] = 0.0  # the same campaign's manifest as the current code writes it
+    ResultStore(copy).ensure_manifest(again)  # no "different space"
+    again["space"]["base"]["entry_mm"] = 1.0
+    with pytest.raises(ValueError, match="different space"):
+        ResultStore(copy).ensure_manifest(again)

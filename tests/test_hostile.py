@@ -463,8 +463,16 @@ def test_large_plans_run_in_worker_processes_and_equal_the_in_process_plan(api, 
 
     est = {"support": "partial", "skin_modulus_ratio_sd": 5.0}
     conn = http.client.HTTPConnection(*api, timeout=60)
-    status, _, doc = _post(conn, "/v1/plan", json.dumps({"estimate": est, "samples": 4096, "seed": 3}))
-    assert status == 200, doc
+    status, headers, doc = _post(conn, "/v1/plan", json.dumps({"estimate": est, "samples": 4096, "seed": 3}))
+    assert status == 200 and headers.get("x-plan-runner") == "process", (doc, headers)
     local = Planner.load(str(planning_model_dir)).plan(PhantomEstimate(**est), samples=4096, seed=3).to_dict()
     for k in ("entry_shift_mm", "residual_miss_hi_mm", "motion_mm", "status", "input_samples"):
-        assert doc[k] == pytest.approx(local[k], rel=1e-12) if isinstance(local[k], float) else doc[k] == local[k], k
+        assert doc[k] == pytest.approx(local[k], rel=1e-5) if isinstance(local[k], float) else doc[k] == local[k], k  # float32
+
+
+@pytest.mark.parametrize("path", ["/v1/plan", "/v1/predict"])
+def test_an_entry_the_model_cannot_take_is_a_field_level_422(api, path):
+    conn = http.client.HTTPConnection(*api, timeout=10)
+    status, _, doc = _post(conn, path, '{"params": {"entry_mm": 2}}')
+    assert status == 422 and doc["detail"][0]["loc"] == ["body", "params", "entry_mm"], doc
+    conn.close()

@@ -364,3 +364,20 @@ def test_friction_and_entry_are_features_when_the_data_vary_them(trained):
     p = model.predict_columns(cols)
     assert p.extrapolating[0]
     assert "indentor/skin friction coefficient 0.3, but the model was trained at 0.1 only" in p.reasons[0]
+
+
+def test_a_save_without_an_atomic_exchange_still_leaves_a_loadable_model(trained, tmp_path, monkeypatch):
+    """Where the system cannot swap two directories at once, a save renames the old model aside first; a crash
+    between the renames leaves it there, and the next load puts it back."""
+    import surrogate.model as sm
+
+    model, _ = trained
+    d = model.save(tmp_path / "m")
+    monkeypatch.setattr(sm, "_exchange", lambda a, b: False)
+    model.save(d)
+    assert Surrogate.load(d).meta["data_hash"] == model.meta["data_hash"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m"]
+    # A crash after the first rename: the old model is aside and the directory absent.
+    aside = tmp_path / ".m.old.999.x"
+    d.rename(aside)
+    assert Surrogate.load(d).meta["data_hash"] == model.meta["data_hash"] and not aside.exists()
