@@ -117,6 +117,7 @@ BOUNDS = [
     (PhantomParams, "target_diameter_mm", 0.5, 25.0, "[1.0, 20.0]"),
     (PhantomParams, "target_depth_mm", 1.0, 90.0, "[2.0, 80.0]"),
     (PhantomParams, "offset_mm", -16.0, 16.0, "[-15.0, 15.0]"),
+    (PhantomParams, "entry_mm", -16.0, 16.0, "[-15.0, 15.0]"),
     (PhantomParams, "indentor_diameter_mm", 0.1, 11.0, "[0.5, 10.0]"),
     (PhantomParams, "poisson_ratio", -0.1, 0.5, "[0.0, 0.49]"),
     (ModelConfig, "friction", -0.1, 2.5, "[0.0, 2.0]"),
@@ -302,3 +303,14 @@ def test_records_are_frozen(make, name):
     record = make()
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(record, name, 1.0)
+
+
+@pytest.mark.parametrize("geometry, where", [("cube", "side faces"), ("hemisphere", "base")])
+def test_an_entry_outside_the_skins_usable_area_is_refused(geometry, where):
+    """The indentor's rim stays 5 mm inside the skin's usable area (14 mm either way for the 2 mm indentor)."""
+    assert PhantomParams(geometry=geometry, entry_mm=14.0).entry_mm == 14.0
+    with pytest.raises(ValueError, match=rf"PhantomParams\.entry_mm: got -14\.5; the indentor's rim must stay 5 mm inside "
+                                         rf"the skin's usable area \(from the {where}.*\|entry_mm\| must be <= 14 mm"):
+        PhantomParams(geometry=geometry, entry_mm=-14.5)
+    with pytest.raises(ValueError, match=r"\|entry_mm\| must be <= 13 mm for a 4 mm indentor"):
+        PhantomParams(geometry=geometry, entry_mm=13.5, indentor_diameter_mm=4.0)
