@@ -27,7 +27,7 @@ from typing import Any
 import pandas as pd
 from pyarrow import ArrowException
 
-from fem.io import atomic_write_text, read_json
+from fem.io import atomic_write_text, read_json, umask
 from fem.params import ModelConfig, PhantomParams
 from fem.result import FEResult, model_version_of
 
@@ -133,12 +133,6 @@ class StoreBusy(ValueError):
     """Another process holds the store's writer lock."""
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -147,7 +141,7 @@ def _atomic_parquet(df: pd.DataFrame, path: Path) -> None:
         df.to_parquet(tmp, index=False)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a store is shared like any file the user writes
+        os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; a store is shared like any file the user writes
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from fem.io import read_json
+from fem.io import read_json, umask
 from fem.params import PhantomParams
 from surrogate.features import DEFAULT_FRICTION, TARGETS, feature_columns
 
@@ -274,7 +274,7 @@ class Surrogate:
         d.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=d.parent, prefix=f".{d.name}.new."))
         try:
-            mode = 0o777 & ~_umask()
+            mode = 0o777 & ~umask()
             os.chmod(tmp, mode)
             meta = {k: v for k, v in self.meta.items() if k != "test_metrics"}
             doc = {"schema_version": SCHEMA_VERSION, "network": dict(self.weights.config), **meta}
@@ -284,7 +284,7 @@ class Surrogate:
             if "test_metrics" in self.meta:
                 (tmp / METRICS).write_text(json.dumps(self.meta["test_metrics"], indent=1))
             for name in os.listdir(tmp):
-                os.chmod(tmp / name, 0o666 & ~_umask())
+                os.chmod(tmp / name, 0o666 & ~umask())
                 _fsync(tmp / name)
             _fsync(tmp)
             _swap_in(tmp, d)
@@ -333,12 +333,6 @@ class Surrogate:
             return cls(weights, meta)
         except (TypeError, ValueError, KeyError) as exc:
             raise ModelFileError(f"model {d}: {META} is inconsistent ({type(exc).__name__}: {exc})") from None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _fsync(path: Path) -> None:
