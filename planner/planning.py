@@ -366,18 +366,16 @@ class Planner:
             draws = columns_of({p.name: p.draw(rng, samples) for p in usable}, samples)
         else:
             draws = None
-        aim = self._aim(params, columns_of(None, 1) if draws is None else draws, draws is None, indentation_mm, case, aware, seed)
-        bound = aim["bound"]
+        # Which input drives the miss: the bound re-aimed with each one known at its (narrowed) mean, the rest
+        # as drawn.
+        known = {} if draws is None else {p.column: float(np.mean(draws[p.column])) for p in usable}
+        aim = self._aim(params, columns_of(None, 1) if draws is None else draws, draws is None, indentation_mm, case,
+                        aware, seed, known)
+        bound, known_bounds = aim["bound"], dict(zip(known, aim["known_bounds"]))
 
-        # Which input drives the miss: the bound with each one known at its (narrowed) mean, the rest as drawn.
         inputs, post = [], {d["name"]: d for d in (narrowing or {}).get("inputs", [])}
         for p in priors:
-            if p in usable and draws is not None:
-                known = dict(draws)
-                known[p.column] = np.full(samples, float(np.mean(draws[p.column])))
-                without = self._aim(params, known, False, indentation_mm, case, aware, seed)["bound"]  # replanned
-            else:
-                without = bound
+            without = known_bounds.get(p.column, bound)
             mean, sd = (post[p.name]["mean"], post[p.name]["sd"]) if p.name in post else (p.mean, p.sd)
             if p.column in held:  # the model's only value, in the prior's terms (an edge position, not a fraction)
                 mean, sd = float(p.user_of((held[p.column] - p.offset) / p.scale)), 0.0
@@ -435,71 +433,118 @@ class Planner:
         )
 
     def _aim(self, params: PhantomParams, base: dict[str, np.ndarray], explicit: bool, indentation_mm: float, case: str,
-             aware: bool, seed: int) -> dict[str, Any]:
+             aware: bool, seed: int, known: Mapping[str, float] | None = None) -> dict[str, Any]:
         """The entry that puts the (mean) displaced target on the needle path, and what follows from it, for one
-        row of explicit columns or for draws (``base``)."""
+        row of explicit columns or for draws (``base``); with draws, also the bound re-aimed with each column of
+        ``known`` at the value given (``known_bounds``)."""
+        if explicit:
+            return self._aim_explicit(params, base, indentation_mm, case, aware)
         n = next(iter(base.values())).size
-        o = base["offset_mm"].astype(float)
-        d = base["target_depth_mm"].astype(float)
-        k, m = (GRID, 1) if explicit else (GRID_SAMPLED, min(n, ROOT_DRAWS))
-        if aware:  # the model takes the entry itself: search it over its trained range
-            entries = np.linspace(*self.model.case_range(case, "entry_mm"), k)
-        else:  # entries that keep the (mean) misalignment o - e inside the trained offsets of the case
-            lo, hi = self.model.case_range(case, "offset_mm")
-            entries = params.offset_mm - np.linspace(lo, hi, k)
-        grid = _tile({c: v[:m] for c, v in base.items()}, k)
-        e_rows = np.repeat(entries, m)
-        grid.update(_aim_columns(np.tile(o[:m], k), e_rows, aware))
-        grid["indentation_mm"] = np.full(k * m, float(indentation_mm))
-        g = self.model.predict_columns(grid, explain=False)
-        lateral = (np.tile(o[:m], k) - e_rows + g.u_mm).reshape(k, m).mean(axis=1)  # mean target position off the needle
-        s = _root(entries, lateral)
+        m = min(n, ROOT_DRAWS)
+        entries = self._entries(params, case, aware, GRID_SAMPLED)
         naive_entry = params.offset_mm  # straight above the target's (mean) rest position
-
-        # Second call: the plan's aim and the naive one, checked together.
-        final = _tile(base, 2)
-        aims = np.concatenate([np.full(n, s), np.full(n, naive_entry)])
-        final.update(_aim_columns(np.tile(o, 2), aims, aware))
-        final["indentation_mm"] = np.full(2 * n, float(indentation_mm))
-        f = self.model.predict_columns(final, explain=explicit)
         rng = np.random.default_rng(seed + 1)
-        level = f.level
-        uw, vw = 0.5 * (f.u_hi_mm - f.u_lo_mm), 0.5 * (f.v_hi_mm - f.v_lo_mm)
-        if explicit:
-            u, v = f.u_mm, f.v_mm
-        else:  # the surrogate's own error, drawn on top of the input draws
-            zq = _z(level)
-            u = f.u_mm + rng.standard_normal(2 * n) * uw / zq
-            v = f.v_mm + rng.standard_normal(2 * n) * vw / zq
-        lat = np.tile(o, 2) - aims + u  # the target's final lateral position relative to the needle
+
+        # First call: a coarse grid of entries and the naive one, on the first draws.
+        tried = np.append(entries, naive_entry)
+        grid = _tile({c: v[:m] for c, v in base.items()}, tried.size)
+        e_rows = np.repeat(tried, m)
+        o_m = np.tile(base["offset_mm"][:m].astype(float), tried.size)
+        grid.update(_aim_columns(o_m, e_rows, aware))
+        grid["indentation_mm"] = np.full(e_rows.size, float(indentation_mm))
+        g = self.model.predict_columns(grid, explain=False)
+        zq, level = _z(g.level), g.level
+        gu = g.u_mm + rng.standard_normal(e_rows.size) * 0.5 * (g.u_hi_mm - g.u_lo_mm) / zq
+        gv = g.v_mm + rng.standard_normal(e_rows.size) * 0.5 * (g.v_hi_mm - g.v_lo_mm) / zq
+        lat_grid = (o_m - e_rows + gu).reshape(tried.size, m)
+        lateral, vmean = lat_grid[:-1].mean(axis=1), gv.reshape(tried.size, m)[:-1].mean(axis=1)
+        s1 = _root(entries, lateral)
+        i = int(np.clip(np.searchsorted(entries, s1) - 1, 0, entries.size - 2))
+        step = entries[i + 1] - entries[i]
+        slope_lat, slope_v = (lateral[i + 1] - lateral[i]) / step, (vmean[i + 1] - vmean[i]) / step
+
+        # Second call: every draw at that entry, once as drawn and once per input known; each set re-aimed to
+        # first order in the entry along the grid's slope, so the sets need no search of their own.
+        sets = [base] + [{**base, c: np.full(n, float(v))} for c, v in (known or {}).items()]
+        final = {c: np.concatenate([b[c] for b in sets]) for c in base}
+        o_all = final["offset_mm"].astype(float)
+        final.update(_aim_columns(o_all, np.full(o_all.size, s1), aware))
+        final["indentation_mm"] = np.full(o_all.size, float(indentation_mm))
+        f = self.model.predict_columns(final, explain=False)
+        noise = np.tile(rng.standard_normal((2, n)), len(sets))  # the surrogate's error, the same in every set
+        u = (f.u_mm + noise[0] * 0.5 * (f.u_hi_mm - f.u_lo_mm) / zq).reshape(len(sets), n)
+        v = (f.v_mm + noise[1] * 0.5 * (f.v_hi_mm - f.v_lo_mm) / zq).reshape(len(sets), n)
+        o_sets, d_sets = o_all.reshape(len(sets), n), final["target_depth_mm"].astype(float).reshape(len(sets), n)
+        lo_e, hi_e = float(entries.min()), float(entries.max())
         depth_planned = params.target_depth_mm
-        tip = depth_planned + float(np.mean(v[:n]))  # insertion depth: where the target is expected to be
-        miss_plan = np.hypot(lat[:n], d + v[:n] - tip)  # tip's end to the target's end
-        approx_u, approx_v = (0.0, 0.0) if aware else entry_error(case, s, indentation_mm)
-        miss_naive = np.hypot(lat[n:], d + v[n:] - depth_planned)
-        out: dict[str, Any] = {"entry": s, "tip": tip, "naive_miss": float(miss_naive.mean()),
-                               "approximation": float(math.hypot(approx_u, approx_v)), "approx_u": approx_u, "approx_v": approx_v}
-        if explicit:
-            out.update(expected=float(abs(lat[0])), bound=float(math.hypot(abs(lat[0]) + uw[0] + approx_u, vw[0] + approx_v)),
-                       motion=float(f.motion_mm[0]), motion_lo=float(f.motion_lo_mm[0]), motion_hi=float(f.motion_hi_mm[0]),
-                       disp=(float(f.u_mm[0]), float(f.v_mm[0]), 0.0), naive_disp=(float(f.u_mm[1]), float(f.v_mm[1]), 0.0),
-                       naive_motion=float(f.motion_mm[1]),  # the model's motion output, as ``predict`` gives it
-                       extrapolating=bool(f.extrapolating[0]), extrap_share=float(f.extrapolating[0]),
-                       reasons=sorted(f.reasons[0]))  # the plan's aim; the naive aim is only a comparison
-            return out
-        mag = np.hypot(u[:n], v[:n])
+        results = []
+        for b in range(len(sets)):
+            lat = o_sets[b] - s1 + u[b]
+            s = s1 if slope_lat == 0 else float(np.clip(s1 - lat.mean() / slope_lat, lo_e, hi_e))
+            lat = lat + slope_lat * (s - s1)
+            vb = v[b] + slope_v * (s - s1)
+            tip = depth_planned + float(vb.mean())  # insertion depth: where the target is expected to be
+            approx_u, approx_v = (0.0, 0.0) if aware else entry_error(case, s, indentation_mm)
+            bound = float(np.quantile(np.hypot(np.abs(lat) + approx_u, np.abs(d_sets[b] + vb - tip) + approx_v), level))
+            results.append((s, tip, lat, vb, bound, approx_u, approx_v))
+        s, tip, lat, vb, bound, approx_u, approx_v = results[0]
+        d = d_sets[0]
+        ub = u[0] + (slope_lat + 1.0) * (s - s1)  # lateral displacement at s: d(lateral)/ds = du/ds - 1
+        mag = np.hypot(ub, vb)
+        nu, nv = gu[-m:], gv[-m:]
+        naive_lat = o_m[-m:] - naive_entry + nu
         rows = f.extrapolating[:n]
         first = np.flatnonzero(rows)[:3]
-        out.update(expected=float(miss_plan.mean()),
-                   bound=float(np.quantile(np.hypot(np.abs(lat[:n]) + approx_u, np.abs(d + v[:n] - tip) + approx_v), level)),
-                   motion=float(mag.mean()), motion_lo=float(np.quantile(mag, (1 - level) / 2)),
-                   motion_hi=float(np.quantile(mag, (1 + level) / 2)),
-                   disp=(float(u[:n].mean()), float(v[:n].mean()), 0.0), naive_disp=(float(u[n:].mean()), float(v[n:].mean()), 0.0),
-                   naive_motion=float(np.hypot(u[n:], v[n:]).mean()),
-                   extrapolating=bool(rows.mean() > EXTRAPOLATING_FRACTION), extrap_share=float(rows.mean()),
-                   reasons=[] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
-                       {c: v[first] for c, v in final.items()}).reasons for r in rs}))
-        return out
+        return {"entry": s, "tip": tip, "approximation": float(math.hypot(approx_u, approx_v)), "approx_u": approx_u,
+                "approx_v": approx_v, "expected": float(np.hypot(lat, d + vb - tip).mean()), "bound": bound,
+                "known_bounds": [r[4] for r in results[1:]],
+                "motion": float(mag.mean()), "motion_lo": float(np.quantile(mag, (1 - level) / 2)),
+                "motion_hi": float(np.quantile(mag, (1 + level) / 2)),
+                "disp": (float(ub.mean()), float(vb.mean()), 0.0), "naive_disp": (float(nu.mean()), float(nv.mean()), 0.0),
+                "naive_motion": float(np.hypot(nu, nv).mean()),
+                "naive_miss": float(np.hypot(naive_lat, base["target_depth_mm"][:m] + nv - depth_planned).mean()),
+                "extrapolating": bool(rows.mean() > EXTRAPOLATING_FRACTION), "extrap_share": float(rows.mean()),
+                "reasons": [] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
+                    {c: w[first] for c, w in final.items()}).reasons for r in rs})}
+
+    def _entries(self, params: PhantomParams, case: str, aware: bool, k: int) -> np.ndarray:
+        """``k`` entries, increasing: over the model's trained entries where it knows them, else those that keep
+        the (mean) misalignment inside the case's trained offsets."""
+        if aware:
+            return np.linspace(*self.model.case_range(case, "entry_mm"), k)
+        lo, hi = self.model.case_range(case, "offset_mm")
+        return params.offset_mm - np.linspace(hi, lo, k)
+
+    def _aim_explicit(self, params: PhantomParams, base: dict[str, np.ndarray], indentation_mm: float, case: str,
+                      aware: bool) -> dict[str, Any]:
+        """The aim for one row of known inputs: a fine grid of entries, then the aim and the naive one exactly."""
+        o = float(base["offset_mm"][0])
+        entries = self._entries(params, case, aware, GRID)
+        grid = _tile(base, entries.size)
+        grid.update(_aim_columns(np.full(entries.size, o), entries, aware))
+        grid["indentation_mm"] = np.full(entries.size, float(indentation_mm))
+        g = self.model.predict_columns(grid, explain=False)
+        s = _root(entries, o - entries + g.u_mm)
+        naive_entry = params.offset_mm
+        final = _tile(base, 2)
+        aims = np.array([s, naive_entry])
+        final.update(_aim_columns(np.full(2, o), aims, aware))
+        final["indentation_mm"] = np.full(2, float(indentation_mm))
+        f = self.model.predict_columns(final, explain=True)
+        uw, vw = 0.5 * (f.u_hi_mm - f.u_lo_mm), 0.5 * (f.v_hi_mm - f.v_lo_mm)
+        lat = o - aims + f.u_mm
+        d, depth_planned = float(base["target_depth_mm"][0]), params.target_depth_mm
+        tip = depth_planned + float(f.v_mm[0])
+        approx_u, approx_v = (0.0, 0.0) if aware else entry_error(case, s, indentation_mm)
+        return {"entry": s, "tip": tip, "naive_miss": float(math.hypot(lat[1], d + f.v_mm[1] - depth_planned)),
+                "approximation": float(math.hypot(approx_u, approx_v)), "approx_u": approx_u, "approx_v": approx_v,
+                "expected": float(abs(lat[0])), "bound": float(math.hypot(abs(lat[0]) + uw[0] + approx_u, vw[0] + approx_v)),
+                "known_bounds": [], "motion": float(f.motion_mm[0]), "motion_lo": float(f.motion_lo_mm[0]),
+                "motion_hi": float(f.motion_hi_mm[0]), "disp": (float(f.u_mm[0]), float(f.v_mm[0]), 0.0),
+                "naive_disp": (float(f.u_mm[1]), float(f.v_mm[1]), 0.0),
+                "naive_motion": float(f.motion_mm[1]),  # the model's motion output, as ``predict`` gives it
+                "extrapolating": bool(f.extrapolating[0]), "extrap_share": float(f.extrapolating[0]),
+                "reasons": sorted(f.reasons[0])}  # the plan's aim; the naive aim is only a comparison
 
 
 def _stated(p: Any, mean: float, sd: float) -> str:
