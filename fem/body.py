@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -130,6 +131,16 @@ def moduli(p: PhantomParams) -> np.ndarray:
     return np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
 
 
+def _checked_term(effect: str, matrix: Any, shape: tuple[int, int]) -> sp.spmatrix:
+    """An effect's stiffness term, refused unless it is a finite sparse matrix of the stiffness's shape."""
+    if not sp.issparse(matrix) or matrix.shape != shape:
+        got = f"shape {matrix.shape}" if hasattr(matrix, "shape") else type(matrix).__name__
+        raise ValueError(f"effect {effect!r}: its stiffness term gave {got}; expected a sparse matrix of shape {shape}")
+    if not np.isfinite(matrix.data).all():
+        raise ValueError(f"effect {effect!r}: its stiffness term has non-finite entries")
+    return matrix
+
+
 def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = True) -> Body:
     """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``; with
     ``stiffness=False`` only the basis, the support's reduction and the foundation's springs (what a solver
@@ -137,12 +148,13 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = 
     p = physics.phantom
     if not stiffness:
         linear = {"interface_shear_stiffness": physics.interface_shear_stiffness if math.isfinite(physics.interface_shear_stiffness) else None,
-                  "prony": physics.prony or None, "gel_poisson_ratio": physics.gel_poisson_ratio}
+                  "prony": physics.prony or None, "gel_poisson_ratio": physics.gel_poisson_ratio,
+                  "stiffness_terms": ", ".join(e for e, _ in physics.stiffness_terms) or None}
         given = {k: v for k, v in linear.items() if v is not None}
         if given:
             raise ValueError(f"build_body(stiffness=False): physics has {', '.join(f'{k}={v!r}' for k, v in given.items())}; "
-                             "allowed: none of interface_shear_stiffness (finite), prony, gel_poisson_ratio, which live in "
-                             "the linear stiffness (build it with stiffness=True)")
+                             "allowed: none of interface_shear_stiffness (finite), prony, gel_poisson_ratio, stiffness_terms, "
+                             "which live in the linear stiffness (build it with stiffness=True)")
     gel_side = copy = None
     if math.isfinite(physics.interface_shear_stiffness):
         pm, gel_side, copy = split_target(pm)
@@ -165,6 +177,8 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = 
         if extra.any():
             elements = np.flatnonzero(extra != 0.0)
             K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
+        for effect, term in physics.stiffness_terms:
+            K = (K + _checked_term(effect, term(pm, basis, physics), K.shape)).tocsr()
     ns = basis.N
     if physics.support_mode == "bonded":
         fixed_s = basis.get_dofs(pm.support_facets).all()

@@ -427,6 +427,11 @@ def _effects(args: argparse.Namespace) -> int:
         print(f"    revealed by: {', '.join(e['revealed_by'])}")
         for other, why in e["incompatible_with"].items():
             print(f"    not with {other}: {why}")
+        grid = e["diagnosis"]
+        print(f"    cost: {e['cost']}; diagnose: " + ("not a candidate" if grid is None else "on or off" if grid["parameter"] is None
+              else f"{grid['parameter']} over {', '.join(map(str, grid['values']))}"))
+        if e["source"] != "built-in":
+            print(f"    plug-in: {e['source']} {e['version']}")
     return 0
 
 

@@ -262,11 +262,11 @@ class ModelConfig(Record):
         effects = tuple(e if isinstance(e, EffectSpec) else EffectSpec(**e) for e in self.effects)
         object.__setattr__(self, "effects", effects)
         if effects:
-            # The library of physical effects (fem/effects/) validates names and parameters; until an
-            # effect is registered there, none can be switched on.
+            # The library of physical effects (fem/effects/, and plug-ins) validates names, parameters
+            # and conflicts with the rest of this configuration.
             from fem.effects import validate_effects
 
-            validate_effects(effects)
+            validate_effects(effects, self)
 
     @property
     def contact_law(self) -> str:

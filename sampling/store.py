@@ -61,10 +61,17 @@ stored run keeps its key (and a campaign resumes rather than running everything 
 
 
 def run_key(params: PhantomParams, config: ModelConfig, model_version: str | None = None) -> str:
-    """Hash of a run's inputs and the model version (hex, 20 characters)."""
+    """Hash of a run's inputs, the model version and any plug-in effect's name and version (hex, 20
+    characters; without plug-ins the key is what it always was, so stored campaigns resume)."""
     version = model_version_of(params) if model_version is None else model_version
     pdoc = {k: v for k, v in params.to_dict().items() if not (k in KEYLESS_DEFAULTS and v == KEYLESS_DEFAULTS[k])}
     doc = {"params": pdoc, "config": config.to_dict(), "model_version": version}
+    if config.effects:  # a plug-in's runs are its version's: a new release of it is a new run
+        from fem.effects import plugin_versions
+
+        plugins = plugin_versions(config)
+        if plugins:
+            doc["plugins"] = plugins
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:20]
 
 

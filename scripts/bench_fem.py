@@ -120,14 +120,14 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
     each of its repeats (``_paired``); with ``predictor_off`` each large-deformation run again without its
     load-step predictor, as a ratio to it."""
     import fem.effects.large_deformation as ld
-    from fem.effects import REGISTRY
+    from fem.effects import registry
 
     params = paper_cases()[case]
     config = ModelConfig(indentation_mm=indentation_mm)
     solve(params, config.replaced(mesh_refinement=0.3), keep_field=False)  # warm-up (imports, gmsh, MKL)
     out = {"case": case, "indentation_mm": indentation_mm, "load_steps": config.load_steps}
     linear_all: list[float] = []
-    for name in sorted(n for n, e in REGISTRY.items() if e.nonlinear):
+    for name in sorted(n for n, e in registry().items() if e.cost == "nonlinear"):
         # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
         for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
             with_plain = predictor_off and name == ld.LargeDeformation.name

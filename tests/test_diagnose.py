@@ -131,11 +131,11 @@ def test_battery_of_hidden_effects(stores):
 @pytest.mark.slow
 def test_listing_order_does_not_change_the_ranking(stores):
     from validation.battery import HIDDEN
-    from validation.diagnose import CANDIDATES, diagnose
+    from validation.diagnose import candidates, diagnose
     from validation.synthetic import Truth, measurements
 
     df = measurements(Truth(HIDDEN["support_condition"], 1), stores[1])
-    names = sorted(CANDIDATES)
+    names = sorted(candidates())
     a = diagnose(df, ModelConfig(), effects=names, cache=stores[0])
     b = diagnose(df, ModelConfig(), effects=list(reversed(names)), cache=stores[0])
     assert [s.name for s in a.ranking] == [s.name for s in b.ranking]

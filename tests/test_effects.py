@@ -11,7 +11,7 @@ import re
 import numpy as np
 import pytest
 
-from fem.effects import REGISTRY, describe_effects, resolve_physics
+from fem.effects import describe_effects, registry, resolve_physics
 from fem.effects.gravity import KG_M3_TO_N_MM3, body_force_vector
 from fem.effects.near_incompressible import mean_dilatation_operator
 from fem.effects.viscoelastic import PronyIntegrator
@@ -52,7 +52,7 @@ EXPECTED = {"large_deformation", "near_incompressible", "contact_friction", "sup
 
 
 def test_every_effect_is_registered_and_described():
-    assert EXPECTED <= set(REGISTRY)
+    assert EXPECTED <= set(registry())
     for e in describe_effects():
         assert e["description"] and e["revealed_by"]
         for p in e["parameters"]:
@@ -138,7 +138,7 @@ AT_BASELINE = {
 @pytest.mark.parametrize("name", AT_BASELINE, ids=AT_BASELINE.keys())
 def test_effect_at_its_baseline_value_is_the_baseline_model(name, baseline):
     values = AT_BASELINE[name]
-    effect = REGISTRY[name]
+    effect = registry()[name]
     assert effect.is_baseline(effect.resolve(values))
     r = run(effects=[{"name": name, "params": values}]).result
     same_steps(r, baseline, rel=1e-12)

@@ -106,13 +106,14 @@ def register(subparsers: Any) -> None:
     cp.add_argument("--json", action="store_true", help="print one JSON object")
     cp.set_defaults(func=_compare)
 
-    from validation.diagnose import CANDIDATES, DIAGNOSIS_REFINEMENT
+    from validation.diagnose import DIAGNOSIS_REFINEMENT
 
     dg = subparsers.add_parser("diagnose", help="rank the physical effects that could explain the model's errors")
     dg.add_argument("--measurements", required=True, metavar="M.csv", help="a measurement file (CSV or Parquet)")
     dg.add_argument("--config", metavar="C.json", help="the model configuration to start from (default the paper's)")
     dg.add_argument("--params", metavar="P.json", help="the phantom's parameters where the file's columns do not give them")
-    dg.add_argument("--effects", metavar="A,B,...", help=f"comma-separated candidates (default all: {', '.join(sorted(CANDIDATES))})")
+    dg.add_argument("--effects", metavar="A,B,...", help="comma-separated candidates (default every effect, plug-ins included, that declares a diagnosis "
+                    "grid: see targetmotion effects)")
     dg.add_argument("--sigma-mm", type=float, metavar="MM", help="measurement uncertainty for conditions with one repeat and no sigma_mm")
     dg.add_argument("--mesh-refinement", type=float, default=DIAGNOSIS_REFINEMENT, metavar="X",
                     help=f"mesh refinement of the candidates' runs (default {DIAGNOSIS_REFINEMENT}; corrected by the baseline on "

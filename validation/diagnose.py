@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from fem.effects import registry
 from fem.errors import FEError
 from fem.params import EffectSpec, ModelConfig, PhantomParams
 from validation.compare import (
@@ -76,17 +77,16 @@ LR_95 = float(stats.chi2.ppf(0.95, 1))
 
 @dataclass(frozen=True)
 class Candidate:
-    """One effect and the grid of its fitted parameter (the other parameters at ``fixed``)."""
+    """One effect and the grid of its fitted parameter (the other parameters at ``fixed``), from the effect's
+    own ``diagnosis`` declaration."""
 
     effect: str
     parameter: str | None
     grid: tuple[Any, ...]
     fixed: dict[str, Any] = field(default_factory=dict)
     threshold: bool = False
-    """The parameter is a force threshold: a point's prediction jumps where it crosses the point's force."""
     held_at: tuple[Any, ...] = ()
-    """For a threshold: the values at which the punctured phantom's sensitivities to the uncertain parameters
-    are run (a punctured point takes those of the value nearest the fitted one that punctures it too)."""
+    cost: str = "linear"
 
     def spec(self, value: Any) -> EffectSpec:
         params = dict(self.fixed)
@@ -95,20 +95,12 @@ class Candidate:
         return EffectSpec(self.effect, params)
 
 
-CANDIDATES: dict[str, Candidate] = {
-    "rupture": Candidate("rupture", "threshold_n", (0.05, 0.08, 0.12, 0.18, 0.25, 0.32, 0.4, 0.5, 0.62, 0.77, 1.0, 1.5),
-                         {"residual_fraction": 0.5}, threshold=True, held_at=(0.05, 0.12, 0.25, 0.4)),
-    "support_condition": Candidate("support_condition", "stiffness", (1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2),
-                                   {"mode": "foundation"}),
-    "contact_friction": Candidate("contact_friction", "coefficient", (0.0, 0.2, 0.4, 0.6, 0.8, 1.0), {"law": "coulomb"}),
-    "near_incompressible": Candidate("near_incompressible", "poisson_ratio", (0.2, 0.35, 0.4, 0.44, 0.47, 0.49, 0.499),
-                                     {"scope": "gel"}),
-    "interface_slip": Candidate("interface_slip", "shear_stiffness", (1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2)),
-    "viscoelastic": Candidate("viscoelastic", "g1", (0.1, 0.25, 0.4, 0.55, 0.7, 0.85), {"tau1_s": 1.0}),
-    "gravity": Candidate("gravity", "density_kg_m3", (500.0, 2000.0)),
-    "large_deformation": Candidate("large_deformation", None, (None,)),
-}
-"""The grid each effect is run over (``--effects`` picks a subset); the fit interpolates between its values."""
+def candidates() -> dict[str, Candidate]:
+    """Every effect that declares a diagnosis grid, plug-ins included (``--effects`` picks a subset); the fit
+    interpolates between the grid's values."""
+    return {name: Candidate(name, g.parameter, g.values, dict(g.fixed), g.threshold, g.held_at, e.cost)
+            for name, e in sorted(registry().items()) if (g := e.diagnosis) is not None}
+
 
 DIAGNOSIS_REFINEMENT = 0.5
 
@@ -262,7 +254,7 @@ class Diagnosis:
         if self.outcome != "missing":
             raise ValueError(f"no effect to apply: the diagnosis says {self.outcome!r} ({self.message})")
         top = self.ranking[0]
-        cand = CANDIDATES[top.name]
+        cand = candidates()[top.name]
         others = [e for e in self.config.effects if e.name != top.name]
         return self.config.replaced(effects=(*others, cand.spec(top.best)))
 
@@ -317,15 +309,14 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     """
     from sampling.progress import progress_bar
 
-    from fem.effects import REGISTRY
-
     config = config or ModelConfig()
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: got {workers!r}; allowed: an integer >= 1")
-    names = sorted(set(effects)) if effects is not None else sorted(CANDIDATES)  # sorted: listing order is irrelevant
-    unknown = [n for n in names if n not in CANDIDATES]
+    pool = candidates()
+    names = sorted(set(effects)) if effects is not None else sorted(pool)  # sorted: listing order is irrelevant
+    unknown = [n for n in names if n not in pool]
     if unknown:
-        raise ValueError(f"effects: unknown {', '.join(unknown)}; candidates: {', '.join(sorted(CANDIDATES))}")
+        raise ValueError(f"effects: unknown {', '.join(unknown)}; candidates: {', '.join(sorted(pool))}")
     coarse = config if mesh_refinement is None else config.replaced(mesh_refinement=float(mesh_refinement))
     points, phantoms, _ = measurement_points(df, base, sigma_mm)
     m = len(points)
@@ -400,7 +391,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     for name in names:
         bar.update()
         bar.set_postfix(effect=name)
-        cand = CANDIDATES[name]
+        cand = pool[name]
         evaluated: dict[Any, np.ndarray] = {}
         failures: list[str] = []
         for value in cand.grid:
@@ -439,7 +430,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     if confirm and ranking and ranking[0].parameter is not None and not any(
             math.isclose(ranking[0].best, v, rel_tol=1e-9) for v in evaluations[ranking[0].name]):
         top = ranking[0]
-        cand = CANDIDATES[top.name]
+        cand = candidates()[top.name]
         try:
             p = run(_with_effect(config, cand, top.best))  # on the reference mesh: no correction needed
             top.interpolation_error_u = float(np.max(np.abs(p - top.raw) / u))
@@ -480,8 +471,8 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         for other in ranking[1:]:
             close = np.all(np.abs(other.predictions - top.predictions) < 2.0 * u) and other.objective - top.objective < LR_95
             if close:
-                revealed = sorted(set(REGISTRY[top.name].revealed_by) ^ set(REGISTRY[other.name].revealed_by)) or \
-                    sorted(set(REGISTRY[top.name].revealed_by) | set(REGISTRY[other.name].revealed_by))
+                revealed = sorted(set(registry()[top.name].revealed_by) ^ set(registry()[other.name].revealed_by)) or \
+                    sorted(set(registry()[top.name].revealed_by) | set(registry()[other.name].revealed_by))
                 pairs.append({"effects": [top.name, other.name], "separated_by": revealed})
     fitted_params = {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, base_fit.theta)}
     best_nuisance = {} if top is None else {nu.field: _nuisance_value(nu, th) for nu, th in
@@ -503,24 +494,21 @@ def _planned_runs(points: pd.DataFrame, phantoms: dict[str, PhantomParams], conf
     jobs = fe_jobs(points, phantoms, config) + fe_jobs(points, phantoms, coarse)
     for nu in used:
         jobs += fe_jobs(points, _shifted(phantoms, nu), coarse)
+    pool = candidates()
     for name in names:
-        cand = CANDIDATES[name]
+        cand = pool[name]
         for value in cand.grid:
             jobs += fe_jobs(points, phantoms, _with_effect(coarse, cand, value))
         for at in cand.held_at:
             for nu in used:
                 jobs += fe_jobs(points, _shifted(phantoms, nu), _with_effect(coarse, cand, at))
-    return sorted(jobs, key=lambda j: (not j[1].effects or j[1].effects[-1].name not in SLOW, j[0].geometry != "hemisphere"))
-
-
-SLOW = ("large_deformation", "viscoelastic")
-"""Candidates whose runs cost several linear ones."""
+    effects = registry()
+    slow = {name for name, e in effects.items() if e.cost != "linear"}  # runs that cost several linear ones
+    return sorted(jobs, key=lambda j: (not j[1].effects or j[1].effects[-1].name not in slow, j[0].geometry != "hemisphere"))
 
 
 def _unit(effect: str, parameter: str | None) -> str:
-    from fem.effects import REGISTRY
-
-    return next((p.unit for p in REGISTRY[effect].parameters if p.name == parameter), "")
+    return next((p.unit for p in registry()[effect].parameters if p.name == parameter), "")
 
 
 def _with_effect(cfg: ModelConfig, cand: Candidate, value: Any) -> ModelConfig:

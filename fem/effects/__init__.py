@@ -1,13 +1,16 @@
-"""The library of optional physical effects: one module per effect, registered explicitly in ``REGISTRY``.
+"""The library of optional physical effects: the built-in ones, one module each, and plug-ins installed
+under the entry-point group ``targetmotion.effects``.
 
 The baseline model (linear elastic, small strain, rigid flat indentor, Coulomb friction 0.1, bonded
 support, no damage) needs no effect. ``ModelConfig(effects=[{"name": ..., "params": {...}}])`` or
 ``targetmotion simulate --effect NAME:key=value,...`` switches one on; ``targetmotion effects --json`` lists
 them. Each effect declares its parameters (units, bounds, default, and the baseline value at which it
 reduces exactly to the baseline model) and writes its settings into ``Physics`` (``resolve_physics``),
-which is all that ``fem.model`` reads.
+which is all that ``fem.model`` reads. ``registry()`` is every effect by name, plug-ins included; a plug-in
+is an ``Effect`` subclass named by an entry point (``my_effect = "my_package.module:MyEffect"``), and one that
+fails to load, or takes a built-in's name, is an error naming the entry point.
 
->>> sorted(REGISTRY)[:3]
+>>> sorted(registry())[:3]
 ['contact_friction', 'gravity', 'indentor_edge']
 >>> resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "contact_friction", "params": {"law": "bonded"}}])).friction
 inf
@@ -15,10 +18,11 @@ inf
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from importlib.metadata import entry_points
 from typing import Any
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import COSTS, DiagnosisGrid, Effect, Parameter, Physics
 from fem.effects.contact_friction import ContactFriction
 from fem.effects.gravity import Gravity
 from fem.effects.indentor_edge import IndentorEdge
@@ -30,34 +34,73 @@ from fem.effects.support_condition import SupportCondition
 from fem.effects.viscoelastic import Viscoelastic
 from fem.params import ModelConfig, PhantomParams
 
-REGISTRY: dict[str, type[Effect]] = {
+ENTRY_POINT_GROUP = "targetmotion.effects"
+BUILT_IN: dict[str, type[Effect]] = {
     e.name: e
     for e in (LargeDeformation, NearIncompressible, ContactFriction, SupportCondition, Rupture, Viscoelastic, InterfaceSlip, Gravity,
               IndentorEdge)
 }
+_REGISTRY: dict[str, type[Effect]] | None = None
 
-__all__ = ["REGISTRY", "Effect", "Parameter", "Physics", "describe_effects", "resolve_physics", "validate_effects"]
+__all__ = ["BUILT_IN", "COSTS", "ENTRY_POINT_GROUP", "DiagnosisGrid", "Effect", "Parameter", "Physics", "describe_effects",
+           "plugin_versions", "registry", "resolve_physics", "validate_effects"]
+
+
+def registry() -> Mapping[str, type[Effect]]:
+    """Every effect by name: the built-ins, then the installed plug-ins (found once per process)."""
+    global _REGISTRY
+    if _REGISTRY is None:
+        found = dict(BUILT_IN)
+        for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+            found[ep.name] = _plugin(ep, found)
+        _REGISTRY = found
+    return _REGISTRY
+
+
+def _plugin(ep: Any, known: Mapping[str, type[Effect]]) -> type[Effect]:
+    """The ``Effect`` class an entry point names, checked as an effect; its version from its distribution."""
+    where = f"effect plug-in {ep.name!r} ({ep.value}, entry-point group {ENTRY_POINT_GROUP})"
+    try:
+        cls = ep.load()
+    except Exception as exc:  # a broken plug-in must name itself, not break every command with a traceback
+        raise ValueError(f"{where}: cannot be loaded: {type(exc).__name__}: {exc}") from None
+    if not (isinstance(cls, type) and issubclass(cls, Effect)):
+        raise ValueError(f"{where}: is {cls!r}; expected a subclass of fem.effects.Effect")
+    if getattr(cls, "name", None) != ep.name:
+        raise ValueError(f"{where}: the class's name is {getattr(cls, 'name', None)!r}; the entry point's name must be the effect's name")
+    if ep.name in known:
+        raise ValueError(f"{where}: {ep.name!r} is already an effect ({known[ep.name].source}); choose another name")
+    problems = cls.declaration_problems()
+    if problems:
+        raise ValueError(f"{where}: {problems[0]}")
+    dist = getattr(ep, "dist", None)
+    cls.source = dist.name if dist is not None else ep.value.split(":")[0]
+    cls.version = dist.version if dist is not None else "unknown"
+    return cls
 
 
 def _lookup(name: str) -> type[Effect]:
-    if name not in REGISTRY:
-        raise ValueError(f"ModelConfig.effects: unknown effect {name!r}; known effects: {', '.join(sorted(REGISTRY))}")
-    return REGISTRY[name]
+    effects = registry()
+    if name not in effects:
+        raise ValueError(f"ModelConfig.effects: unknown effect {name!r}; known effects: {', '.join(sorted(effects))}")
+    return effects[name]
 
 
-def validate_effects(effects: Iterable[Any]) -> None:
-    """Raise ``ValueError`` for an unknown effect, a bad parameter, a repeated or an incompatible effect."""
+def validate_effects(effects: Iterable[Any], config: ModelConfig | None = None) -> None:
+    """Raise ``ValueError`` for an unknown effect, a bad parameter, a repeated effect, or one whose
+    ``conflicts`` names a reason (``config``: the rest of the configuration, the baseline's if not given)."""
     effects = list(effects)
-    names = [e.name for e in effects]
+    names = tuple(e.name for e in effects)
     for e in effects:
         _lookup(e.name).resolve(e.params)
     for name in set(names):
         if names.count(name) > 1:
             raise ValueError(f"ModelConfig.effects: {name!r} is given {names.count(name)} times; give it once with all its parameters")
+    config = ModelConfig() if config is None else config
     for e in effects:
-        for other, why in _lookup(e.name).incompatible.items():
-            if other in names:
-                raise ValueError(f"ModelConfig.effects: {e.name!r} cannot be combined with {other!r}: {why}")
+        problems = _lookup(e.name).conflicts(config, names)
+        if problems:
+            raise ValueError(f"ModelConfig.effects: {problems[0]}")
 
 
 def resolve_physics(params: PhantomParams, config: ModelConfig) -> Physics:
@@ -65,15 +108,15 @@ def resolve_physics(params: PhantomParams, config: ModelConfig) -> Physics:
     physics = Physics(phantom=params, friction=float("inf") if config.friction == "bonded" else float(config.friction))
     for e in config.effects:
         effect = _lookup(e.name)
-        if effect is ContactFriction and config.friction != ModelConfig().friction:
-            raise ValueError(
-                f"ModelConfig: friction {config.friction!r} and the 'contact_friction' effect both set the contact law; "
-                "give it in one place"
-            )
         physics = effect.apply(physics, effect.resolve(e.params))
     return physics
 
 
+def plugin_versions(config: ModelConfig) -> dict[str, str]:
+    """The plug-in effects ``config`` switches on, with their versions (built-ins are keyed by the model's)."""
+    return {e.name: str(_lookup(e.name).version) for e in config.effects if e.name not in BUILT_IN}
+
+
 def describe_effects() -> list[dict[str, Any]]:
-    """Every registered effect as a JSON-ready description (``targetmotion effects --json``)."""
-    return [REGISTRY[name].describe() for name in REGISTRY]
+    """Every effect, plug-ins included, as a JSON-ready description (``targetmotion effects --json``)."""
+    return [effect.describe() for effect in registry().values()]

@@ -2,8 +2,9 @@
 
 An effect is a small declarative class: its name, a one-line physical description, its parameters (unit,
 bounds, default, and the value at which it reduces exactly to the baseline model), the measurements that
-can reveal it, the effects it cannot be combined with, and ``apply``, which writes its settings into a
-``Physics`` record. ``fem.model`` reads only ``Physics``; it never looks at effect names. The numerical
+can reveal it, what it conflicts with (``conflicts``), its cost class, the grid ``diagnose`` fits it over,
+and ``apply``, which writes its settings into a ``Physics`` record. Effects outside the package register
+under the entry-point group ``targetmotion.effects`` (``fem.effects.registry``). ``fem.model`` reads only ``Physics``; it never looks at effect names. The numerical
 work an effect needs (a foundation's springs, a Prony integrator, a Newton solver) lives in the effect's
 own module and is called from the model through ``Physics``.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -20,11 +21,15 @@ from fem.params import PhantomParams
 
 REVEALED_BY = ("force", "time series", "large indentation", "boundary case", "misalignment")
 """The kinds of measurement an effect can declare it shows up in."""
+COSTS = ("linear", "stepped", "nonlinear")
+"""An effect's cost class: one linear solve per load step (the baseline's cost), extra time steps of linear
+solves (relaxation), or Newton iterations per step; ``diagnose`` runs the costlier grids first."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Parameter:
-    """One parameter of an effect. Numeric unless ``choices`` is given."""
+    """One parameter of an effect. Numeric unless ``choices`` is given. Keyword-only: a default, a baseline
+    and two bounds side by side are otherwise indistinguishable."""
 
     name: str
     unit: str
@@ -36,6 +41,25 @@ class Parameter:
     low: float | None = None
     high: float | None = None
     choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        where = f"Parameter {self.name!r}"
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise TypeError(f"Parameter.name: got {self.name!r}; expected an identifier (it is a key in --effect NAME:key=value)")
+        object.__setattr__(self, "choices", tuple(self.choices))
+        if self.choices:
+            for which in ("default", "baseline"):
+                if getattr(self, which) not in self.choices:
+                    raise TypeError(f"{where}: {which} {getattr(self, which)!r} is not one of its choices {self.choices}")
+            return
+        if self.low is None or self.high is None or not self.low <= self.high:
+            raise TypeError(f"{where}: a numeric parameter needs bounds low <= high; got low={self.low!r}, high={self.high!r}")
+        for which in ("default", "baseline"):
+            value = getattr(self, which)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"{where}: {which} {value!r} is not a number")
+        if not self.low <= self.default <= self.high:
+            raise TypeError(f"{where}: default {self.default!r} outside its bounds [{self.low:g}, {self.high:g}]")
 
     def check(self, effect: str, value: Any) -> float | str:
         where = f"effect {effect!r}, parameter {self.name!r}"
@@ -100,6 +124,11 @@ class Physics:
     large_deformation: bool = False
     indentor_edge_radius_mm: float = 0.0
     """The indentor rim's fillet radius (``0``: the sharp flat punch)."""
+    stiffness_terms: tuple[tuple[str, Callable[..., Any]], ...] = ()
+    """Extra linear-elastic weak-form terms, ``(effect, term)``: ``term(pm, basis, physics)`` returns the
+    ``(3 N, 3 N)`` sparse matrix (DOFs interleaved ``3 s + i`` over ``basis``' ``N`` scalar DOFs, as
+    ``skfem.ElementVector`` numbers them) added to the stiffness before the support's reduction; ``pm`` is
+    the ``fem.mesh.PhantomMesh`` (materials, named facets, geometry). Added with ``add_stiffness``."""
     owners: Mapping[str, str] = field(default_factory=dict)
     """Which effect set each field (so that two effects cannot silently set the same one)."""
 
@@ -113,6 +142,35 @@ class Physics:
         owners = {**self.owners, **{name: effect for name in changes}}
         return dataclasses.replace(self, owners=owners, **changes)
 
+    def add_stiffness(self, effect: str, term: Callable[..., Any]) -> Physics:
+        """With ``term`` added to the stiffness (see ``stiffness_terms``): the extension point of an effect
+        whose physics is a material law or a spring the linear model can hold (several effects may add one)."""
+        if not callable(term):
+            raise TypeError(f"effect {effect!r}: add_stiffness takes a callable term(pm, basis, physics); got {term!r}")
+        return dataclasses.replace(self, stiffness_terms=(*self.stiffness_terms, (effect, term)))
+
+
+@dataclass(frozen=True, kw_only=True)
+class DiagnosisGrid:
+    """How ``diagnose`` fits an effect: the values of one parameter it runs (the others at ``fixed``) and
+    interpolates between; ``parameter=None`` for an effect without parameters (one run, on or off)."""
+
+    parameter: str | None
+    values: tuple[Any, ...]
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+    threshold: bool = False
+    """The parameter is a force threshold: a point's prediction jumps where it crosses the point's force."""
+    held_at: tuple[Any, ...] = ()
+    """For a threshold: the values at which the punctured phantom's sensitivities to the uncertain parameters
+    are run (a punctured point takes those of the value nearest the fitted one that punctures it too)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "values", tuple(self.values))
+        object.__setattr__(self, "held_at", tuple(self.held_at))
+        object.__setattr__(self, "fixed", dict(self.fixed))
+        if not self.values:
+            raise TypeError("DiagnosisGrid.values: empty; give the parameter values diagnose should run")
+
 
 class Effect:
     """Base class of the effects. Subclasses set the class attributes and implement ``apply``."""
@@ -122,9 +180,49 @@ class Effect:
     parameters: ClassVar[tuple[Parameter, ...]] = ()
     revealed_by: ClassVar[tuple[str, ...]] = ()
     incompatible: ClassVar[Mapping[str, str]] = {}
-    """Other effects it cannot run with, and why."""
-    nonlinear: ClassVar[bool] = False
-    """Whether it makes the solve nonlinear (its cost is benchmarked against the linear run)."""
+    """Other effects it cannot run with, and why (``conflicts`` reads it; override that for other rules)."""
+    cost: ClassVar[str] = "linear"
+    """One of ``COSTS``."""
+    diagnosis: ClassVar[DiagnosisGrid | None] = None
+    """The grid ``diagnose`` fits it over; ``None``: not a diagnosis candidate."""
+    version: ClassVar[str | None] = None
+    """A plug-in's version (its distribution's, set at discovery); built-ins have none: their runs are keyed by
+    the model version alone."""
+    source: ClassVar[str] = "built-in"
+    """Where it comes from: ``built-in`` or the plug-in's distribution name."""
+
+    @classmethod
+    def declaration_problems(cls) -> list[str]:
+        """What is wrong with the class's declarations (empty if nothing): checked for every plug-in when it
+        is discovered, so that a mistake names the effect instead of failing inside a run."""
+        out = []
+        for attr in ("name", "description"):
+            if not isinstance(getattr(cls, attr, None), str) or not getattr(cls, attr):
+                out.append(f"{attr} must be a non-empty string")
+        if not all(isinstance(p, Parameter) for p in cls.parameters):
+            out.append("parameters must be a tuple of fem.effects.Parameter")
+        unknown = [r for r in cls.revealed_by if r not in REVEALED_BY]
+        if unknown:
+            out.append(f"revealed_by {unknown[0]!r}; allowed: {', '.join(REVEALED_BY)}")
+        if cls.cost not in COSTS:
+            out.append(f"cost {cls.cost!r}; allowed: {', '.join(COSTS)}")
+        g = cls.diagnosis
+        if g is not None:
+            names = [p.name for p in cls.parameters if isinstance(p, Parameter)]
+            if not isinstance(g, DiagnosisGrid):
+                out.append("diagnosis must be a fem.effects.DiagnosisGrid or None")
+            elif g.parameter is not None and g.parameter not in names:
+                out.append(f"diagnosis.parameter {g.parameter!r} is not one of its parameters ({', '.join(names) or 'none'})")
+            elif g.parameter is None and names and not g.fixed:
+                out.append("diagnosis.parameter is None but the effect has parameters: name the one diagnose fits")
+        if "apply" not in vars(cls) and not any("apply" in vars(b) for b in cls.__mro__[1:-2]):
+            out.append("apply is not implemented")
+        return out
+
+    @classmethod
+    def conflicts(cls, config: Any, names: tuple[str, ...]) -> list[str]:
+        """Why it cannot run in ``config`` (a ``ModelConfig``) with the effects ``names``; empty if it can."""
+        return [f"{cls.name!r} cannot be combined with {other!r}: {why}" for other, why in cls.incompatible.items() if other in names]
 
     @classmethod
     def resolve(cls, given: Mapping[str, Any]) -> dict[str, float | str]:
@@ -153,5 +251,10 @@ class Effect:
             "parameters": [p.describe() for p in cls.parameters],
             "revealed_by": list(cls.revealed_by),
             "incompatible_with": dict(cls.incompatible),
-            "nonlinear": cls.nonlinear,
+            "cost": cls.cost,
+            "diagnosis": None if cls.diagnosis is None else {
+                "parameter": cls.diagnosis.parameter, "values": [_json_number(v) for v in cls.diagnosis.values],
+                "fixed": dict(cls.diagnosis.fixed)},
+            "source": cls.source,
+            "version": cls.version,
         }

@@ -11,7 +11,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
+from fem.params import ModelConfig
 
 LAWS = ("frictionless", "coulomb", "bonded")
 
@@ -20,14 +21,26 @@ class ContactFriction(Effect):
     name = "contact_friction"
     description = "contact law between the rigid indentor and the skin: frictionless, Coulomb, or bonded (stick)"
     parameters = (
-        Parameter("law", "", "frictionless, coulomb (with the coefficient) or bonded", "coulomb", "coulomb", choices=LAWS),
-        Parameter("coefficient", "1", "Coulomb friction coefficient (law 'coulomb')", 0.1, 0.1, 0.0, 2.0),
+        Parameter(name="law", unit="",
+            description="frictionless, coulomb (with the coefficient) or bonded",
+            default="coulomb", baseline="coulomb", choices=LAWS),
+        Parameter(name="coefficient", unit="1",
+            description="Coulomb friction coefficient (law 'coulomb')",
+            default=0.1, baseline=0.1, low=0.0, high=2.0),
     )
     revealed_by = ("force", "misalignment")
+    diagnosis = DiagnosisGrid(parameter="coefficient", values=(0.0, 0.2, 0.4, 0.6, 0.8, 1.0), fixed={"law": "coulomb"})
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:
         return values["law"] == "coulomb" and values["coefficient"] == 0.1
+
+    @classmethod
+    def conflicts(cls, config: Any, names: tuple[str, ...]) -> list[str]:
+        out = super().conflicts(config, names)
+        if config.friction != ModelConfig().friction:  # the contact law in two places: say which one wins
+            out.append(f"friction {config.friction!r} and the 'contact_friction' effect both set the contact law; give it in one place")
+        return out
 
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:

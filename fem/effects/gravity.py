@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from skfem import Basis, LinearForm
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 G_M_S2 = 9.81
 KG_M3_TO_N_MM3 = G_M_S2 * 1e-9
@@ -28,8 +28,13 @@ KG_M3_TO_N_MM3 = G_M_S2 * 1e-9
 class Gravity(Effect):
     name = "gravity"
     description = "the phantom's own weight (body force) applied as a preload before the indentation"
-    parameters = (Parameter("density_kg_m3", "kg/m^3", "mass density of every material", 1000.0, 0.0, 0.0, 3000.0),)
+    parameters = (
+        Parameter(name="density_kg_m3", unit="kg/m^3",
+            description="mass density of every material",
+            default=1000.0, baseline=0.0, low=0.0, high=3000.0),
+    )
     revealed_by = ("large indentation", "boundary case")
+    diagnosis = DiagnosisGrid(parameter="density_kg_m3", values=(500.0, 2000.0))
 
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:

@@ -32,8 +32,12 @@ from fem.effects.base import Effect, Parameter, Physics
 class IndentorEdge(Effect):
     name = "indentor_edge"
     description = "the indentor's rim rounded with an edge radius (the flat face's sharp corner replaced by a fillet)"
-    parameters = (Parameter("edge_radius_mm", "mm", "radius of the fillet between the flat face and the side, at most "
-                            "the indentor's radius", 0.25, 0.0, 0.0, 5.0),)
+    parameters = (
+        Parameter(name="edge_radius_mm", unit="mm",
+            description="radius of the fillet between the flat face and the side, at most the "
+                        "indentor's radius",
+            default=0.25, baseline=0.0, low=0.0, high=5.0),
+    )
     revealed_by = ("force", "large indentation")
 
     @classmethod

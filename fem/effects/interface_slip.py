@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis, BilinearForm, FacetBasis, MeshTet
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 from fem.mesh import MATERIALS, PhantomMesh
 
 TARGET = MATERIALS.index("target")
@@ -31,10 +31,12 @@ class InterfaceSlip(Effect):
     name = "interface_slip"
     description = "the target bonded to the gel or sliding in its cavity (normal contact kept, tangential shear stiffness)"
     parameters = (
-        Parameter("shear_stiffness", "N/mm^3", "tangential stiffness of the target/gel interface per unit area",
-                  1e-5, math.inf, 1e-7, math.inf),
+        Parameter(name="shear_stiffness", unit="N/mm^3",
+            description="tangential stiffness of the target/gel interface per unit area",
+            default=1e-5, baseline=math.inf, low=1e-7, high=math.inf),
     )
     revealed_by = ("misalignment",)
+    diagnosis = DiagnosisGrid(parameter="shear_stiffness", values=(1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2))
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:

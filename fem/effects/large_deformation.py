@@ -45,7 +45,7 @@ from skfem import Basis
 
 from fem.anderson import Anderson
 from fem.assembly import BlockPattern, lame_parameters, shape_gradients
-from fem.effects.base import Effect, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Physics
 from fem.effects.rupture import rupture_outputs
 from fem.errors import SolverError
 
@@ -105,7 +105,8 @@ class LargeDeformation(Effect):
     name = "large_deformation"
     description = "geometric nonlinearity: compressible neo-Hookean material, total Lagrangian, Newton per load step"
     revealed_by = ("large indentation", "force")
-    nonlinear = True
+    diagnosis = DiagnosisGrid(parameter=None, values=(None,))
+    cost = "nonlinear"
     incompatible = {
         "viscoelastic": "finite-strain viscoelasticity is not implemented (the Prony integrator is linear)",
         "near_incompressible": "the mean-dilatation formulation is linear; a finite-strain mixed element is not implemented",

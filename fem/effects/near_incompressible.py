@@ -23,17 +23,22 @@ import scipy.sparse as sp
 from skfem import Basis
 
 from fem.assembly import mean_shape_gradients
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 
 class NearIncompressible(Effect):
     name = "near_incompressible"
     description = "Poisson ratio up to 0.4999 for the gel (mean-dilatation P2/P0 mixed formulation, no locking)"
     parameters = (
-        Parameter("poisson_ratio", "1", "Poisson ratio of the gel (of every material with scope 'all')", 0.495, 0.3, 0.0, 0.4999),
-        Parameter("scope", "", "which materials: the gel only, or all", "gel", "gel", choices=("gel", "all")),
+        Parameter(name="poisson_ratio", unit="1",
+            description="Poisson ratio of the gel (of every material with scope 'all')",
+            default=0.495, baseline=0.3, low=0.0, high=0.4999),
+        Parameter(name="scope", unit="",
+            description="which materials: the gel only, or all",
+            default="gel", baseline="gel", choices=("gel", "all")),
     )
     revealed_by = ("force", "boundary case")
+    diagnosis = DiagnosisGrid(parameter="poisson_ratio", values=(0.2, 0.35, 0.4, 0.44, 0.47, 0.49, 0.499), fixed={"scope": "gel"})
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from skfem import Basis
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 
 class Rupture(Effect):
@@ -41,14 +41,21 @@ class Rupture(Effect):
     description = ("the skin punctures at an indentor-force or a skin-strain threshold; past it the indentor cuts in "
                    "at a residual force")
     parameters = (
-        Parameter("threshold_n", "N", "indentor force at which the skin punctures", 0.4, math.inf, 0.001, math.inf),
-        Parameter("strain_threshold", "1", "largest principal strain of a skin element at which the skin punctures "
-                  "(small strain; Green-Lagrange with large_deformation; a gravity preload's included); given "
-                  "without threshold_n, the force threshold is off", math.inf, math.inf, 1e-4, math.inf),
-        Parameter("residual_fraction", "1", "cutting force after puncture, as a fraction of the force at puncture",
-                  0.5, 1.0, 0.0, 1.0),
+        Parameter(name="threshold_n", unit="N",
+            description="indentor force at which the skin punctures",
+            default=0.4, baseline=math.inf, low=0.001, high=math.inf),
+        Parameter(name="strain_threshold", unit="1",
+            description="largest principal strain of a skin element at which the skin punctures "
+                        "(small strain; Green-Lagrange with large_deformation; a gravity preload's"
+                        " included); given without threshold_n, the force threshold is off",
+            default=math.inf, baseline=math.inf, low=1e-4, high=math.inf),
+        Parameter(name="residual_fraction", unit="1",
+            description="cutting force after puncture, as a fraction of the force at puncture",
+            default=0.5, baseline=1.0, low=0.0, high=1.0),
     )
     revealed_by = ("force", "large indentation")
+    diagnosis = DiagnosisGrid(parameter="threshold_n", values=(0.05, 0.08, 0.12, 0.18, 0.25, 0.32, 0.4, 0.5, 0.62, 0.77, 1.0, 1.5),
+                              fixed={"residual_fraction": 0.5}, threshold=True, held_at=(0.05, 0.12, 0.25, 0.4))
 
     @classmethod
     def resolve(cls, given: Mapping[str, Any]) -> dict[str, float | str]:

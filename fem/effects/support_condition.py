@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import BilinearForm, FacetBasis
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 MODES = ("bonded", "sliding", "partial", "foundation")
 
@@ -34,11 +34,18 @@ class SupportCondition(Effect):
     name = "support_condition"
     description = "how the back face is held: bonded, sliding (frictionless), partly removed, or on an elastic foundation"
     parameters = (
-        Parameter("mode", "", "bonded, sliding, partial or foundation", "sliding", "bonded", choices=MODES),
-        Parameter("removed_fraction", "1", "freed fraction of the face's area (mode 'partial')", 0.5, 0.5, 0.05, 0.9),
-        Parameter("stiffness", "N/mm^3", "foundation stiffness per unit area (mode 'foundation')", 1e-3, math.inf, 1e-9, math.inf),
+        Parameter(name="mode", unit="",
+            description="bonded, sliding, partial or foundation",
+            default="sliding", baseline="bonded", choices=MODES),
+        Parameter(name="removed_fraction", unit="1",
+            description="freed fraction of the face's area (mode 'partial')",
+            default=0.5, baseline=0.5, low=0.05, high=0.9),
+        Parameter(name="stiffness", unit="N/mm^3",
+            description="foundation stiffness per unit area (mode 'foundation')",
+            default=1e-3, baseline=math.inf, low=1e-9, high=math.inf),
     )
     revealed_by = ("boundary case", "large indentation")
+    diagnosis = DiagnosisGrid(parameter="stiffness", values=(1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2), fixed={"mode": "foundation"})
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:

@@ -29,21 +29,35 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 
 class Viscoelastic(Effect):
     name = "viscoelastic"
     description = "Prony-series relaxation of the gel, indented at a constant speed and then held (time series)"
     parameters = (
-        Parameter("g1", "1", "relative modulus of the first relaxing branch", 0.5, 0.0, 0.0, 0.95),
-        Parameter("tau1_s", "s", "relaxation time of the first branch", 1.0, 1.0, 1e-3, 1e4),
-        Parameter("g2", "1", "relative modulus of the second branch (0: one term)", 0.0, 0.0, 0.0, 0.95),
-        Parameter("tau2_s", "s", "relaxation time of the second branch", 10.0, 10.0, 1e-3, 1e4),
-        Parameter("speed_mm_s", "mm/s", "indentation speed", 2.0, 2.0, 1e-4, 1e3),
-        Parameter("hold_s", "s", "hold at the final indentation after the travel", 1.0, 1.0, 0.0, 600.0),
+        Parameter(name="g1", unit="1",
+            description="relative modulus of the first relaxing branch",
+            default=0.5, baseline=0.0, low=0.0, high=0.95),
+        Parameter(name="tau1_s", unit="s",
+            description="relaxation time of the first branch",
+            default=1.0, baseline=1.0, low=1e-3, high=1e4),
+        Parameter(name="g2", unit="1",
+            description="relative modulus of the second branch (0: one term)",
+            default=0.0, baseline=0.0, low=0.0, high=0.95),
+        Parameter(name="tau2_s", unit="s",
+            description="relaxation time of the second branch",
+            default=10.0, baseline=10.0, low=1e-3, high=1e4),
+        Parameter(name="speed_mm_s", unit="mm/s",
+            description="indentation speed",
+            default=2.0, baseline=2.0, low=1e-4, high=1e3),
+        Parameter(name="hold_s", unit="s",
+            description="hold at the final indentation after the travel",
+            default=1.0, baseline=1.0, low=0.0, high=600.0),
     )
     revealed_by = ("time series", "force")
+    diagnosis = DiagnosisGrid(parameter="g1", values=(0.1, 0.25, 0.4, 0.55, 0.7, 0.85), fixed={"tau1_s": 1.0})
+    cost = "stepped"
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:
