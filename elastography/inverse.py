@@ -32,7 +32,6 @@ from scipy.integrate import cumulative_trapezoid
 from scipy.interpolate import RegularGridInterpolator
 from scipy.ndimage import gaussian_filter
 from skfem import Basis, ElementQuad1, ElementVector, MeshQuad
-from skfem.quadrature import get_quadrature
 
 from elastography.forward import plane_stress_lame, plane_stress_stiffness
 from elastography.images import StrainImage
@@ -172,7 +171,9 @@ def _operator(cfg: InverseConfig) -> _Operator:
     fd = ~is_fixed[rows] & is_fixed[cols]
     K_ff, map_ff = _pattern(index[rows[ff]], index[cols[ff]], coo.data[ff], elem[ff], mesh.nelements, (free.size, free.size))
     K_fd, map_fd = _pattern(index[rows[fd]], index_d[cols[fd]], coo.data[fd], elem[fd], mesh.nelements, (free.size, fixed.size))
-    centre = Basis(mesh, ElementVector(ElementQuad1()), quadrature=get_quadrature(mesh.refdom, 1))
+    # One point at the reference square's centre: a rule of order 1 for quadrilaterals is 2 x 2 Gauss, whose
+    # first point lies 0.29 of an element off the centre and shifted every reconstruction to one side.
+    centre = Basis(mesh, ElementVector(ElementQuad1()), quadrature=(np.array([[0.5], [0.5]]), np.array([1.0])))
     return _Operator(basis, K_ff, map_ff, K_fd, map_fd, free, fixed, centre)
 
 

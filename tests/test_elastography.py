@@ -144,6 +144,16 @@ def test_inverse_homogeneous_image_gives_unit_modulus_in_one_iteration():
     assert m.converged and m.iterations == 1 and m.modulus.shape == (120, 120)
 
 
+def test_a_mirror_symmetric_image_gives_a_symmetric_answer():
+    """The model strain is evaluated at the element centres: a left-right symmetric, noise-free image gives a
+    modulus map symmetric to round-off and the target on the axis (a 2 x 2 Gauss point put it 0.075 mm off)."""
+    img = simulate_strain_image(Phantom2D(skin_modulus_ratio=10.0, target_modulus_ratio=10.0, target_x_mm=0.0), noise=0.0)
+    sym = StrainImage(0.5 * (img.strain + img.strain[:, ::-1]), img.pixel_spacing_mm, img.origin_mm)
+    E = reconstruct(sym).modulus
+    assert np.abs(E - E[:, ::-1]).max() <= 1e-9 * E.max()
+    assert abs(run_elastography(sym).segmentation.values["target_x_mm"]) <= 0.003
+
+
 def test_inverse_errors_name_what_is_wrong():
     with pytest.raises(ReconstructionError, match=r"inverse mesh .* 30 x 30 mm\) is larger than the strain image .* 10 x 10 mm"):
         reconstruct(StrainImage(np.full((50, 50), -0.02), (0.2, 0.2)))
