@@ -92,6 +92,17 @@ def test_the_plan_samples_friction_and_support_and_names_what_drives_the_miss(pl
     assert full.ok and {d["name"] for d in full.inputs} == {"friction"}
 
 
+def test_the_bound_with_an_input_known_matches_a_plan_made_knowing_it(planner):
+    """``bound_if_known_mm`` re-aims the plan's draws to first order along the entry instead of searching
+    again: it must agree with a plan that is given the input exactly (at the draws' mean) and searches."""
+    plan = planner.plan(PARTIAL, tolerance_mm=100.0, samples=4096)
+    by = {d["name"]: d for d in plan.inputs}
+    cols = PhantomEstimate.from_params(PARTIAL).sample_columns(4096, seed=0)
+    known = planner.plan(PhantomEstimate.from_params(PARTIAL, friction=float(np.mean(cols["friction"])), friction_sd=0.0),
+                         tolerance_mm=100.0, samples=4096)
+    assert by["friction"]["bound_if_known_mm"] == pytest.approx(known.residual_miss_hi_mm, rel=0.1, abs=0.01)
+
+
 def test_a_test_push_narrows_the_priors_and_the_remade_plan_hits_the_truth(planner):
     truth_f, truth_frac = 0.3, 0.45
     push = _truth_push(planner, PARTIAL, truth_f, truth_frac)
