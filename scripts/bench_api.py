@@ -6,7 +6,8 @@
 
 1. In process (one BLAS thread, as the server): ``Planner.plan`` for the paper's cases, ``--calls`` calls each timed on its own (p50/p99 ms),
    against one ``Surrogate.predict`` call in the same process (the ratio is the cost of planning over one
-   prediction). Goal: p99 <= 2 ms.
+   prediction); each case as given (friction and support drawn from their priors, 256 draws) and with
+   every input known (``NAME_known``: the explicit plan). Goal: p99 <= 2 ms (set for explicit plans).
 2. Over HTTP: ``targetmotion serve`` started as a subprocess on loopback, ``scripts/loadgen.py`` as a
    separate process, ``--clients`` concurrent keep-alive clients:
    - open loop, each client ``--rate`` plans per second (goal at 50 clients: p50 <= 5 ms, p99 <= 20 ms,
@@ -35,6 +36,7 @@ import requests
 
 from fem.io import atomic_write_text
 from fem.params import PhantomParams
+from planner.estimate import PhantomEstimate
 from planner.planning import Planner
 
 CASES = {
@@ -66,9 +68,13 @@ def in_process(model: str, calls: int) -> dict:
     base = _timed(lambda: planner.model.predict(PhantomParams(), 6.0), calls)
     out["predict"] = {"p50_ms": float(np.percentile(base, 50)), "p99_ms": float(np.percentile(base, 99))}
     for name, p in CASES.items():
-        t = _timed(lambda p=p: planner.plan(p, 6.0), calls)
-        out[name] = {"p50_ms": float(np.percentile(t, 50)), "p99_ms": float(np.percentile(t, 99)),
-                     "ratio_to_predict_p50": float(np.percentile(t, 50) / out["predict"]["p50_ms"])}
+        # As given (the friction and support sampled from their priors), and with every input known: the
+        # explicit plan that issue 6's goal was set for (one row per entry, no draws).
+        known = PhantomEstimate.from_params(p, friction=0.3, friction_sd=0.0, support_edge_sd_mm=0.0)
+        for label, target in ((name, p), (f"{name}_known", known)):
+            t = _timed(lambda target=target: planner.plan(target, 6.0), calls)
+            out[label] = {"p50_ms": float(np.percentile(t, 50)), "p99_ms": float(np.percentile(t, 99)),
+                          "ratio_to_predict_p50": float(np.percentile(t, 50) / out["predict"]["p50_ms"])}
     return out
 
 
@@ -251,9 +257,9 @@ def main() -> int:
     http = over_http(args.model, args.clients, args.seconds, args.rate)
     print(f"in process ({args.calls} calls each): one Surrogate.predict p50 {local['predict']['p50_ms']:.3f} ms, "
           f"p99 {local['predict']['p99_ms']:.3f} ms")
-    for name in CASES:
+    for name in (n + k for n in CASES for k in ("", "_known")):
         r = local[name]
-        print(f"  plan {name:22s} p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  ({r['ratio_to_predict_p50']:.1f}x one predict)"
+        print(f"  plan {name:28s} p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  ({r['ratio_to_predict_p50']:.1f}x one predict)"
               f"  goal p99 <= {GOALS['plan_p99_ms']:g} ms: {'met' if r['p99_ms'] <= GOALS['plan_p99_ms'] else 'MISSED'}")
     for key, label in (("open_plan", "POST /v1/plan, open loop"), ("open_predict", "POST /v1/predict, open loop"),
                        ("closed_plan", "POST /v1/plan, closed loop (capacity)")):
