@@ -170,3 +170,38 @@ def test_every_built_in_is_well_declared_and_the_conflict_hook_speaks():
     assert BUILT_IN["viscoelastic"].cost == "stepped" and BUILT_IN["large_deformation"].cost == "nonlinear"
     with pytest.raises(ValueError, match="friction 0.3 and the 'contact_friction' effect both set the contact law"):
         ModelConfig(friction=0.3, effects=[{"name": "contact_friction"}])
+
+
+PLUGIN_TRUTH = Path(__file__).resolve().parents[1] / "runs" / "cache" / "plugin_truth"
+"""The committed fine-mesh FE runs behind the graded-gel measurement files (``python
+scripts/plugin_diagnosis.py`` makes them; a missing one is run into the test's copy)."""
+
+
+@pytest.mark.slow
+def test_diagnose_finds_the_plugins_effect_and_the_error_falls(with_plugin, tmp_path):
+    """Data with the graded gel hidden (fine-mesh truth, perturbed phantoms, three repeats, as the battery
+    makes its files), three seeds: the built-in library cannot explain it; with the plug-in installed
+    diagnose names it first, fits it within 10 %, and the applied fit halves the held-out error. (Its 95 %
+    interval covers the truth in 2 of the 3 seeds, ``scripts/plugin_diagnosis.py``: the diagnosis's
+    intervals are issue 30's to make honest; the coverage joins this test then.)"""
+    from fem.params import EffectSpec
+    from validation.diagnose import candidates, diagnose
+    from validation.synthetic import Truth, measurements
+
+    truth_store = shutil.copytree(PLUGIN_TRUTH, tmp_path / "truth")
+    diag_store = tmp_path / "diagnose"  # diagnosed from nothing, as CI would
+    built_in = [n for n in candidates() if n in BUILT_IN]
+    assert "graded_gel" in candidates() and "graded_gel" not in built_in
+    gradient = 0.03
+    for seed in (1, 2, 3):
+        df = measurements(Truth(EffectSpec("graded_gel", {"gradient_per_mm": gradient}), seed), truth_store)
+        without = diagnose(df, ModelConfig(), effects=built_in, cache=diag_store)
+        assert without.outcome == "not_in_library", (seed, without.message)
+        d = diagnose(df, ModelConfig(), cache=diag_store)
+        top = d.ranking[0]
+        assert d.outcome == "missing" and top.name == "graded_gel", (seed, d.message)
+        assert top.best == pytest.approx(gradient, rel=0.1), (seed, top.best, top.interval)
+        assert top.heldout_rms_z <= 0.5 * d.baseline_heldout_rms_z, (seed, d.message)
+        applied = d.best_config()
+        assert [e.name for e in applied.effects] == ["graded_gel"]
+        assert applied.effects[0].params["gradient_per_mm"] == pytest.approx(top.best)
