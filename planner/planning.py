@@ -67,8 +67,9 @@ DEFAULT_INDENTATION_MM = 6.0
 DEFAULT_TOLERANCE_MM = 1.0
 GRID = 161
 """Shifts evaluated in the first batched call."""
-GRID_SAMPLED, ROOT_DRAWS = 17, 64
-"""With sampled inputs: shifts of the first call, and the draws it uses (all draws go into the second)."""
+GRID_SAMPLED, ROOT_DRAWS = 9, 64
+"""With sampled inputs: entries of the first call, and the draws it uses (spread over all of them: narrowed
+draws come sorted); every draw goes into the second call."""
 MIN_SAMPLES, MAX_SAMPLES = 16, 65536
 """Fewest and most draws of an uncertain input that any caller (Python, CLI, HTTP) may ask for."""
 TAIL_DRAWS = 10
@@ -445,26 +446,31 @@ class Planner:
         naive_entry = params.offset_mm  # straight above the target's (mean) rest position
         rng = np.random.default_rng(seed + 1)
 
-        # First call: a coarse grid of entries and the naive one, on the first draws.
+        # First call: a coarse grid of entries and the naive one, on draws spread over all of them (narrowed
+        # draws come sorted by their pool index, so the first ones would be a few members repeated).
+        pick = np.unique(np.linspace(0, n - 1, m).round().astype(int))
+        m = pick.size
         tried = np.append(entries, naive_entry)
-        grid = _tile({c: v[:m] for c, v in base.items()}, tried.size)
+        grid = _tile({c: v[pick] for c, v in base.items()}, tried.size)
         e_rows = np.repeat(tried, m)
-        o_m = np.tile(base["offset_mm"][:m].astype(float), tried.size)
+        o_m = np.tile(base["offset_mm"][pick].astype(float), tried.size)
         grid.update(_aim_columns(o_m, e_rows, aware))
         grid["indentation_mm"] = np.full(e_rows.size, float(indentation_mm))
         g = self.model.predict_columns(grid, explain=False)
         zq, level = _z(g.level), g.level
-        gu = g.u_mm + rng.standard_normal(e_rows.size) * 0.5 * (g.u_hi_mm - g.u_lo_mm) / zq
-        gv = g.v_mm + rng.standard_normal(e_rows.size) * 0.5 * (g.v_hi_mm - g.v_lo_mm) / zq
-        lat_grid = (o_m - e_rows + gu).reshape(tried.size, m)
-        lateral, vmean = lat_grid[:-1].mean(axis=1), gv.reshape(tried.size, m)[:-1].mean(axis=1)
+        # The grid's curves (mean lateral miss and axial motion against the entry) without the surrogate's
+        # error drawn, which would only add noise to the search; the naive block gets it, as every draw does.
+        lateral = (o_m - e_rows + g.u_mm).reshape(tried.size, m)[:-1].mean(axis=1)
+        vmean = g.v_mm.reshape(tried.size, m)[:-1].mean(axis=1)
         s1 = _root(entries, lateral)
-        i = int(np.clip(np.searchsorted(entries, s1) - 1, 0, entries.size - 2))
-        step = entries[i + 1] - entries[i]
-        slope_lat, slope_v = (lateral[i + 1] - lateral[i]) / step, (vmean[i + 1] - vmean[i]) / step
+        at_s1 = float(np.interp(s1, entries, lateral))
+        nz = rng.standard_normal((2, m))
+        nu = g.u_mm[-m:] + nz[0] * 0.5 * (g.u_hi_mm[-m:] - g.u_lo_mm[-m:]) / zq
+        nv = g.v_mm[-m:] + nz[1] * 0.5 * (g.v_hi_mm[-m:] - g.v_lo_mm[-m:]) / zq
 
-        # Second call: every draw at that entry, once as drawn and once per input known; each set re-aimed to
-        # first order in the entry along the grid's slope, so the sets need no search of their own.
+        # Second call: every draw at that entry, once as drawn and once per input known. Each set is re-aimed
+        # along the grid's curve shifted by the set's own mean lateral miss (no search of its own): its lateral
+        # and axial values move by the curve's change between s1 and its root.
         sets = [base] + [{**base, c: np.full(n, float(v))} for c, v in (known or {}).items()]
         final = {c: np.concatenate([b[c] for b in sets]) for c in base}
         o_all = final["offset_mm"].astype(float)
@@ -475,23 +481,23 @@ class Planner:
         u = (f.u_mm + noise[0] * 0.5 * (f.u_hi_mm - f.u_lo_mm) / zq).reshape(len(sets), n)
         v = (f.v_mm + noise[1] * 0.5 * (f.v_hi_mm - f.v_lo_mm) / zq).reshape(len(sets), n)
         o_sets, d_sets = o_all.reshape(len(sets), n), final["target_depth_mm"].astype(float).reshape(len(sets), n)
-        lo_e, hi_e = float(entries.min()), float(entries.max())
         depth_planned = params.target_depth_mm
+        v_s1 = float(np.interp(s1, entries, vmean))
         results = []
         for b in range(len(sets)):
             lat = o_sets[b] - s1 + u[b]
-            s = s1 if slope_lat == 0 else float(np.clip(s1 - lat.mean() / slope_lat, lo_e, hi_e))
-            lat = lat + slope_lat * (s - s1)
-            vb = v[b] + slope_v * (s - s1)
+            s = _root(entries, lateral + (float(lat.mean()) - at_s1))
+            d_lat = float(np.interp(s, entries, lateral)) - at_s1
+            lat = lat + d_lat
+            vb = v[b] + (float(np.interp(s, entries, vmean)) - v_s1)
             tip = depth_planned + float(vb.mean())  # insertion depth: where the target is expected to be
             approx_u, approx_v = (0.0, 0.0) if aware else entry_error(case, s, indentation_mm)
             bound = float(np.quantile(np.hypot(np.abs(lat) + approx_u, np.abs(d_sets[b] + vb - tip) + approx_v), level))
-            results.append((s, tip, lat, vb, bound, approx_u, approx_v))
-        s, tip, lat, vb, bound, approx_u, approx_v = results[0]
+            results.append((s, tip, lat, vb, bound, approx_u, approx_v, d_lat))
+        s, tip, lat, vb, bound, approx_u, approx_v, d_lat = results[0]
         d = d_sets[0]
-        ub = u[0] + (slope_lat + 1.0) * (s - s1)  # lateral displacement at s: d(lateral)/ds = du/ds - 1
+        ub = u[0] + d_lat + (s - s1)  # lateral displacement at s: lateral = offset - entry + u
         mag = np.hypot(ub, vb)
-        nu, nv = gu[-m:], gv[-m:]
         naive_lat = o_m[-m:] - naive_entry + nu
         rows = f.extrapolating[:n]
         first = np.flatnonzero(rows)[:3]
@@ -502,7 +508,7 @@ class Planner:
                 "motion_hi": float(np.quantile(mag, (1 + level) / 2)),
                 "disp": (float(ub.mean()), float(vb.mean()), 0.0), "naive_disp": (float(nu.mean()), float(nv.mean()), 0.0),
                 "naive_motion": float(np.hypot(nu, nv).mean()),
-                "naive_miss": float(np.hypot(naive_lat, base["target_depth_mm"][:m] + nv - depth_planned).mean()),
+                "naive_miss": float(np.hypot(naive_lat, base["target_depth_mm"][pick] + nv - depth_planned).mean()),
                 "extrapolating": bool(rows.mean() > EXTRAPOLATING_FRACTION), "extrap_share": float(rows.mean()),
                 "reasons": [] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
                     {c: w[first] for c, w in final.items()}).reasons for r in rs})}
