@@ -53,7 +53,7 @@ def _effects_json(env_path: str | None, tmp_path: Path) -> dict:
 def test_the_installed_plugin_is_listed_like_a_built_in(installed, tmp_path):
     listed = _effects_json(str(installed), tmp_path)
     gel = listed["graded_gel"]
-    assert (gel["source"], gel["version"]) == ("targetmotion-graded-gel", "0.1.0")
+    assert (gel["source"], gel["version"]) == ("targetmotion-graded-gel", "0.2.0")
     assert gel["parameters"][0]["name"] == "gradient_per_mm" and gel["diagnosis"]["parameter"] == "gradient_per_mm"
     assert set(BUILT_IN) < set(listed)
     assert "graded_gel" not in _effects_json(None, tmp_path)  # not installed: not there
@@ -69,12 +69,15 @@ def test_the_plugin_is_a_diagnosis_candidate_and_keys_its_runs(with_plugin):
     cls = registry()["graded_gel"]
     old = cls.version
     try:
-        cls.version = "0.2.0"  # a new release of the plug-in: its runs are new runs
+        cls.version = "9.9.9"  # a new release of the plug-in: its runs are new runs
         assert run_key(PhantomParams(), config) != key
     finally:
         cls.version = old
-    assert run_key(PhantomParams(), ModelConfig(effects=[{"name": "gravity"}])) == run_key(
-        PhantomParams(), ModelConfig(effects=[{"name": "gravity"}]))  # built-ins: keyed as they always were
+    # Built-ins are keyed as they always were (the keys of the code before plug-ins existed, so that stored
+    # campaigns resume).
+    assert run_key(PhantomParams(), ModelConfig(effects=[{"name": "gravity"}])) == "622ba565e0a71d4a8f88"
+    bonded = ModelConfig(effects=[{"name": "rupture", "params": {"threshold_n": 0.4}}], friction="bonded")
+    assert run_key(PhantomParams(geometry="hemisphere"), bonded) == "7e1fba11d901839cfc44"
 
 
 def test_the_plugins_own_verification_passes(installed):
@@ -136,6 +139,9 @@ def _fake_points(monkeypatch, **targets) -> None:
     ({"no_apply": "_NoApply"}, "apply is not implemented"),
     ({"bad_grid": "_BadGrid"}, "diagnosis.parameter 'q' is not one of its parameters (k)"),
     ({"bad_reveal": "_BadReveal"}, "revealed_by 'ultrasound'; allowed:"),
+    ({"not_a_tuple": "_NotATuple"}, "parameters must be a tuple of fem.effects.Parameter"),
+    ({"no_apply_mixed": "_NoApplyMixed"}, "apply is not implemented"),
+    ({"bad_fixed": "_BadFixed"}, "diagnosis.fixed names 'mode', not one of its parameters"),
 ])
 def test_a_plugin_is_checked_when_it_is_found(monkeypatch, targets, message):
     _fake_points(monkeypatch, **targets)
@@ -152,6 +158,36 @@ def test_a_plugin_is_checked_when_it_is_found(monkeypatch, targets, message):
 
 class _Gravity(_Fine):
     name = "gravity"
+
+
+class _NotATuple(_Fine):
+    name = "not_a_tuple"
+    parameters = _Fine.parameters[0]
+
+
+class _Mixin:
+    pass
+
+
+class _NoApplyMixed(Effect, _Mixin):
+    name = "no_apply_mixed"
+    description = "no apply, behind a mixin"
+
+
+class _BadFixed(_Fine):
+    name = "bad_fixed"
+    diagnosis = DiagnosisGrid(parameter="k", values=(1.0,), fixed={"mode": "x"})
+
+
+def test_a_broken_plugin_does_not_stop_the_built_ins(monkeypatch):
+    _fake_points(monkeypatch, fine="_Missing")
+    try:
+        config = ModelConfig(effects=[{"name": "gravity"}])  # looked up without the plug-ins' discovery
+        assert run_key(PhantomParams(), config) == "622ba565e0a71d4a8f88"
+        with pytest.raises(ValueError, match="effect plug-in 'fine'"):
+            ModelConfig(effects=[{"name": "fine"}])
+    finally:
+        effects._REGISTRY = None
 
 
 def test_parameters_are_keyword_only_and_checked():

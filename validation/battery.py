@@ -38,11 +38,12 @@ class Case:
 
 def cases(seeds: Sequence[int] = (1, 2, 3), null_seeds: Sequence[int] = (11, 12, 13, 14, 15),
           out_of_library: Sequence[int] = (21,)) -> list[Case]:
+    from fem.effects import BUILT_IN
     from validation.diagnose import candidates
 
     out = [Case(name, seed) for name in HIDDEN for seed in seeds]
     out += [Case(None, seed) for seed in null_seeds]
-    out += [Case("rupture", seed, tuple(n for n in sorted(candidates()) if n != "rupture")) for seed in out_of_library]
+    out += [Case("rupture", seed, tuple(n for n in sorted(candidates()) if n != "rupture" and n in BUILT_IN)) for seed in out_of_library]
     return out
 
 

@@ -318,6 +318,14 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     if unknown:
         raise ValueError(f"effects: unknown {', '.join(unknown)}; candidates: {', '.join(sorted(pool))}")
     coarse = config if mesh_refinement is None else config.replaced(mesh_refinement=float(mesh_refinement))
+    # A candidate that cannot run in this configuration (its conflicts hook says why) is reported, not run.
+    conflicting: dict[str, str] = {}
+    for name in names:
+        try:
+            _with_effect(coarse, pool[name], pool[name].grid[0])
+        except ValueError as exc:
+            conflicting[name] = f"cannot run in this configuration: {str(exc).split(': ', 1)[-1]}"
+    names = [n for n in names if n not in conflicting]
     points, phantoms, _ = measurement_points(df, base, sigma_mm)
     m = len(points)
     weighed = points["u_force_n"].notna().to_numpy() if "u_force_n" in points else np.zeros(m, bool)
@@ -384,7 +392,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     refitted_groups = group_table(fitted_pts, df_pe)
     group_masks = {(f, lab): qty.per_point(msk.to_numpy()) for f, lab, msk in _groups(fitted_pts)}
 
-    not_run: dict[str, str] = {}
+    not_run: dict[str, str] = dict(conflicting)
     ranking: list[Scored] = []
     evaluations: dict[str, dict[Any, np.ndarray]] = {}
     bar = progress_bar(len(names), enabled=progress, desc="diagnose", unit="effect")

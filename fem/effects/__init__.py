@@ -70,7 +70,10 @@ def _plugin(ep: Any, known: Mapping[str, type[Effect]]) -> type[Effect]:
         raise ValueError(f"{where}: the class's name is {getattr(cls, 'name', None)!r}; the entry point's name must be the effect's name")
     if ep.name in known:
         raise ValueError(f"{where}: {ep.name!r} is already an effect ({known[ep.name].source}); choose another name")
-    problems = cls.declaration_problems()
+    try:
+        problems = cls.declaration_problems()
+    except Exception as exc:  # a declaration too broken to check still names its entry point
+        problems = [f"its declarations cannot be read: {type(exc).__name__}: {exc}"]
     if problems:
         raise ValueError(f"{where}: {problems[0]}")
     dist = getattr(ep, "dist", None)
@@ -80,6 +83,8 @@ def _plugin(ep: Any, known: Mapping[str, type[Effect]]) -> type[Effect]:
 
 
 def _lookup(name: str) -> type[Effect]:
+    if name in BUILT_IN:  # a built-in never waits on (or fails with) the plug-ins' discovery
+        return BUILT_IN[name]
     effects = registry()
     if name not in effects:
         raise ValueError(f"ModelConfig.effects: unknown effect {name!r}; known effects: {', '.join(sorted(effects))}")

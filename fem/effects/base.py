@@ -199,8 +199,11 @@ class Effect:
         for attr in ("name", "description"):
             if not isinstance(getattr(cls, attr, None), str) or not getattr(cls, attr):
                 out.append(f"{attr} must be a non-empty string")
-        if not all(isinstance(p, Parameter) for p in cls.parameters):
+        if not isinstance(cls.parameters, tuple) or not all(isinstance(p, Parameter) for p in cls.parameters):
             out.append("parameters must be a tuple of fem.effects.Parameter")
+        names = [p.name for p in cls.parameters if isinstance(p, Parameter)] if isinstance(cls.parameters, tuple) else []
+        if len(set(names)) < len(names):
+            out.append(f"parameters repeat a name: {', '.join(sorted({n for n in names if names.count(n) > 1}))}")
         unknown = [r for r in cls.revealed_by if r not in REVEALED_BY]
         if unknown:
             out.append(f"revealed_by {unknown[0]!r}; allowed: {', '.join(REVEALED_BY)}")
@@ -208,14 +211,15 @@ class Effect:
             out.append(f"cost {cls.cost!r}; allowed: {', '.join(COSTS)}")
         g = cls.diagnosis
         if g is not None:
-            names = [p.name for p in cls.parameters if isinstance(p, Parameter)]
             if not isinstance(g, DiagnosisGrid):
                 out.append("diagnosis must be a fem.effects.DiagnosisGrid or None")
             elif g.parameter is not None and g.parameter not in names:
                 out.append(f"diagnosis.parameter {g.parameter!r} is not one of its parameters ({', '.join(names) or 'none'})")
             elif g.parameter is None and names and not g.fixed:
                 out.append("diagnosis.parameter is None but the effect has parameters: name the one diagnose fits")
-        if "apply" not in vars(cls) and not any("apply" in vars(b) for b in cls.__mro__[1:-2]):
+            elif any(k not in names for k in g.fixed):
+                out.append(f"diagnosis.fixed names {sorted(k for k in g.fixed if k not in names)[0]!r}, not one of its parameters")
+        if getattr(cls.apply, "__func__", None) is Effect.apply.__func__:
             out.append("apply is not implemented")
         return out
 

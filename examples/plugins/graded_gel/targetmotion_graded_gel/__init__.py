@@ -1,4 +1,5 @@
-"""A gel that stiffens with depth: ``E(d) = E0 (1 + g d)``, ``d`` the depth below the skin's inner surface.
+"""A gel that stiffens with depth: ``E(d) = E0 (1 + g d)``, ``d`` the depth below the skin's inner surface
+(the cube's gel face at z = 40 mm; the hemisphere's inner sphere, r = 50 mm).
 
 Gelatine and agar phantoms set from the outside in and their scatterers settle while they set, so a
 phantom's gel is rarely uniform; a modulus that grows with depth is the first-order model of that. ``E0`` is
@@ -21,9 +22,10 @@ from skfem import Basis, BilinearForm, ElementVector
 from skfem.helpers import ddot, sym_grad, trace
 
 from fem.effects import DiagnosisGrid, Effect, Parameter, Physics
+from fem.mesh import MATERIALS
+from fem.params import CUBE_SIZE_MM, HEMISPHERE_RADIUS_MM
 
-GEL = 1
-"""The gel's index in ``fem.mesh.MATERIALS`` (skin, gel, target)."""
+GEL = MATERIALS.index("gel")
 
 
 class GradedGel(Effect):
@@ -35,7 +37,9 @@ class GradedGel(Effect):
                   default=0.02, baseline=0.0, low=0.0, high=0.1),
     )
     revealed_by = ("force", "large indentation")
-    incompatible = {"large_deformation": "its term is a linear-elastic stiffness; the Newton solver assembles its own"}
+    incompatible = {"large_deformation": "its term is a linear-elastic stiffness; the Newton solver assembles its own",
+                    "near_incompressible": "its increment keeps the phantom's Poisson ratio, not the near-incompressible gel's",
+                    "viscoelastic": "its increment is elastic: it would not relax with the gel"}
     diagnosis = DiagnosisGrid(parameter="gradient_per_mm", values=(0.005, 0.01, 0.02, 0.04, 0.07, 0.1))
 
     @classmethod
@@ -47,11 +51,10 @@ class GradedGel(Effect):
         e0 = 1e-3 * p.gel_modulus_kpa  # MPa
 
         def term(pm: Any, basis: Basis, _physics: Physics) -> Any:
-            geom = pm.geometry
-            skin_inner = geom.reference_origin + geom.skin_thickness_mm * geom.axis  # below the skin on the reference line
+            hemisphere = pm.geometry.geometry == "hemisphere"
 
-            def modulus_increment(x: np.ndarray) -> np.ndarray:  # x: (3, elements, points)
-                depth = np.einsum("i,i...->...", geom.axis, x - skin_inner[:, None, None])
+            def modulus_increment(x: np.ndarray) -> np.ndarray:  # x: (3, elements, points), mm
+                depth = HEMISPHERE_RADIUS_MM - np.linalg.norm(x, axis=0) if hemisphere else CUBE_SIZE_MM - x[2]
                 return e0 * g * np.maximum(depth, 0.0)
 
             return elastic_increment(pm.mesh, basis.elem, np.flatnonzero(pm.material == GEL), modulus_increment,
