@@ -370,8 +370,8 @@ class Planner:
         # Which input drives the miss: the bound re-aimed with each one known at its (narrowed) mean, the rest
         # as drawn.
         known = {} if draws is None else {p.column: float(np.mean(draws[p.column])) for p in usable}
-        aim = self._aim(params, columns_of(None, 1) if draws is None else draws, draws is None, indentation_mm, case,
-                        aware, seed, known)
+        aim = (self._aim_explicit(params, columns_of(None, 1), indentation_mm, case, aware) if draws is None
+               else self._aim(params, draws, indentation_mm, case, aware, seed, known))
         bound, known_bounds = aim["bound"], dict(zip(known, aim["known_bounds"]))
 
         inputs, post = [], {d["name"]: d for d in (narrowing or {}).get("inputs", [])}
@@ -433,22 +433,19 @@ class Planner:
             elapsed_ms=1e3 * (time.perf_counter() - tic),
         )
 
-    def _aim(self, params: PhantomParams, base: dict[str, np.ndarray], explicit: bool, indentation_mm: float, case: str,
+    def _aim(self, params: PhantomParams, base: dict[str, np.ndarray], indentation_mm: float, case: str,
              aware: bool, seed: int, known: Mapping[str, float] | None = None) -> dict[str, Any]:
-        """The entry that puts the (mean) displaced target on the needle path, and what follows from it, for one
-        row of explicit columns or for draws (``base``); with draws, also the bound re-aimed with each column of
-        ``known`` at the value given (``known_bounds``)."""
-        if explicit:
-            return self._aim_explicit(params, base, indentation_mm, case, aware)
+        """The entry that puts the (mean) displaced target on the needle path, and what follows from it, for
+        draws of the inputs (``base``), and the bound re-aimed with each column of ``known`` at the value given
+        (``known_bounds``); one row of known inputs goes to ``_aim_explicit``."""
         n = next(iter(base.values())).size
-        m = min(n, ROOT_DRAWS)
         entries = self._entries(params, case, aware, GRID_SAMPLED)
         naive_entry = params.offset_mm  # straight above the target's (mean) rest position
         rng = np.random.default_rng(seed + 1)
 
         # First call: a coarse grid of entries and the naive one, on draws spread over all of them (narrowed
         # draws come sorted by their pool index, so the first ones would be a few members repeated).
-        pick = np.unique(np.linspace(0, n - 1, m).round().astype(int))
+        pick = np.unique(np.linspace(0, n - 1, min(n, ROOT_DRAWS)).round().astype(int))
         m = pick.size
         tried = np.append(entries, naive_entry)
         grid = _tile({c: v[pick] for c, v in base.items()}, tried.size)

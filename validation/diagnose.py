@@ -510,8 +510,7 @@ def _planned_runs(points: pd.DataFrame, phantoms: dict[str, PhantomParams], conf
         for at in cand.held_at:
             for nu in used:
                 jobs += fe_jobs(points, _shifted(phantoms, nu), _with_effect(coarse, cand, at))
-    effects = registry()
-    slow = {name for name, e in effects.items() if e.cost != "linear"}  # runs that cost several linear ones
+    slow = {name for name, c in pool.items() if c.cost != "linear"}  # runs that cost several linear ones
     return sorted(jobs, key=lambda j: (not j[1].effects or j[1].effects[-1].name not in slow, j[0].geometry != "hemisphere"))
 
 
