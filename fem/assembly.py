@@ -33,6 +33,11 @@ def lame_parameters(E: np.ndarray | float, nu: np.ndarray | float) -> tuple[np.n
     return E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)), E / (2.0 * (1.0 + nu))
 
 
+def moduli(p) -> np.ndarray:  # noqa: ANN001 - a fem.params.PhantomParams
+    """Young's moduli (MPa) of the materials, in ``fem.mesh.MATERIALS`` order (skin, gel, target)."""
+    return np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
+
+
 def scalar_element(order: int):  # noqa: ANN201 - a scikit-fem element
     if order == 1:
         return ElementTetP1()

@@ -15,16 +15,15 @@ import numpy as np
 import scipy.sparse as sp
 from skfem import Basis
 
-from fem.assembly import BlockPattern, elastic_operator, lame_parameters, scalar_basis
+from fem.assembly import BlockPattern, elastic_operator, lame_parameters, moduli, scalar_basis
 from fem.contact_zone import ContactZone
-from fem.effects import Physics
-from fem.effects.interface_slip import InterfaceTie, interface_tie, split_target
-from fem.effects.near_incompressible import volumetric_stiffness
-from fem.effects.support_condition import foundation_matrix, sliding_fixed_dofs
 from fem.errors import SolverError
+from fem.interface import InterfaceTie, interface_tie, split_target
 from fem.linsolve import csr_keys, entry_positions
 from fem.mesh import MATERIALS, PhantomMesh
-from fem.params import PhantomParams
+from fem.physics import Physics
+from fem.springs import foundation_matrix, sliding_fixed_dofs
+from fem.volumetric import volumetric_stiffness
 
 DIM = 3
 GEL = MATERIALS.index("gel")
@@ -126,11 +125,6 @@ def _reduce_matrix(K: sp.csr_matrix, free: np.ndarray, tie: InterfaceTie | None,
     return (out + tie.springs if interface_springs else out).tocsr()
 
 
-def moduli(p: PhantomParams) -> np.ndarray:
-    """Young's moduli (MPa) of the materials, in ``MATERIALS`` order."""
-    return np.array([p.skin_modulus_mpa, 1e-3 * p.gel_modulus_kpa, p.target_modulus_mpa])
-
-
 def _checked_term(effect: str, matrix: Any, shape: tuple[int, int]) -> sp.spmatrix:
     """An effect's stiffness term, refused unless it is a finite sparse matrix of the stiffness's shape."""
     if not sp.issparse(matrix) or matrix.shape != shape:
@@ -144,7 +138,7 @@ def _checked_term(effect: str, matrix: Any, shape: tuple[int, int]) -> sp.spmatr
 def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = True) -> Body:
     """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``; with
     ``stiffness=False`` only the basis, the support's reduction and the foundation's springs (what a solver
-    that assembles its own tangent needs: ``fem.effects.large_deformation``), ``K`` left ``None``."""
+    that assembles its own tangent needs: ``fem.newton``), ``K`` left ``None``."""
     p = physics.phantom
     if not stiffness:
         linear = {"interface_shear_stiffness": physics.interface_shear_stiffness if math.isfinite(physics.interface_shear_stiffness) else None,

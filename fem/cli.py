@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 
+from fem.cases import CASE_LABELS, paper_cases
+from fem.effects import describe_effects
 from fem.errors import FEError
 from fem.io import atomic_write_text, dumps_json, read_json
 from fem.paths import home_path
@@ -357,8 +359,6 @@ def format_demo(rows: Sequence[Mapping[str, Any]], labels: Mapping[str, str]) ->
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from fem.cases import CASE_LABELS, paper_cases
-
     config = ModelConfig() if args.mesh_refinement is None else ModelConfig(mesh_refinement=args.mesh_refinement)
     cases = paper_cases()
     from fem.figures import plot_motion_curves
@@ -411,8 +411,6 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _effects(args: argparse.Namespace) -> int:
-    from fem.effects import describe_effects
-
     effects = describe_effects()
     if args.json:
         print(dumps_json({"effects": effects}))

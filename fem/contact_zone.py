@@ -18,8 +18,8 @@ import numpy as np
 import scipy.linalg as la
 from skfem import Basis
 
-from fem.effects.indentor_edge import edge_setback
 from fem.errors import SolverError
+from fem.indentor import edge_setback
 from fem.mesh import PhantomMesh
 
 # int over a triangle of area A of phi_i (linear hat of vertex i) times a displacement basis function, / A
@@ -60,7 +60,7 @@ def _triangle_areas(p: np.ndarray) -> np.ndarray:
 
 def contact_zone(pm: PhantomMesh, basis: Basis, order: int, indentation_mm: float, edge_radius_mm: float = 0.0) -> ContactZone:
     """The outer-surface facets under the indentor face that it can reach, with their mortar weights; the gap
-    is along the axis to the face, rounded at the rim with ``edge_radius_mm`` (``fem.effects.indentor_edge``)."""
+    is along the axis to the face, rounded at the rim with ``edge_radius_mm`` (``fem.indentor``)."""
     g, mesh = pm.geometry, pm.mesh
     verts = mesh.facets[:, pm.surface_facets]  # (3, n_surface)
     x = mesh.p[:, verts].reshape(3, -1).T
@@ -157,3 +157,35 @@ class MultiplierMap:
     def dof_displacement(self, values: np.ndarray) -> np.ndarray:
         """(n_v, 3) local zone displacement from the values of ``dofs`` alone."""
         return self.weights @ (np.asarray(values).reshape(-1, 3) @ self.R.T)
+
+
+class RimIntrusion:
+    """How far the outer surface outside the contact zone has passed into the indentor. The zone holds the
+    facets that lie wholly under the face at rest (exact for small displacements), so neither skin drawn in
+    under the face from beside the rim nor the nodes under the face of facets that the zone leaves out at the
+    rim (the production hemisphere's rim vertices lie up to 3e-6 R off r = R, beyond the zone's tolerance)
+    are held by it, and the indentor has no side wall. For each surface node outside the zone that lies within
+    the indentor's radius and above its face, the smaller of its distance inside the side wall and its height
+    above the face; ``depth`` is the largest (0 when none intrudes). Reported per load step as
+    ``rim_intrusion_mm``: the model's own measure of where its contact stops being valid."""
+
+    def __init__(self, pm, basis, zone, edge_radius_mm: float = 0.0) -> None:  # noqa: ANN001
+        surface = np.unique(basis.get_dofs(pm.surface_facets).all())
+        self.outside = np.setdiff1d(surface, zone.dofs)
+        self.x0 = basis.doflocs[:, self.outside].T
+        self.g = pm.geometry
+        self.edge_radius_mm = edge_radius_mm
+        self.depth_offset = zone.depth_offset
+
+    def depths(self, u: np.ndarray, face_at: float) -> np.ndarray:
+        """Each outside node's intrusion (negative: outside the indentor) for the displacement field ``u``
+        (n_scalar, 3), the indentation ``face_at`` mm counted from where the face first touches (the sharp rim's
+        first-contact point, or later for a rounded rim: ``zone.depth_offset``)."""
+        x = self.x0 + np.asarray(u)[self.outside]
+        r, R = self.g.radial_distance(x), self.g.indentor_radius_mm
+        face = face_at + self.depth_offset - edge_setback(r, R, self.edge_radius_mm)  # the face's surface at r
+        return np.minimum(R - r, face - self.g.initial_gap(x))
+
+    def depth(self, u: np.ndarray, face_at: float) -> float:
+        """The largest intrusion (0 when no node intrudes)."""
+        return float(max(self.depths(u, face_at).max(initial=0.0), 0.0))

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from fem.effects import validate_effects
+from fem.physics import DEFAULT_FRICTION
 from fem.validation import check_choice, check_known_fields, check_number, check_schema
 
 SCHEMA_VERSION = 1
@@ -235,7 +237,7 @@ class ModelConfig(Record):
     (1 = production). ``indentation_mm`` is reached in ``load_steps`` equal quasi-static increments.
     """
 
-    friction: float | str = 0.1
+    friction: float | str = DEFAULT_FRICTION
     mesh_refinement: float = 1.0
     element_order: int = 2
     load_steps: int = 20
@@ -264,8 +266,6 @@ class ModelConfig(Record):
         if effects:
             # The library of physical effects (fem/effects/, and plug-ins) validates names, parameters
             # and conflicts with the rest of this configuration.
-            from fem.effects import validate_effects
-
             validate_effects(effects, self)
 
     @property

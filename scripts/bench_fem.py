@@ -119,7 +119,7 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
     """Each nonlinear effect's run, with the sharp rim and the rounded one, against a linear run just before
     each of its repeats (``_paired``); with ``predictor_off`` each large-deformation run again without its
     load-step predictor, as a ratio to it."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     from fem.effects import registry
 
     params = paper_cases()[case]
@@ -130,7 +130,7 @@ def effects_cost(case: str, repeats: int, indentation_mm: float, predictor_off: 
     for name in sorted(n for n, e in registry().items() if e.cost == "nonlinear"):
         # Each with the paper's sharp rim, and with the rim rounded (indentor_edge at its default radius).
         for label, effects in ((name, ({"name": name},)), (f"{name} + indentor_edge", ({"name": name}, {"name": "indentor_edge"}))):
-            with_plain = predictor_off and name == ld.LargeDeformation.name
+            with_plain = predictor_off and name == "large_deformation"
             plain_runs = (lambda: mock.patch.object(ld, "PREDICTOR", False)) if with_plain else None
             result, t, ratio, linear, without = _paired(params, config, effects, repeats, plain_runs)
             linear_all += linear
@@ -174,7 +174,7 @@ def _neo_hookean(params, config):  # noqa: ANN001, ANN202
     """The production mesh, the body and the large deformation's material of ``params``: ``(pm, body, material)``."""
     from fem.body import build_body
     from fem.effects import resolve_physics
-    from fem.effects.large_deformation import NeoHookean, element_lame
+    from fem.hyperelastic import NeoHookean, element_lame
 
     physics = resolve_physics(params, config.replaced(effects=({"name": "large_deformation"},)))
     pm = mesh_phantom(params, config.mesh_refinement)
@@ -199,7 +199,7 @@ def iteration_parts(case: str, repeats: int) -> dict:
     from threadpoolctl import ThreadpoolController
 
     from fem.contact_zone import contact_zone
-    from fem.effects.large_deformation import DIM, TIME_PARTS
+    from fem.newton import DIM, TIME_PARTS
     from fem.linsolve import PardisoSchur
 
     if repeats % 2 == 0:
@@ -326,7 +326,7 @@ if __name__ == "__main__":
     ap.add_argument("--effects-cost", action="store_true", help="each nonlinear effect's cost over the linear run")
     ap.add_argument("--indentation", type=float, default=6.0, help="with --effects-cost: the depth (mm)")
     ap.add_argument("--predictor-off", action="store_true", help="with --effects-cost: each large-deformation run again without "
-                    "its load-step predictor (fem.effects.large_deformation.PREDICTOR), as a ratio to it")
+                    "its load-step predictor (fem.newton.PREDICTOR), as a ratio to it")
     ap.add_argument("--kernels", action="store_true", help="the large deformation's internal force against its einsum reference")
     ap.add_argument("--iteration", action="store_true", help="a large-deformation Newton iteration's parts, and the runs accounted for by them")
     ap.add_argument("--openblas", action="store_true", help="each run with OpenBLAS held to one thread (fem.threads) against left free")

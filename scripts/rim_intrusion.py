@@ -24,10 +24,10 @@ import fem.contact_zone
 from fem.cases import paper_cases
 from fem.contact_zone import contact_zone
 from fem.effects import resolve_physics
-from fem.effects.indentor_edge import edge_setback
+from fem.indentor import edge_setback
 from fem.errors import FEError
 from fem.mesh import mesh_phantom
-from fem.effects.large_deformation import RimIntrusion
+from fem.contact_zone import RimIntrusion
 from fem.model import solve
 from fem.params import ModelConfig
 

@@ -51,7 +51,7 @@ def main(refinements=(1.0, 2.0), out: Path = Path("runs/reports/verification.jso
 
 
 def rounded(refinements=(0.7071, 1.0), out: Path = Path("runs/reports/verification_rounded_punch.json")) -> list[dict]:
-    from fem.effects.indentor_edge import sneddon_rounded_punch
+    from fem.indentor import sneddon_rounded_punch
 
     E, nu, R = 0.01, 0.3, 1.0
     homogeneous = PhantomParams(skin_modulus_mpa=E, target_modulus_mpa=E, gel_modulus_kpa=1e3 * E, poisson_ratio=nu)

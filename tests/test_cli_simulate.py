@@ -6,6 +6,7 @@ import pytest
 
 import fem.mesh
 import fem.model
+import fem.ramp
 from planner.cli import main
 
 COARSE = ["--mesh-refinement", "0.7071", "--load-steps", "3"]
@@ -62,7 +63,7 @@ def test_bad_input_is_refused_before_meshing(flags, field, capsys, monkeypatch):
     def no_meshing(*args, **kwargs):
         raise AssertionError("meshing started before the input was checked")
 
-    monkeypatch.setattr(fem.model, "mesh_phantom", no_meshing)
+    monkeypatch.setattr(fem.ramp, "mesh_phantom", no_meshing)
     monkeypatch.setattr(fem.mesh, "mesh_phantom", no_meshing)
     assert main(["simulate", *flags, "--json"]) == 2
     err = capsys.readouterr().err

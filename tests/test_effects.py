@@ -13,8 +13,8 @@ import pytest
 
 from fem.effects import describe_effects, registry, resolve_physics
 from fem.effects.gravity import KG_M3_TO_N_MM3, body_force_vector
-from fem.effects.near_incompressible import mean_dilatation_operator
-from fem.effects.viscoelastic import PronyIntegrator
+from fem.volumetric import mean_dilatation_operator
+from fem.prony import PronyIntegrator
 from fem.model import solve
 from fem.params import ModelConfig, PhantomParams
 from planner.cli import main
@@ -150,7 +150,7 @@ def test_effect_at_its_baseline_value_is_the_baseline_model(name, baseline):
 def test_rounded_rim_against_sneddons_axisymmetric_punch():
     """Frictionless, on a homogeneous block: the force at the depth where Sneddon's contact radius is 0.9 R,
     a quarter below the sharp punch's (whose own known answer is tests/test_fem_verification.py's)."""
-    from fem.effects.indentor_edge import edge_setback, sneddon_rounded_punch
+    from fem.indentor import edge_setback, sneddon_rounded_punch
 
     E, nu, rho = 0.01, 0.3, 0.5
     p = PhantomParams(skin_modulus_mpa=E, target_modulus_mpa=E, gel_modulus_kpa=1e3 * E, poisson_ratio=nu)
@@ -256,7 +256,7 @@ def test_skin_strain_of_homogeneous_deformations_is_the_closed_form():
     """Uniform fields on the coarse cube's skin: a stretch ``lambda`` along x gives the small strain ``lambda - 1``
     and the Green-Lagrange strain ``(lambda^2 - 1)/2``; a rigid rotation gives no Green-Lagrange strain, where the
     small strain (not objective) reads ``1 - cos`` off the axis."""
-    from fem.effects.rupture import SkinStrain
+    from fem.skin_strain import SkinStrain
 
     sol = run(keep_field=True, load_steps=1)
     x = sol.basis.doflocs.T  # (n_scalar, 3), mm
@@ -286,7 +286,7 @@ def test_rupture_at_a_skin_strain_threshold_and_the_first_of_two_thresholds():
     ``strain_threshold`` (Brent's method within the step), the cutting force is the residual fraction of the force
     there, and an independent run to that indentation carries the same force and skin strain (the known answer).
     With both thresholds on, the one reached first decides."""
-    from fem.effects.rupture import SkinStrain
+    from fem.skin_strain import SkinStrain
 
     limit, fraction = 0.1, 0.5  # the coarse cube's skin reaches 0.098 at 2.4 mm and 0.123 at 3 mm (10 steps to 6 mm)
     r = run(effects=[{"name": "rupture", "params": {"threshold_n": math.inf, "strain_threshold": limit, "residual_fraction": fraction}}],
@@ -434,7 +434,7 @@ def _neo_hookean_block(lam=0.6, mu=0.4):
     from skfem import Basis, MeshTet
 
     from fem.assembly import scalar_element
-    from fem.effects.large_deformation import NeoHookean
+    from fem.hyperelastic import NeoHookean
 
     mesh = MeshTet.init_tensor(*(np.linspace(0.0, 1.0, 4),) * 3)
     basis = Basis(mesh, scalar_element(2), intorder=2)
@@ -491,7 +491,7 @@ def test_large_deformation_accounts_for_its_time():
     ``scripts/bench_fem.py --iteration`` reads): every part spent, together within the Newton solve's own time, and
     one substitution per iteration that does not end its step (so, with no step cut, no gravity preload and no
     rupture, the iterations less one per load step)."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
 
     r = run(effects=[{"name": "large_deformation"}], indentation_mm=2.0, load_steps=4).result
     parts = {part: r.timings_s[f"newton_{part}"] for part in ld.TIME_PARTS}
@@ -506,7 +506,7 @@ def test_newton_tolerance_moves_motion_and_force_by_less_than_2e5(monkeypatch):
     coarse cube with the rounded rim, 10 steps to 6 mm: motion and force agree to 2e-5 at every step (a quarter
     of the production mesh's discretisation error, 5e-4, would be 1.25e-4), with no contact solve accepted short
     of its own tolerance in either."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
 
     effects = [{"name": "large_deformation"}, {"name": "indentor_edge"}]
     runs = {}
@@ -528,7 +528,7 @@ def test_the_predictor_saves_iterations_and_moves_motion_and_force_by_less_than_
     against 121 and 9, fewer factorisations for more iterations: where a step's iteration slows, and so when the
     tangent is refactorised, moves with its start; runs/reports/bench_fem_effects.txt for the production mesh), the
     same motion and force to 2e-5 at every step (the Newton tolerance's measured effect)."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
 
     runs = {}
     for predictor in (False, True):
@@ -547,7 +547,7 @@ def test_the_predictor_saves_iterations_and_moves_motion_and_force_by_less_than_
 def test_a_predictor_that_inverts_an_element_is_dropped_for_the_converged_state(monkeypatch):
     """A predicted start where an element is inverted (here every step's extrapolation stretched 200-fold) is
     counted and the step starts from the converged state instead: the run is the one without the predictor."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
 
     effects = [{"name": "large_deformation"}]
     monkeypatch.setattr(ld, "PREDICTOR", False)
@@ -568,7 +568,7 @@ def test_a_predictor_that_inverts_an_element_is_dropped_for_the_converged_state(
 def test_no_predictor_after_a_step_that_had_to_be_cut(monkeypatch):
     """A step whose first solve fails is cut; the step after it starts from the converged state (the cut step's
     increment is no path to extrapolate), and the one after that from a prediction again."""
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     from fem.errors import SolverError
 
     step, advance, guesses, failed = ld.Newton.step, ld.Newton.advance, {}, []
@@ -599,7 +599,7 @@ def test_the_rounded_face_first_touches_where_the_skin_comes_nearest():
     from skfem import Basis, ElementTetP2
 
     from fem.contact_zone import contact_zone
-    from fem.effects.indentor_edge import edge_setback
+    from fem.indentor import edge_setback
     from fem.mesh import mesh_phantom
 
     pm = mesh_phantom(PhantomParams(geometry="hemisphere"), COARSE)
@@ -657,7 +657,7 @@ def test_large_deformation_ruptures_at_a_skin_strain_threshold():
     """Under large deformation (frictionless, coarse cube) the skin punctures where its largest Green-Lagrange
     element strain reaches ``strain_threshold``, and relaxes to the residual fraction of the force there; the known
     answer is the large-deformation run to the rupture's face position, which carries that force and that strain."""
-    from fem.effects.rupture import SkinStrain
+    from fem.skin_strain import SkinStrain
 
     limit, fraction = 0.2, 0.5  # the coarse cube's skin reaches 0.17 at 3 mm and 0.22 at 3.6 mm (10 steps to 6 mm)
     r = run(effects=[*LD_FRICTIONLESS, {"name": "rupture", "params": {"threshold_n": math.inf, "strain_threshold": limit,
@@ -689,7 +689,7 @@ def test_large_deformation_ruptures_in_its_first_step_with_friction_and_holds_at
 
 
 def test_large_deformation_newton_failure_is_reported(monkeypatch):
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     from fem.errors import SolverError
 
     monkeypatch.setattr(ld, "MAX_ITERATIONS", 2)
@@ -722,7 +722,7 @@ def test_extreme_stretches_of_a_homogeneous_deformation_are_its_singular_values(
 
 
 def test_a_stall_is_progress_that_stopped():
-    from fem.effects.large_deformation import STALL_ITERATIONS, stalled
+    from fem.newton import STALL_ITERATIONS, stalled
 
     n = STALL_ITERATIONS
     falling = [1e-9] + [10.0 ** -k for k in range(1, 2 * n)]  # starts converged: the new indentation raises it
@@ -734,7 +734,7 @@ def test_a_stall_is_progress_that_stopped():
 
 
 def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     from fem.errors import SolverError
 
     step, calls = ld.Newton.step, []
@@ -768,7 +768,7 @@ def test_a_failed_run_keeps_its_converged_steps(monkeypatch):
 
 
 def test_a_failed_load_step_is_cut_and_retried(monkeypatch):
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     from fem.errors import SolverError
 
     effects = [{"name": "large_deformation"}]
@@ -801,7 +801,7 @@ def test_gravity_matters_with_large_deformation():
 
 
 def test_closed_form_determinant_and_inverse_are_lapacks():
-    from fem.effects.large_deformation import det_cof
+    from fem.hyperelastic import det_cof
 
     F = np.eye(3) + 0.4 * np.random.default_rng(5).standard_normal((50, 4, 3, 3))
     J, cof = det_cof(F.reshape(-1, 9).T.copy())  # the components, each a contiguous row
@@ -815,7 +815,7 @@ def test_block_reduction_is_the_reduced_matrix_with_the_springs(support):
     """The large-deformation tangent goes from element blocks straight to the reduced matrix; on a random
     tangent that gather equals reducing the full matrix and adding the foundation's springs."""
     from fem.body import build_body
-    from fem.effects.large_deformation import NeoHookean, element_lame
+    from fem.hyperelastic import NeoHookean, element_lame
     from fem.mesh import mesh_phantom
 
     config = ModelConfig(effects=[{"name": "large_deformation"}, {"name": "support_condition", "params": support}], **SOFT)
@@ -873,7 +873,7 @@ def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():
     indentor by ``min(R - r (1 - c), h)``, and not at all when the face has not passed the top."""
     from fem.body import build_body
     from fem.contact_zone import contact_zone
-    from fem.effects.large_deformation import RimIntrusion
+    from fem.contact_zone import RimIntrusion
     from fem.mesh import mesh_phantom
 
     config = ModelConfig(effects=[{"name": "large_deformation"}], **SOFT)
@@ -896,7 +896,7 @@ def test_rim_intrusion_measures_the_skin_drawn_in_under_the_face():
     assert meter.depth(u, 0.0) == 0.0
     assert meter.depth(np.zeros_like(u), 0.2) == 0.0
     # A rounded rim stands back by its setback at the ring's new radius: less of the ring is inside it.
-    from fem.effects.indentor_edge import edge_setback
+    from fem.indentor import edge_setback
 
     rounded = RimIntrusion(pm, body.basis, contact_zone(pm, body.basis, config.element_order, config.indentation_mm, 0.5), 0.5)
     R, r1 = g.indentor_radius_mm, r0 * (1 - c)

@@ -164,7 +164,7 @@ def test_an_fe_run_holds_openblas_to_one_thread_and_leaves_mkl(monkeypatch):
     import scipy.linalg  # noqa: F401 - SciPy's own OpenBLAS loaded, as in a run
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    import fem.effects.large_deformation as ld
+    import fem.newton as ld
     import fem.threads
     from fem import ModelConfig, PhantomParams
     from fem.model import solve

@@ -10,6 +10,7 @@ which is all that ``fem.model`` reads. ``registry()`` is every effect by name, p
 is an ``Effect`` subclass named by an entry point (``my_effect = "my_package.module:MyEffect"``), and one that
 fails to load, or takes a built-in's name, is an error naming the entry point.
 
+>>> from fem.params import ModelConfig, PhantomParams
 >>> sorted(registry())[:3]
 ['contact_friction', 'gravity', 'indentor_edge']
 >>> resolve_physics(PhantomParams(), ModelConfig(effects=[{"name": "contact_friction", "params": {"law": "bonded"}}])).friction
@@ -32,7 +33,7 @@ from fem.effects.near_incompressible import NearIncompressible
 from fem.effects.rupture import Rupture
 from fem.effects.support_condition import SupportCondition
 from fem.effects.viscoelastic import Viscoelastic
-from fem.params import ModelConfig, PhantomParams
+from fem.physics import RampEvent
 
 ENTRY_POINT_GROUP = "targetmotion.effects"
 BUILT_IN: dict[str, type[Effect]] = {
@@ -42,7 +43,7 @@ BUILT_IN: dict[str, type[Effect]] = {
 }
 _REGISTRY: dict[str, type[Effect]] | None = None
 
-__all__ = ["BUILT_IN", "COSTS", "ENTRY_POINT_GROUP", "DiagnosisGrid", "Effect", "Parameter", "Physics", "describe_effects",
+__all__ = ["BUILT_IN", "COSTS", "ENTRY_POINT_GROUP", "DiagnosisGrid", "Effect", "Parameter", "Physics", "RampEvent", "describe_effects",
            "plugin_versions", "registry", "resolve_physics", "validate_effects"]
 
 
@@ -91,9 +92,9 @@ def _lookup(name: str) -> type[Effect]:
     return effects[name]
 
 
-def validate_effects(effects: Iterable[Any], config: ModelConfig | None = None) -> None:
+def validate_effects(effects: Iterable[Any], config: Any) -> None:
     """Raise ``ValueError`` for an unknown effect, a bad parameter, a repeated effect, or one whose
-    ``conflicts`` names a reason (``config``: the rest of the configuration, the baseline's if not given)."""
+    ``conflicts`` names a reason (``config``: the ``fem.params.ModelConfig`` they belong to)."""
     effects = list(effects)
     names = tuple(e.name for e in effects)
     for e in effects:
@@ -101,15 +102,15 @@ def validate_effects(effects: Iterable[Any], config: ModelConfig | None = None) 
     for name in set(names):
         if names.count(name) > 1:
             raise ValueError(f"ModelConfig.effects: {name!r} is given {names.count(name)} times; give it once with all its parameters")
-    config = ModelConfig() if config is None else config
     for e in effects:
         problems = _lookup(e.name).conflicts(config, names)
         if problems:
             raise ValueError(f"ModelConfig.effects: {problems[0]}")
 
 
-def resolve_physics(params: PhantomParams, config: ModelConfig) -> Physics:
-    """The baseline physics of ``params`` under ``config`` with every enabled effect applied, in order."""
+def resolve_physics(params: Any, config: Any) -> Physics:
+    """The baseline physics of ``params`` (``fem.params.PhantomParams``) under ``config`` (``ModelConfig``) with
+    every enabled effect applied, in order."""
     physics = Physics(phantom=params, friction=float("inf") if config.friction == "bonded" else float(config.friction))
     for e in config.effects:
         effect = _lookup(e.name)
@@ -117,7 +118,7 @@ def resolve_physics(params: PhantomParams, config: ModelConfig) -> Physics:
     return physics
 
 
-def plugin_versions(config: ModelConfig) -> dict[str, str]:
+def plugin_versions(config: Any) -> dict[str, str]:
     """The plug-in effects ``config`` switches on, with their versions (built-ins are keyed by the model's)."""
     return {e.name: str(_lookup(e.name).version) for e in config.effects if e.name not in BUILT_IN}
 

@@ -4,20 +4,21 @@ An effect is a small declarative class: its name, a one-line physical descriptio
 bounds, default, and the value at which it reduces exactly to the baseline model), the measurements that
 can reveal it, what it conflicts with (``conflicts``), its cost class, the grid ``diagnose`` fits it over,
 and ``apply``, which writes its settings into a ``Physics`` record. Effects outside the package register
-under the entry-point group ``targetmotion.effects`` (``fem.effects.registry``). ``fem.model`` reads only ``Physics``; it never looks at effect names. The numerical
-work an effect needs (a foundation's springs, a Prony integrator, a Newton solver) lives in the effect's
-own module and is called from the model through ``Physics``.
+under the entry-point group ``targetmotion.effects`` (``fem.effects.registry``). The core reads only ``Physics``
+(``fem.physics``), never an effect's name; the numerics an effect needs (a foundation's springs, a Prony
+integrator, a Newton solver) live in the core modules that use them, and an effect acts on the model through
+``Physics``' settings and its extension points (``add_stiffness``, ``add_mesh_change``, ``add_preload``,
+``add_event``, ``add_output``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from fem.params import PhantomParams
+from fem.physics import Physics
 
 REVEALED_BY = ("force", "time series", "large indentation", "boundary case", "misalignment")
 """The kinds of measurement an effect can declare it shows up in."""
@@ -93,61 +94,6 @@ def _json_number(x: Any) -> Any:
     if isinstance(x, float) and math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return x
-
-
-@dataclass(frozen=True)
-class Physics:
-    """What the model simulates, after every effect has been applied to the baseline."""
-
-    phantom: PhantomParams
-    friction: float
-    """Coulomb coefficient indentor/skin; ``0`` frictionless, ``inf`` bonded."""
-    support_mode: str = "bonded"
-    """How the supported part of the back face is held: ``bonded``, ``sliding`` or ``foundation``."""
-    foundation_stiffness: float = math.inf
-    """Elastic foundation, N/mm per mm^2 of support (``foundation`` mode)."""
-    gel_poisson_ratio: float | None = None
-    """Near-incompressible gel (mean-dilatation formulation); ``None``: the phantom's ratio, displacement form."""
-    incompressible_scope: str = "gel"
-    interface_shear_stiffness: float = math.inf
-    """Tangential stiffness of the target/gel interface, N/mm per mm^2; ``inf`` bonded, ``0`` free sliding."""
-    body_force: tuple[float, float, float] | None = None
-    """Gravity preload, N/mm^3 (density times g, along -z)."""
-    prony: tuple[tuple[float, float], ...] = ()
-    """Gel relaxation: ``(g_i, tau_i s)`` pairs; the phantom's gel modulus is the relaxed one."""
-    speed_mm_s: float = 2.0
-    hold_s: float = 0.0
-    rupture_threshold_n: float = math.inf
-    rupture_strain_threshold: float = math.inf
-    """The skin's largest principal element strain at which it punctures (``fem.effects.rupture``)."""
-    rupture_residual_fraction: float = 1.0
-    large_deformation: bool = False
-    indentor_edge_radius_mm: float = 0.0
-    """The indentor rim's fillet radius (``0``: the sharp flat punch)."""
-    stiffness_terms: tuple[tuple[str, Callable[..., Any]], ...] = ()
-    """Extra linear-elastic weak-form terms, ``(effect, term)``: ``term(pm, basis, physics)`` returns the
-    ``(3 N, 3 N)`` sparse matrix (DOFs interleaved ``3 s + i`` over ``basis``' ``N`` scalar DOFs, as
-    ``skfem.ElementVector`` numbers them) added to the stiffness before the support's reduction; ``pm`` is
-    the ``fem.mesh.PhantomMesh`` (materials, named facets, geometry). Added with ``add_stiffness``."""
-    owners: Mapping[str, str] = field(default_factory=dict)
-    """Which effect set each field (so that two effects cannot silently set the same one)."""
-
-    def set(self, effect: str, **changes: Any) -> Physics:
-        for name in changes:
-            if name in self.owners and self.owners[name] != effect:
-                raise ValueError(
-                    f"ModelConfig.effects: {effect!r} and {self.owners[name]!r} both set the model's {name}; "
-                    "switch on only one of them"
-                )
-        owners = {**self.owners, **{name: effect for name in changes}}
-        return dataclasses.replace(self, owners=owners, **changes)
-
-    def add_stiffness(self, effect: str, term: Callable[..., Any]) -> Physics:
-        """With ``term`` added to the stiffness (see ``stiffness_terms``): the extension point of an effect
-        whose physics is a material law or a spring the linear model can hold (several effects may add one)."""
-        if not callable(term):
-            raise TypeError(f"effect {effect!r}: add_stiffness takes a callable term(pm, basis, physics); got {term!r}")
-        return dataclasses.replace(self, stiffness_terms=(*self.stiffness_terms, (effect, term)))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
-from fem.params import ModelConfig
+from fem.physics import DEFAULT_FRICTION
 
 LAWS = ("frictionless", "coulomb", "bonded")
 
@@ -38,7 +38,7 @@ class ContactFriction(Effect):
     @classmethod
     def conflicts(cls, config: Any, names: tuple[str, ...]) -> list[str]:
         out = super().conflicts(config, names)
-        if config.friction != ModelConfig().friction:  # the contact law in two places: say which one wins
+        if config.friction != DEFAULT_FRICTION:  # the contact law in two places: say which one wins
             out.append(f"friction {config.friction!r} and the 'contact_friction' effect both set the contact law; give it in one place")
         return out
 

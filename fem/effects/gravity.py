@@ -16,7 +16,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from skfem import Basis, LinearForm
 
 from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
@@ -39,11 +38,22 @@ class Gravity(Effect):
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
         w = float(values["density_kg_m3"]) * KG_M3_TO_N_MM3
-        return physics.set(cls.name, body_force=(0.0, 0.0, -w) if w > 0 else None)
+        return physics.add_preload(cls.name, BodyForce((0.0, 0.0, -w))) if w > 0 else physics
 
 
-def body_force_vector(basis: Basis, force: tuple[float, float, float]) -> np.ndarray:
+class BodyForce:
+    """A uniform body force (N/mm^3) as a preload (``Physics.add_preload``): its consistent nodal loads."""
+
+    def __init__(self, force: tuple[float, float, float]) -> None:
+        self.force = tuple(float(c) for c in force)
+
+    def __call__(self, pm, basis, physics) -> np.ndarray:  # noqa: ANN001 - a PhantomMesh, a skfem Basis, a Physics
+        return body_force_vector(basis, self.force)
+
+
+def body_force_vector(basis, force: tuple[float, float, float]) -> np.ndarray:  # noqa: ANN001 - a skfem Basis
     """Consistent nodal loads (interleaved ``3 s + i``) of a uniform body force on ``basis``' mesh."""
+    from skfem import LinearForm  # deferred: the declarations load with fem.params, before any FE import
 
     @LinearForm
     def one(v, w):  # noqa: ANN001, ANN202

@@ -18,11 +18,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-import scipy.sparse as sp
-from skfem import Basis
-
-from fem.assembly import mean_shape_gradients
 from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 
@@ -50,22 +45,3 @@ class NearIncompressible(Effect):
         if nu == physics.phantom.poisson_ratio:
             return physics
         return physics.set(cls.name, gel_poisson_ratio=nu, incompressible_scope=values["scope"])
-
-
-def mean_dilatation_operator(basis: Basis, elements: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
-    """``(Bbar, V)``: row ``e`` of ``Bbar`` is element ``e``'s mean divergence operator on the interleaved
-    vector DOFs, ``V`` the element volumes, for the given ``elements``."""
-    elements = np.asarray(elements)
-    vol = np.asarray(basis.dx)[elements].sum(axis=1)
-    mean_grad = mean_shape_gradients(basis, elements)  # (ne, nloc, 3)
-    dofs = basis.element_dofs[:, elements].T  # (ne, nloc)
-    cols = (3 * dofs[:, :, None] + np.arange(3)).reshape(elements.size, -1)
-    rows = np.repeat(np.arange(elements.size), cols.shape[1])
-    B = sp.csr_matrix((mean_grad.reshape(-1), (rows, cols.ravel())), shape=(elements.size, 3 * basis.N))
-    return B, vol
-
-
-def volumetric_stiffness(basis: Basis, elements: np.ndarray, extra_lambda: np.ndarray) -> sp.csr_matrix:
-    """``sum_e extra_lambda_e V_e bbar_e^T bbar_e`` over ``elements``."""
-    B, vol = mean_dilatation_operator(basis, elements)
-    return (B.T @ sp.diags(np.asarray(extra_lambda) * vol) @ B).tocsr()

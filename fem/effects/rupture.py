@@ -15,7 +15,8 @@ falls (< 1), as the paper saw in the hemisphere between 4 and 6 mm. What it leav
 stiffness and the needle shaft's friction along the cut (the paper's preliminary needle model deleted
 elements; this is the release model of the same event).
 
-With ``large_deformation`` the model is the same (``fem.effects.large_deformation.Release``): the face position
+The event is a ``fem.physics.RampEvent`` (``SkinRupture``), which the ramp (``fem.ramp``) watches. With
+``large_deformation`` the model is the same (``fem.newton.Release``): the face position
 at which the force or the skin's strain reaches its threshold within its load step, and the one to which the
 surface relaxes, are each found by Brent's method, every trial a Newton solve from the last converged state; the
 released state is then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation
@@ -30,10 +31,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-from skfem import Basis
-
 from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
+from fem.physics import RampEvent
 
 
 class Rupture(Effect):
@@ -72,70 +71,44 @@ class Rupture(Effect):
 
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
-        return physics.set(cls.name, rupture_threshold_n=float(values["threshold_n"]),
-                           rupture_strain_threshold=float(values["strain_threshold"]),
-                           rupture_residual_fraction=float(values["residual_fraction"]))
+        return physics.add_event(cls.name, SkinRupture(float(values["threshold_n"]), float(values["strain_threshold"]),
+                                                       float(values["residual_fraction"])))
 
 
-def rupture_excess(physics: Physics, force_n: float, strain: float) -> float:
-    """How far past the nearer of the two thresholds a state is, as a fraction of it: ``>= 0`` once either the
-    force or the skin's strain has reached its threshold (``-1`` when both are off). Within a load step it grows
-    with the indentation as the force and, under a rising indentation, the skin's largest strain do; the rupture is
-    the crossing that Brent's method finds within the step that passed it."""
-    terms = [-1.0]
-    if math.isfinite(physics.rupture_threshold_n):
-        terms.append(force_n / physics.rupture_threshold_n - 1.0)
-    if math.isfinite(physics.rupture_strain_threshold):
-        terms.append(strain / physics.rupture_strain_threshold - 1.0)
-    return max(terms)
+class SkinRupture(RampEvent):
+    """The skin's puncture at the nearer of a force and a skin-strain threshold; after it the tissue carries
+    ``residual_fraction`` of the force at puncture."""
 
+    def __init__(self, threshold_n: float, strain_threshold: float, residual_fraction: float) -> None:
+        self.threshold_n, self.strain_threshold, self.residual_fraction = threshold_n, strain_threshold, residual_fraction
+        self.needs_strain = math.isfinite(strain_threshold)
 
-def rupture_outputs(indentation_mm: float, force_n: float, strain: tuple[float, np.ndarray] | None) -> dict[str, Any]:
-    """What a run reports of its rupture: where (the indentation, or the face position), the force there and, with
-    the strain threshold on, the skin's largest strain and its element's reference centroid (mm)."""
-    out: dict[str, Any] = {"rupture_indentation_mm": float(indentation_mm), "rupture_force_n": float(force_n)}
-    if strain is not None:
-        out["rupture_skin_strain"] = float(strain[0])
-        out["rupture_skin_strain_at_mm"] = [float(c) for c in strain[1]]
-    return out
+    def excess(self, force_n: float, strain: float) -> float:
+        """How far past the nearer of the two thresholds a state is, as a fraction of it: ``>= 0`` once either the
+        force or the skin's strain has reached its threshold (``-1`` when both are off). Within a load step it grows
+        with the indentation as the force and, under a rising indentation, the skin's largest strain do."""
+        terms = [-1.0]
+        if math.isfinite(self.threshold_n):
+            terms.append(force_n / self.threshold_n - 1.0)
+        if math.isfinite(self.strain_threshold):
+            terms.append(strain / self.strain_threshold - 1.0)
+        return max(terms)
 
+    def after(self, force_n: float) -> float:
+        return self.residual_fraction * force_n
 
-def check_unloaded_strain(physics: Physics, strain: float) -> None:
-    """Refuse a strain threshold that the skin passes before the indentor touches it (under a gravity preload)."""
-    limit = physics.rupture_strain_threshold
-    if strain >= limit:
-        raise ValueError(f"effect 'rupture', parameter 'strain_threshold': got {limit:g}, but the skin's largest principal "
-                         f"strain under its own weight is already {strain:.6g} before the indentor touches it; allowed: "
-                         f"above {strain:.6g}")
+    def outputs(self, at_mm: float, force_n: float, strain: tuple[float, Any] | None) -> dict[str, Any]:
+        """Where it ruptured (the face position), the force there and, with the strain threshold on, the skin's
+        largest strain and its element's reference centroid (mm)."""
+        out: dict[str, Any] = {"rupture_indentation_mm": float(at_mm), "rupture_force_n": float(force_n)}
+        if strain is not None:
+            out["rupture_skin_strain"] = float(strain[0])
+            out["rupture_skin_strain_at_mm"] = [float(c) for c in strain[1]]
+        return out
 
-
-class SkinStrain:
-    """The largest principal strain over the skin's elements, each from its mean displacement gradient
-    ``G = (1/V) int grad u dV``: the small strain ``sym(G)``, or (``large=True``) the Green-Lagrange strain
-    ``(F^T F - I)/2`` of ``F = I + G``."""
-
-    def __init__(self, basis: Basis, material: np.ndarray, large: bool = False) -> None:
-        from fem.assembly import mean_shape_gradients
-        from fem.mesh import MATERIALS
-
-        self.elements = np.flatnonzero(np.asarray(material) == MATERIALS.index("skin"))
-        if not self.elements.size:
-            raise ValueError("SkinStrain: the mesh has no skin element")
-        self._mean_grads = mean_shape_gradients(basis, self.elements)  # (n_skin, nloc, 3)
-        self._dofs = basis.element_dofs.T[self.elements]  # (n_skin, nloc)
-        self.large = large
-        self._centroids = basis.mesh.p[:, basis.mesh.t[:, self.elements]].mean(axis=1).T  # (n_skin, 3)
-
-    def principal(self, u: np.ndarray) -> np.ndarray:
-        """(n_skin,) each skin element's largest principal strain, for ``u`` of shape (n_scalar, 3)."""
-        G = np.einsum("eai,eaJ->eiJ", np.asarray(u)[self._dofs], self._mean_grads)
-        E = 0.5 * (G + G.transpose(0, 2, 1))
-        if self.large:
-            E = E + 0.5 * np.einsum("ekI,ekJ->eIJ", G, G)
-        return np.linalg.eigvalsh(E)[:, -1]
-
-    def largest(self, u: np.ndarray) -> tuple[float, np.ndarray]:
-        """The largest principal strain over the skin and its element's reference centroid (mm)."""
-        values = self.principal(u)
-        at = int(np.argmax(values))
-        return float(values[at]), self._centroids[at]
+    def check_preloaded(self, strain: float) -> None:
+        limit = self.strain_threshold
+        if strain >= limit:
+            raise ValueError(f"effect 'rupture', parameter 'strain_threshold': got {limit:g}, but the skin's largest principal "
+                             f"strain under its own weight is already {strain:.6g} before the indentor touches it; allowed: "
+                             f"above {strain:.6g}")
