@@ -48,13 +48,15 @@ def main() -> None:
     lines = ["# Diagnosis against hidden effects", "", "`python scripts/diagnosis_battery.py`", "",
              "Held-out error ratio: after / before, leave-one-condition-out, of every fitted quantity (the motion and "
              "the indentor force) in units of its uncertainty (the ranking's score); beside it the motion's alone in mm.", "",
-             "| hidden | seed | library | outcome | ranking | held-out error ratio | motion only (mm) | worst group |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| hidden | seed | library | outcome | ranking | fitted (interval), truth | held-out error ratio | motion only (mm) | worst group |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         ratio = "" if r["heldout_ratio"] is None else f"{r['heldout_ratio']:.2f}"
         motion = "" if r["heldout_ratio_motion_mm"] is None else f"{r['heldout_ratio_motion_mm']:.2f}"
+        fit = "" if r.get("interval") is None else f"{r['fitted']:.4g} ({r['interval'][0]:.4g}-{r['interval'][1]:.4g})"
+        fit += "" if r.get("truth") is None else f", {r['truth']:g}" + ("" if r["covers_truth"] else " (not covered)")
         lines.append(f"| {r['hidden'] or '(none)'} | {r['seed']} | {r['library']} | {r['outcome']} | {', '.join(r['ranking'][:3])} | "
-                     f"{ratio} | {motion} | {r['worst_group'] or ''} |")
+                     f"{fit} | {ratio} | {motion} | {r['worst_group'] or ''} |")
     lines += ["", "```", json.dumps(scores, indent=1), "```", ""]
     atomic_write_text(out / "battery.md", "\n".join(lines))
     print(json.dumps(scores, indent=1))

@@ -121,6 +121,8 @@ def test_battery_of_hidden_effects(stores):
     assert all(r["heldout_ratio"] <= 0.5 for r in results if r["library"] == "all" and r["hidden"] is not None), summary
     assert s["null_none_detectable"] >= 0.9 * s["null_cases"] and s["null_cases"] >= 5, summary
     assert s["out_of_library_flagged"] == s["out_of_library_cases"], summary
+    assert s["intervals"] == s["first"] and s["intervals_covering_truth"] >= 13, summary  # intervals that mean what they say
+    assert s["zero_width_intervals"] == 0, summary
     for r in results:  # where the effect acts
         if r["hidden"] == "rupture" and r["library"] == "all":
             assert "6 mm" in r["worst_group"] or "5 mm" in r["worst_group"], summary
@@ -236,3 +238,22 @@ def test_whitened_fit_counts_correlated_errors_once_and_the_fine_span_stays_insi
     grid, dense = interpolated([0.1, 0.2, 0.4, 0.8], np.array([[1.0], [2.0], [3.0], [4.0]]), log=True, n=11, span=(0.15, 2.0))
     assert grid.min() == pytest.approx(0.15) and grid.max() == pytest.approx(0.8) and np.isclose(grid, 0.4).any()
     assert np.all(np.diff(dense[:, 0]) >= 0)
+
+
+def test_the_profile_interval_interpolates_its_ends_and_says_when_the_grid_does_not_bound_it():
+    from validation.fitting import profile_interval, quadratic_interval
+
+    x = np.linspace(0.0, 4.0, 9)  # steps of 0.5
+    objective = (x - 2.0) ** 2  # within 1 of the minimum: [1, 3] exactly, between grid values' crossings
+    iv = profile_interval(x, objective, 1.0)
+    assert (iv.low, iv.high, iv.open_low, iv.open_high) == (pytest.approx(1.0), pytest.approx(3.0), False, False)
+    coarse = profile_interval(x[::4], objective[::4], 1.0)  # 0, 2, 4: linear crossings at 1.5 and 2.5, never zero width
+    assert coarse.low == pytest.approx(1.5) and coarse.high == pytest.approx(2.5)
+    edge = profile_interval(x, (x - 0.2) ** 2, 1.0)  # the data do not bound it below within the grid
+    assert edge.open_low and edge.low == 0.0 and not edge.open_high and edge.high == pytest.approx(1.2, abs=0.03)
+    assert "reaches the grid's end" in edge.describe() and edge.describe().startswith("at or below 0")
+    logged = profile_interval(np.exp(x), (x - 2.0) ** 2, 1.0, log=True)
+    assert logged.low == pytest.approx(np.e) and logged.high == pytest.approx(np.e**3)
+    assert iv.union(edge).low == 0.0 and iv.union(edge).open_low and iv.union(edge).high == pytest.approx(3.0)
+    assert quadratic_interval((1.0, 2.0, 3.0), (1.0, 0.0, 1.0), 4.0) == (pytest.approx(0.0), pytest.approx(4.0))
+    assert quadratic_interval((1.0, 2.0, 3.0), (1.0, 2.0, 1.0), 4.0) is None  # opens downwards: no interval

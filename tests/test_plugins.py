@@ -217,9 +217,8 @@ scripts/plugin_diagnosis.py`` makes them; a missing one is run into the test's c
 def test_diagnose_finds_the_plugins_effect_and_the_error_falls(with_plugin, tmp_path):
     """Data with the graded gel hidden (fine-mesh truth, perturbed phantoms, three repeats, as the battery
     makes its files), three seeds: the built-in library cannot explain it; with the plug-in installed
-    diagnose names it first, fits it within 10 %, and the applied fit halves the held-out error. (Its 95 %
-    interval covers the truth in 2 of the 3 seeds, ``scripts/plugin_diagnosis.py``: the diagnosis's
-    intervals are issue 30's to make honest; the coverage joins this test then.)"""
+    diagnose names it first with an interval that covers the truth, and the applied fit halves the held-out
+    error."""
     from fem.params import EffectSpec
     from validation.diagnose import candidates, diagnose
     from validation.synthetic import Truth, measurements
@@ -236,7 +235,8 @@ def test_diagnose_finds_the_plugins_effect_and_the_error_falls(with_plugin, tmp_
         d = diagnose(df, ModelConfig(), cache=diag_store)
         top = d.ranking[0]
         assert d.outcome == "missing" and top.name == "graded_gel", (seed, d.message)
-        assert top.best == pytest.approx(gradient, rel=0.1), (seed, top.best, top.interval)
+        assert top.interval[0] <= gradient <= top.interval[1], (seed, top.best, top.interval)
+        assert top.interval[1] - top.interval[0] < 0.3 * gradient, (seed, top.interval)  # and still says something
         assert top.heldout_rms_z <= 0.5 * d.baseline_heldout_rms_z, (seed, d.message)
         applied = d.best_config()
         assert [e.name for e in applied.effects] == ["graded_gel"]

@@ -59,10 +59,17 @@ def run_case(case: Case, cache: Any, truth_cache: Any, config: ModelConfig | Non
     d = diagnose(df, config or ModelConfig(), effects=case.library, cache=cache)
     names = [s.name for s in d.ranking]
     top = d.ranking[0] if d.ranking else None
+    truth = None
+    if top is not None and case.hidden == top.name and top.parameter is not None:
+        truth = HIDDEN[case.hidden].params.get(top.parameter)
     return {
         "hidden": case.hidden, "seed": case.seed, "library": "all" if case.library is None else "without " + (case.hidden or ""),
         "outcome": d.outcome, "ranking": names[:4], "rank_of_hidden": names.index(case.hidden) + 1 if case.hidden in names else None,
-        "fitted": None if top is None else top.best, "heldout_rmse_mm": None if top is None else top.heldout_rmse_mm,
+        "fitted": None if top is None else top.best, "truth": truth,
+        "interval": None if top is None or top.interval is None else list(top.interval),
+        "interval_open_ends": None if top is None or top.profile is None else [top.profile.open_low, top.profile.open_high],
+        "covers_truth": None if truth is None or top.interval is None else bool(top.interval[0] <= truth <= top.interval[1]),
+        "heldout_rmse_mm": None if top is None else top.heldout_rmse_mm,
         "baseline_heldout_rmse_mm": d.baseline_heldout_rmse_mm, "quantities": d.quantities,
         # the ranking's held-out error (every quantity in units of its uncertainty), and the motion's alone in mm
         "heldout_ratio": None if top is None else top.heldout_rms_z / d.baseline_heldout_rms_z,
@@ -87,6 +94,10 @@ def score(results: list[dict[str, Any]]) -> dict[str, Any]:
         "null_cases": len(null), "null_none_detectable": sum(1 for r in null if r["outcome"] == "none_detectable"),
         "out_of_library_cases": len(outside), "out_of_library_flagged": sum(1 for r in outside if r["outcome"] == "not_in_library"),
         "max_diagnosis_s": max((r["diagnosis_s"] for r in results), default=0.0),
+        # the fitted parameters' intervals against the hidden values (the files where the hidden effect came first)
+        "intervals": sum(1 for r in first if r.get("covers_truth") is not None),
+        "intervals_covering_truth": sum(1 for r in first if r.get("covers_truth")),
+        "zero_width_intervals": sum(1 for r in results if r.get("interval") and r["interval"][0] == r["interval"][1]),
     }
 
 

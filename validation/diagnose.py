@@ -25,7 +25,10 @@ diagnosis, or one seed after another, costs no FE run), and scored on the measur
   predicted; the RMS of those errors in units of the uncertainty (``heldout_rmse_mm``: the motion's in mm);
 - ``delta_chi2``: the objective's improvement over the baseline; the fitted value is *distinguishable*
   from the baseline when it exceeds F(1, df_pe) at 95 % (chi^2_1's 3.84 with stated uncertainties: the
-  pooled variance is itself estimated), and its interval is the values within that of the best;
+  pooled variance is itself estimated), and its interval is the profile-likelihood one: the values whose
+  objective lies within that of the best, each end interpolated where the profile crosses the level (an end
+  that the grid's range does not reach is reported open); the winner's is checked on the reference mesh
+  (``_confirm_interval``);
 - ``explains``: the groups (as in ``compare``) whose misfit the candidate removes most.
 
 Candidates are ranked by held-out error (``heldout_rms_z``), then AICc; the order in which they are listed plays no part.
@@ -64,9 +67,12 @@ from validation.compare import (
 from validation.fitting import (
     NUISANCE,
     Nuisance,
+    ProfileInterval,
     fit_nuisance,
     interpolated,
     leave_one_out,
+    profile_interval,
+    quadratic_interval,
 )
 from validation.predict import Predictor, fe_jobs, predict_points, prefetch
 
@@ -103,6 +109,10 @@ def candidates() -> dict[str, Candidate]:
 
 
 DIAGNOSIS_REFINEMENT = 0.5
+MESH_ORDER = 1.8
+"""The order of convergence taken for the reference mesh's discretisation error (Richardson's estimate from the
+diagnosis mesh and the reference, which widens the intervals): the median of the observed orders of the P2 target
+motion and force in the convergence studies (``runs/convergence``, three cases, refinements 0.71-2.8: 0.8 to 3.6)."""
 
 
 """The diagnosis mesh's refinement (``diagnose --mesh-refinement``; the reference is the configuration's own mesh)."""
@@ -136,11 +146,16 @@ class Scored:
     """The uncertain parameters' relative sensitivities at the best value (points x parameters)."""
     heldout_rms_z: float = float("nan")
     """Leave-one-condition-out RMS error of every fitted quantity in units of its uncertainty (the ranking's)."""
+    profile: ProfileInterval | None = None
+    """The interval with its open ends (``interval`` is its ``(low, high)``)."""
+    log_scale: bool = False
+    """Whether the grid's parameter is interpolated in its log."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"effect": self.name, "parameter": self.parameter, "fitted": self.best, "interval": self.interval,
                 "chi2": self.chi2, "objective": self.objective, "aicc": self.aicc, "heldout_rmse_mm": self.heldout_rmse_mm,
                 "heldout_rms_z": self.heldout_rms_z, "delta_chi2": self.delta_chi2, "distinguishable_from_baseline": self.distinguishable,
+                "interval_open_ends": None if self.profile is None else [self.profile.open_low, self.profile.open_high],
                 "confirmed_by_fe_run": self.confirmed, "interpolation_error_u": self.interpolation_error_u,
                 "explains": self.explains, "failed_runs": self.failures}
 
@@ -364,6 +379,11 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         ratio = np.where(np.abs(coarse_pred) > 0, reference / coarse_pred, 1.0)
         force_ratio = np.where(np.abs(coarse_force) > 0, reference_force / coarse_force, 1.0)
     base_coarse = reference / ratio
+    # The reference mesh's own discretisation error, for the intervals: Richardson's estimate from the two meshes.
+    u_model = u
+    if coarse != config:
+        r = config.mesh_refinement / coarse.mesh_refinement
+        u_model = np.sqrt(u**2 + (np.abs(reference - base_coarse) / (r**MESH_ORDER - 1.0)) ** 2) if r > 1 else u
     # The uncertain parameters' relative sensitivities (one prior sd, at the baseline, diagnosis mesh).
 
     def sensitivities(cfg: ModelConfig, at: np.ndarray) -> np.ndarray:
@@ -430,7 +450,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 J_held = {min(evaluated): J}
         ranking.append(_score(name, cand, evaluated, y, u, J, prior, conditions, base_obj, lr_crit, m, failures,
                               qty.per_point(force_ratio) if _unit(name, cand.parameter) == "N" else None,
-                              threshold, J_held, W))
+                              threshold, J_held, W, u_model))
         logger.info("diagnose: %s best %s = %s, objective %.1f (baseline %.1f)", name, cand.parameter,
                     ranking[-1].best, ranking[-1].objective, base_obj)
     bar.close()
@@ -453,6 +473,9 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         except (FEError, ValueError) as exc:
             top.failures.append(f"confirmation at {cand.parameter}={top.best:g}: {exc}")
         ranking.sort(key=_rank_key)
+    if confirm and ranking and ranking[0].profile is not None and not candidates()[ranking[0].name].threshold:
+        _confirm_interval(ranking[0], candidates()[ranking[0].name], lambda v: run(_with_effect(config, candidates()[ranking[0].name], v)),
+                          y, u_model, prior, lr_crit, W)
     for s in ranking:
         s.explains = _explains(s, base_fit.predictions, y, u, group_masks)
     detectable = detectable_rms_mm(u[:m], M, df_pe)
@@ -465,7 +488,7 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     elif (top is not None and top.distinguishable and top.heldout_rms_z < base_loco_z
           and not _still_lacks_fit(top.objective, M - (0 if top.parameter is None else 1), df_pe, pooled)):
         fit = "" if top.parameter is None else f" with {top.parameter} = {top.best:.4g}" + (
-            f" (interval {top.interval[0]:.4g}-{top.interval[1]:.4g})" if top.interval else "")
+            f" (interval {top.profile.describe()})" if top.profile else "")
         outcome, message = "missing", (f"effect {top.name} is missing{fit}: held-out error {base_loco:.4f} -> "
                                        f"{top.heldout_rmse_mm:.4f} mm" + (
                                            f" ({' and '.join(qty.names)} in units of their uncertainty: {base_loco_z:.2f} -> "
@@ -489,6 +512,33 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                      groups=baseline_cmp.groups, refitted_groups=refitted_groups, nuisance=[nu.label() for nu in used], baseline_nuisance=fitted_params,
                      best_nuisance=best_nuisance, mesh_correction_rms=float(np.sqrt(np.mean((ratio[:m] - 1) ** 2))),
                      diagnosis_refinement=coarse.mesh_refinement, baseline_heldout_rms_z=base_loco_z, quantities=qty.names)
+
+
+def _confirm_interval(top: Scored, cand: Candidate, run_at: Any, y: np.ndarray, u: np.ndarray, prior: np.ndarray,
+                      lr_crit: float, W: np.ndarray | None) -> None:  # u: with the model's error (``u_model``)
+    """The winner's interval checked on the reference mesh: FE runs at its closed ends and at the best value,
+    the profile objective there (the uncertain parameters refitted), and the parabola through the three; the
+    interval becomes the union of the diagnosis mesh's and the parabola's, so that neither the diagnosis mesh's
+    correction nor the parabola's shape alone decides where it ends."""
+    prof = top.profile
+    ends = [v for v, open_ in ((prof.low, prof.open_low), (prof.high, prof.open_high)) if not open_]
+    if len(ends) < 2 or not prof.low < top.best < prof.high:
+        return
+    try:
+        objective = []
+        for value in (prof.low, top.best, prof.high):
+            fit = fit_nuisance(run_at(value), y, u, top.sensitivities, prior, W=W)
+            objective.append(fit.chi2 + fit.penalty)
+    except (FEError, ValueError) as exc:
+        top.failures.append(f"interval on the reference mesh: {exc}")
+        return
+    found = quadratic_interval((prof.low, top.best, prof.high), tuple(objective), lr_crit, top.log_scale)
+    if found is None:
+        top.failures.append("interval on the reference mesh: the profile is not convex there; the diagnosis mesh's kept")
+        return
+    lo, hi = max(found[0], min(cand.grid)), min(found[1], max(cand.grid))
+    top.profile = prof.union(ProfileInterval(lo, hi, prof.open_low or lo <= min(cand.grid), prof.open_high or hi >= max(cand.grid)))
+    top.interval = (top.profile.low, top.profile.high)
 
 
 def _shifted(phantoms: dict[str, PhantomParams], nu: Nuisance) -> dict[str, PhantomParams]:
@@ -550,9 +600,11 @@ def _heldout(held: np.ndarray, y: np.ndarray, u: np.ndarray, m: int, W: np.ndarr
 def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.ndarray, u: np.ndarray,
            J: np.ndarray, prior: np.ndarray, conditions: np.ndarray, base_obj: float, lr_crit: float, m: int,
            failures: list[str], scale: np.ndarray | None = None, threshold: np.ndarray | None = None,
-           J_held: dict[Any, np.ndarray] | None = None, W: np.ndarray | None = None) -> Scored:
+           J_held: dict[Any, np.ndarray] | None = None, W: np.ndarray | None = None,
+           u_model: np.ndarray | None = None) -> Scored:
     """One candidate's fit: its parameter over the interpolated grid, the uncertain parameters refitted at
-    every value; held-out error with both chosen without the left-out condition."""
+    every value; held-out error with both chosen without the left-out condition. ``u_model``: the points'
+    uncertainty with the model's own error in it, for the interval (its profile joins the one in ``u``)."""
     values = sorted(evaluated)
     P = np.array([evaluated[v] for v in values])
 
@@ -560,8 +612,8 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
         Jvs = [J if threshold is None else _punctured_sensitivities(float(v), threshold, J, J_held, scale) for v in vals]
         return Jvs, [fit_nuisance(p, y, u, Jv, prior, W=W) for p, Jv in zip(preds, Jvs)]
 
+    log = cand.parameter is not None and len(values) >= 2 and min(values) > 0 and max(values) / min(values) >= 10.0
     if cand.parameter is not None and len(values) >= 2:
-        log = min(values) > 0 and max(values) / min(values) >= 10.0
         dense_values, dense = interpolated(values, P, log, scale=scale, threshold=threshold)
         Js, fits = fitted(dense_values, dense)
         # Finer between the best value's neighbours: the data can pin a parameter closer than the grid's
@@ -590,13 +642,19 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
     k_par = 0 if cand.parameter is None else 1
     k = k_par + fits[i].k_eff
     held_mm, held_z = _heldout(held, y, u, m, W)
-    within = [v for v, o in zip(dense_values, objective) if o - objective[i] <= lr_crit]
     best = dense_values[i] if cand.parameter is None else float(dense_values[i])
-    interval = (float(min(within)), float(max(within))) if k_par else None
+    profile = None
+    if k_par and len(values) >= 2:
+        profile = profile_interval(dense_values.astype(float), objective, lr_crit, log)
+        if u_model is not None:
+            wide = [fit_nuisance(p, y, u_model, Jv, prior, W=W) for p, Jv in zip(P, Js)]
+            profile = profile.union(profile_interval(dense_values.astype(float), np.array([f.chi2 + f.penalty for f in wide]),
+                                                     lr_crit, log))
+    interval = None if profile is None else (profile.low, profile.high)
     delta = base_obj - float(objective[i])
     return Scored(name, cand.parameter, best, interval, fits[i].chi2, float(objective[i]), _aicc(float(objective[i]), k, len(y)),
                   held_mm, delta, k_par > 0 and delta > lr_crit, fits[i].predictions,
-                  failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z)
+                  failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z, profile=profile, log_scale=log)
 
 
 def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray],

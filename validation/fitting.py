@@ -157,3 +157,68 @@ def _extended(xs: np.ndarray, ps: np.ndarray, xi: np.ndarray) -> np.ndarray:
     out[lo] = ps[0] + (ps[1] - ps[0]) / (xs[1] - xs[0]) * (xi[lo] - xs[0])
     out[hi] = ps[-1] + (ps[-1] - ps[-2]) / (xs[-1] - xs[-2]) * (xi[hi] - xs[-1])
     return out
+
+
+@dataclass(frozen=True)
+class ProfileInterval:
+    """A profile-likelihood interval: the parameter values whose profile objective lies within ``crit`` of its
+    minimum, each end where the objective crosses that level (interpolated between the values run), or the
+    grid's end when it never does there (``open_low`` / ``open_high``: the data do not bound it on that side
+    within the grid)."""
+
+    low: float
+    high: float
+    open_low: bool
+    open_high: bool
+
+    def covers(self, value: float) -> bool:
+        return self.low <= value <= self.high
+
+    def union(self, other: ProfileInterval) -> ProfileInterval:
+        lo = self if self.low <= other.low else other
+        hi = self if self.high >= other.high else other
+        return ProfileInterval(lo.low, hi.high, lo.open_low, hi.open_high)
+
+    def describe(self) -> str:
+        ends = [f"{'at or below ' if self.open_low else ''}{self.low:.4g}", f"{self.high:.4g}{' or above' if self.open_high else ''}"]
+        return "-".join(ends) + (" (reaches the grid's end: the data do not bound it there)" if self.open_low or self.open_high else "")
+
+
+def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log: bool = False) -> ProfileInterval:
+    """The interval of ``ProfileInterval`` from the profile ``objective`` at increasing parameter ``values``;
+    each end is interpolated linearly (in the log of the parameter when ``log``) between the last value inside
+    and the first outside, so that it is never narrower than the data allow because the values are discrete
+    and never of zero width while a value on either side lies outside."""
+    x = np.asarray(values, float)
+    o = np.asarray(objective, float)
+    fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
+    t = fwd(x)
+    i = int(np.argmin(o))
+    level = o[i] + crit
+
+    def end(step: int) -> tuple[float, bool]:
+        j = i
+        while 0 <= j + step < len(x) and o[j + step] <= level:
+            j += step
+        k = j + step
+        if not 0 <= k < len(x):
+            return float(x[j]), True
+        f = (level - o[j]) / (o[k] - o[j])  # o[k] > level >= o[j]
+        return float(back(t[j] + f * (t[k] - t[j]))), False
+
+    (low, open_low), (high, open_high) = end(-1), end(+1)
+    return ProfileInterval(low, high, open_low, open_high)
+
+
+def quadratic_interval(values: tuple[float, float, float], objective: tuple[float, float, float], crit: float,
+                       log: bool = False) -> tuple[float, float] | None:
+    """The ends where the parabola through three ``(value, objective)`` points (in the log of the value when
+    ``log``) rises ``crit`` above its minimum; ``None`` when it does not open upwards."""
+    fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
+    t = fwd(np.asarray(values, float))
+    a, b, c = np.polyfit(t, np.asarray(objective, float), 2)
+    if not a > 0:
+        return None
+    half = math.sqrt(crit / a)
+    centre = -b / (2.0 * a)
+    return float(back(centre - half)), float(back(centre + half))

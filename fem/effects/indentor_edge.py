@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from fem.effects.base import Effect, Parameter, Physics
+from fem.effects.base import DiagnosisGrid, Effect, Parameter, Physics
 
 
 class IndentorEdge(Effect):
@@ -36,6 +36,7 @@ class IndentorEdge(Effect):
             default=0.25, baseline=0.0, low=0.0, high=5.0),
     )
     revealed_by = ("force", "large indentation")
+    diagnosis = DiagnosisGrid(parameter="edge_radius_mm", values=(0.1, 0.25, 0.5, 1.0))
 
     @classmethod
     def apply(cls, physics: Physics, values: Mapping[str, Any]) -> Physics:
