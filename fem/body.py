@@ -22,7 +22,7 @@ from fem.interface import InterfaceTie, interface_tie, split_target
 from fem.linsolve import csr_keys, entry_positions
 from fem.mesh import MATERIALS, PhantomMesh
 from fem.physics import Physics
-from fem.springs import foundation_matrix, sliding_fixed_dofs
+from fem.springs import sliding_fixed_dofs
 from fem.volumetric import volumetric_stiffness
 
 DIM = 3
@@ -40,7 +40,9 @@ class Body:
     free: np.ndarray
     tie: InterfaceTie | None
     springs: sp.csr_matrix
-    """The reduced elastic foundation (zero unless ``support_condition`` is ``foundation``)."""
+    """The reduced stiffness terms (``Physics.stiffness_terms``: an elastic foundation, a plug-in's term; zero
+    without any), which the Newton solver adds to its residual and tangent as linear springs (in ``K`` too, for
+    a body built with its stiffness)."""
 
     @property
     def n(self) -> int:
@@ -137,24 +139,28 @@ def _checked_term(effect: str, matrix: Any, shape: tuple[int, int]) -> sp.spmatr
 
 def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = True) -> Body:
     """Assemble and reduce the stiffness of ``pm`` with the linear effects of ``physics``; with
-    ``stiffness=False`` only the basis, the support's reduction and the foundation's springs (what a solver
-    that assembles its own tangent needs: ``fem.newton``), ``K`` left ``None``."""
+    ``stiffness=False`` only the basis, the support's reduction and the stiffness terms as springs (what a
+    solver that assembles its own tangent needs: ``fem.newton``), ``K`` left ``None``."""
     p = physics.phantom
     if not stiffness:
         linear = {"interface_shear_stiffness": physics.interface_shear_stiffness if math.isfinite(physics.interface_shear_stiffness) else None,
-                  "prony": physics.prony or None, "gel_poisson_ratio": physics.gel_poisson_ratio,
-                  "stiffness_terms": ", ".join(e for e, _ in physics.stiffness_terms) or None}
+                  "prony": physics.prony or None, "gel_poisson_ratio": physics.gel_poisson_ratio}
         given = {k: v for k, v in linear.items() if v is not None}
         if given:
             raise ValueError(f"build_body(stiffness=False): physics has {', '.join(f'{k}={v!r}' for k, v in given.items())}; "
-                             "allowed: none of interface_shear_stiffness (finite), prony, gel_poisson_ratio, stiffness_terms, "
+                             "allowed: none of interface_shear_stiffness (finite), prony, gel_poisson_ratio, "
                              "which live in the linear stiffness (build it with stiffness=True)")
     gel_side = copy = None
     if math.isfinite(physics.interface_shear_stiffness):
         pm, gel_side, copy = split_target(pm)
+    extra = None  # the stiffness terms, full space
     if not stiffness:
         basis = scalar_basis(pm.mesh, order)
         K = None
+        shape = (DIM * basis.N, DIM * basis.N)
+        for effect, term in physics.stiffness_terms:
+            t = _checked_term(effect, term(pm, basis, physics), shape)
+            extra = t.tocsr() if extra is None else (extra + t).tocsr()
     else:
         op = elastic_operator(pm.mesh, pm.material, len(MATERIALS), order)
         basis = op.basis
@@ -167,12 +173,14 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = 
             nu[[GEL] if physics.incompressible_scope == "gel" else slice(None)] = physics.gel_poisson_ratio
             lam, mu = lame_parameters(E, nu)
         K = op.stiffness(lam0, mu)
-        extra = (lam - lam0)[pm.material]
-        if extra.any():
-            elements = np.flatnonzero(extra != 0.0)
-            K = (K + volumetric_stiffness(basis, elements, extra[elements])).tocsr()
+        bulk = (lam - lam0)[pm.material]
+        if bulk.any():
+            elements = np.flatnonzero(bulk != 0.0)
+            K = (K + volumetric_stiffness(basis, elements, bulk[elements])).tocsr()
         for effect, term in physics.stiffness_terms:
-            K = (K + _checked_term(effect, term(pm, basis, physics), K.shape)).tocsr()
+            t = _checked_term(effect, term(pm, basis, physics), K.shape)
+            K = (K + t).tocsr()
+            extra = t.tocsr() if extra is None else (extra + t).tocsr()
     ns = basis.N
     if physics.support_mode == "bonded":
         fixed_s = basis.get_dofs(pm.support_facets).all()
@@ -180,24 +188,23 @@ def build_body(pm: PhantomMesh, physics: Physics, order: int, stiffness: bool = 
     elif physics.support_mode == "sliding":
         normal = int(np.argmax(np.abs(pm.geometry.axis)))
         fixed = sliding_fixed_dofs(basis, pm.support_facets, normal)
-    else:  # foundation
+    elif physics.support_mode == "free":  # held by a stiffness term (an elastic foundation)
         fixed = np.zeros(0, dtype=np.int64)
-        foundation = foundation_matrix(pm.mesh, basis.elem, pm.support_facets, physics.foundation_stiffness)
-        K = None if K is None else (K + foundation).tocsr()
+    else:
+        raise ValueError(f"Physics.support_mode: got {physics.support_mode!r}; allowed: bonded, sliding, free")
     free = np.setdiff1d(np.arange(DIM * ns), fixed)
-    springs = sp.csr_matrix((free.size, free.size))
-    if physics.support_mode == "foundation":
-        springs = foundation[free][:, free].tocsr()
     tie = None
     if gel_side is not None:
         tie = interface_tie(basis, pm, gel_side, copy, free, pm.geometry.target_center, physics.interface_shear_stiffness)
+    n = free.size if tie is None else tie.T.shape[1]
+    springs = sp.csr_matrix((n, n)) if extra is None else _reduce_matrix(extra, free, tie, interface_springs=False)
     K_red = None if K is None else _reduce_matrix(K, free, tie)
     K_gel = None
     if physics.prony:
         gel = (np.arange(3) == GEL).astype(float)
         K_gel_full = op.stiffness(lam0 * gel, mu * gel)
         gel_elements = np.flatnonzero(pm.material == GEL)
-        if extra[gel_elements].any():
-            K_gel_full = K_gel_full + volumetric_stiffness(basis, gel_elements, extra[gel_elements])
+        if bulk[gel_elements].any():
+            K_gel_full = K_gel_full + volumetric_stiffness(basis, gel_elements, bulk[gel_elements])
         K_gel = _reduce_matrix(K_gel_full.tocsr(), free, tie, interface_springs=False)
     return Body(pm, basis, K_red, K_gel, free, tie, springs)

@@ -70,9 +70,8 @@ class Physics:
     friction: float
     """Coulomb coefficient indentor/skin; ``0`` frictionless, ``inf`` bonded."""
     support_mode: str = "bonded"
-    """How the supported part of the back face is held: ``bonded``, ``sliding`` or ``foundation``."""
-    foundation_stiffness: float = math.inf
-    """Elastic foundation, N/mm per mm^2 of support (``foundation`` mode)."""
+    """How the supported part of the back face is held: ``bonded``, ``sliding`` (its normal component) or
+    ``free`` (nothing held: an elastic foundation's springs, a stiffness term, then hold it)."""
     gel_poisson_ratio: float | None = None
     """Near-incompressible gel (mean-dilatation formulation); ``None``: the phantom's ratio, displacement form."""
     incompressible_scope: str = "gel"
@@ -87,10 +86,11 @@ class Physics:
     indentor_edge_radius_mm: float = 0.0
     """The indentor rim's fillet radius (``0``: the sharp flat punch)."""
     stiffness_terms: tuple[tuple[str, Callable[..., Any]], ...] = ()
-    """Extra linear-elastic weak-form terms, ``(effect, term)``: ``term(pm, basis, physics)`` returns the
+    """Extra linear weak-form terms, ``(effect, term)``: ``term(pm, basis, physics)`` returns the
     ``(3 N, 3 N)`` sparse matrix (DOFs interleaved ``3 s + i`` over ``basis``' ``N`` scalar DOFs, as
     ``skfem.ElementVector`` numbers them) added to the stiffness before the support's reduction; ``pm`` is
-    the ``fem.mesh.PhantomMesh`` (materials, named facets, geometry). Added with ``add_stiffness``."""
+    the ``fem.mesh.PhantomMesh`` (materials, named facets, geometry). Under finite strain the Newton solver
+    adds them to its residual and tangent as linear springs. Added with ``add_stiffness``."""
     mesh_changes: tuple[tuple[str, Callable[..., Any]], ...] = ()
     """``(effect, change)``: ``change(pm, physics)`` returns the ``PhantomMesh`` to build the body on (the same
     vertices and elements; materials or named facets changed). Added with ``add_mesh_change``."""

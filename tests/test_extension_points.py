@@ -77,11 +77,31 @@ class LargestDisplacement(Effect):
                                   lambda view: float(np.linalg.norm(view.displacement, axis=1).max()))
 
 
+class Winkler(Effect):
+    name = "winkler"
+    description = "the back face free on springs: a boundary term on named facets, under finite strain too"
+    parameters = (Parameter(name="stiffness", unit="N/mm^3", description="springs per area", default=1e-3, baseline=math.inf,
+                            low=1e-6, high=math.inf),)
+
+    @classmethod
+    def apply(cls, physics: Physics, values) -> Physics:  # noqa: ANN001
+        from skfem import BilinearForm, FacetBasis
+        import scipy.sparse as sp
+
+        k = values["stiffness"]
+
+        def term(pm, basis, _p):  # noqa: ANN001, ANN202
+            mass = BilinearForm(lambda u, v, w: u * v).assemble(FacetBasis(pm.mesh, basis.elem, facets=pm.support_facets, intorder=4))
+            return k * sp.kron(mass, sp.identity(3), format="csr")
+
+        return physics.set(cls.name, support_mode="free").add_stiffness(cls.name, term)
+
+
 @pytest.fixture
 def installed(monkeypatch):
     """The effects above discovered through entry points, as an installed plug-in's would be."""
     names = {"dissolved_target": "DissolvedTarget", "weight": "Weight", "force_cap": "ForceCap",
-             "largest_displacement": "LargestDisplacement"}
+             "largest_displacement": "LargestDisplacement", "winkler": "Winkler"}
     eps = [EntryPoint(name, f"{__name__}:{target}", effects.ENTRY_POINT_GROUP) for name, target in names.items()]
     monkeypatch.setattr(effects, "entry_points", lambda group: eps if group == effects.ENTRY_POINT_GROUP else [])
     monkeypatch.setattr(effects, "_REGISTRY", None)
@@ -156,3 +176,15 @@ def test_extension_points_refuse_what_is_not_one():
         p.add_output("x", "k", len).add_output("y", "k", len)
     with pytest.raises(TypeError, match="add_mesh_change takes a callable"):
         p.add_mesh_change("x", None)
+
+
+@pytest.mark.parametrize("large", [False, True])
+def test_a_boundary_term_on_named_facets_is_the_built_in_foundation_under_either_solver(installed, large):
+    extra = ({"name": "large_deformation"}, {"name": "indentor_edge"}) if large else ()
+    config = COARSE.replaced(indentation_mm=3.0) if large else COARSE
+    mine = simulate(PhantomParams(), config.replaced(effects=(*extra, {"name": "winkler", "params": {"stiffness": 2e-3}})))
+    built_in = simulate(PhantomParams(), config.replaced(effects=(*extra, {"name": "support_condition", "params": {
+        "mode": "foundation", "stiffness": 2e-3}})))
+    np.testing.assert_allclose(_motion_force(mine), _motion_force(built_in), rtol=1e-9)
+    bonded = simulate(PhantomParams(), config.replaced(effects=extra))
+    assert _motion_force(mine)[-1, 0] > 1.01 * _motion_force(bonded)[-1, 0]  # the springs let the phantom move

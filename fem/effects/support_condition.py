@@ -64,4 +64,19 @@ class SupportCondition(Effect):
             )
         if mode == "foundation" and math.isinf(values["stiffness"]):
             mode = "bonded"
-        return physics.set(cls.name, support_mode=mode, foundation_stiffness=float(values["stiffness"]))
+        if mode != "foundation":
+            return physics.set(cls.name, support_mode=mode)
+        # Nothing held; the springs are a boundary term on the supported facets (the stiffness extension point).
+        return physics.set(cls.name, support_mode="free").add_stiffness(cls.name, Foundation(float(values["stiffness"])))
+
+
+class Foundation:
+    """The elastic foundation's springs on the supported facets, as a stiffness term (``Physics.add_stiffness``)."""
+
+    def __init__(self, stiffness: float) -> None:
+        self.stiffness = stiffness
+
+    def __call__(self, pm, basis, physics):  # noqa: ANN001, ANN204 - a PhantomMesh, a skfem Basis, a Physics
+        from fem.springs import foundation_matrix  # deferred: the declarations load with fem.params, before scikit-fem
+
+        return foundation_matrix(pm.mesh, basis.elem, pm.support_facets, self.stiffness)
