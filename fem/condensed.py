@@ -19,6 +19,7 @@ from scipy.optimize import brentq
 
 from fem.contact import ContactProblem, ContactStep
 from fem.contact_zone import MultiplierMap
+from fem.errors import SolverError
 from fem.linsolve import factorize
 from fem.prony import PronyIntegrator
 from fem.ramp import DIM, Setup, State, StepSolver
@@ -68,11 +69,11 @@ class CondensedSolver(StepSolver):
             T_hat = np.einsum("pbn,qn,jb->pjq", T.reshape(DIM * n_pts, nc, DIM), zmap.R, s.zone.weights, optimize=True)
             self.T_hat = T_hat.reshape(DIM * n_pts, DIM * nv)
             s.timings["tracking"] = time.perf_counter() - tic
+            self.problem = ContactProblem(c_hat, s.zone.gap0, s.physics.friction)
+            self.history = History(integrator, factor, zmap, s.probe) if integrator is not None else None
         except BaseException:
             factor.close()
             raise
-        self.problem = ContactProblem(c_hat, s.zone.gap0, s.physics.friction)
-        self.history = History(integrator, factor, zmap, s.probe) if integrator is not None else None
         self.preload_field = np.zeros(body.n)
         self.previous: ContactStep | None = None
         self.last_delta = 0.0
@@ -97,7 +98,7 @@ class CondensedSolver(StepSolver):
         state = self._solve(delta, guess)
         return State(state, delta, state.iterations)
 
-    def _where(self, excess, lo: float, hi: float) -> float:  # noqa: ANN001
+    def _where(self, excess, lo: float, hi: float, what: str, where: str) -> float:  # noqa: ANN001
         """The indentation in ``[lo, hi]`` at which ``excess`` of the state solved there, increasing with the
         indentation, reaches zero (``lo`` if it is there already)."""
 
@@ -107,16 +108,19 @@ class CondensedSolver(StepSolver):
 
         if at(lo) >= 0.0:
             return lo
-        return brentq(at, lo, hi, xtol=1e-9)
+        try:
+            return brentq(at, lo, hi, xtol=1e-9)
+        except (ValueError, RuntimeError) as exc:
+            raise SolverError(f"{what} at {where}: not found between {lo:.6g} and {hi:.6g} mm ({exc})") from exc
 
     def locate(self, excess, lo: float, hi: float, trial: State, where: str) -> State:  # noqa: ANN001
-        at = self._where(excess, lo, hi)
+        at = self._where(excess, lo, hi, "the event", where)
         c = self._solve(at)
         return State(c, at, c.iterations)
 
     def carry(self, force: float, at: State, delta: float, where: str) -> State:
         """The step at which the tissue carries ``force``: the face's position is found, not imposed."""
-        face = self._where(lambda s: s.contact.normal_force - force, 0.0, delta)
+        face = self._where(lambda s: s.contact.normal_force - force, 0.0, delta, f"the face position carrying {force:.4g} N", where)
         c = dataclasses.replace(self._solve(face), face_position=face)
         return State(c, face, c.iterations)
 

@@ -451,7 +451,7 @@ class NewtonSolver(StepSolver):
 
     def locate(self, excess, lo: float, hi: float, trial: State, where: str) -> State:  # noqa: ANN001
         q, contact, at = self._where(self.q, self.previous, self.face, lambda q_d, c_d: excess(State(c_d, math.nan, 0, q_d)),
-                                     lo, hi, "the rupture", "the face position where the event happens", {hi: (trial.q, trial.contact)},
+                                     lo, hi, "the event", "the face position where the event happens", {hi: (trial.q, trial.contact)},
                                      where)
         return State(contact, at, self.step_iterations, q)
 
@@ -469,11 +469,11 @@ class NewtonSolver(StepSolver):
                 q_lo, c_lo = self._advance(q, hi, lo, contact, f"{where}, the release to {lo:.6g} mm")
                 if c_lo.normal_force <= force:
                     q, contact, hi = self._where(q, contact, hi, lambda q_d, c_d: c_d.normal_force - force, lo, hi, "the release",
-                                                 f"the cutting force of {force:.4g} N", {lo: (q_lo, c_lo)}, where)
+                                                 f"the force after the event, {force:.4g} N,", {lo: (q_lo, c_lo)}, where)
                     break
                 if lo == 0.0:
                     raise SolverError(f"large deformation: the release at {where}: the face drawn back to 0 mm still "
-                                      f"carries {c_lo.normal_force:.4g} N, above the cutting force {force:.4g} N")
+                                      f"carries {c_lo.normal_force:.4g} N, above the force after the event, {force:.4g} N")
                 q, contact, hi = q_lo, c_lo, lo
         self.released = State(contact, hi, 0, q)
         return State(contact, hi, self.step_iterations, q)

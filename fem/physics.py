@@ -36,7 +36,7 @@ DEFAULT_FRICTION = 0.1
 
 class RampEvent:
     """An event within the ramp (``Physics.add_event``): within the load step where ``excess`` of the state first
-    reaches zero, Brent's method finds the face position where it does; there the tissue gives way, and from then
+    rises above zero, Brent's method finds the face position where it reaches zero; there the tissue gives way, and from then
     on it carries the force ``after(force at the event)``, the face's position found instead of imposed (the rest
     of the indentor's travel is penetration). The skin's rupture is one (``fem.effects.rupture``)."""
 
@@ -45,12 +45,13 @@ class RampEvent:
     reports it per step as ``effect_outputs["skin_strain"]``)."""
 
     def excess(self, force_n: float, strain: float) -> float:
-        """How far past the event a state with indentor force ``force_n`` and skin strain ``strain`` is: ``>= 0``
-        once it has happened; it must grow with the indentation within a load step."""
+        """How far past the event a state with indentor force ``force_n`` and skin strain ``strain`` is: negative
+        before it, positive past it; it must grow with the indentation within a load step, and be negative at rest."""
         raise NotImplementedError
 
     def after(self, force_n: float) -> float:
-        """The force the tissue carries after the event, given the force at it (the default: the same)."""
+        """The force the tissue carries after the event, given the force at it (the default: the same); between 0
+        and that force."""
         return force_n
 
     def outputs(self, at_mm: float, force_n: float, strain: tuple[float, Any] | None) -> dict[str, Any]:
@@ -132,14 +133,16 @@ class Physics:
     def add_preload(self, effect: str, load: Callable[..., Any]) -> Physics:
         """With ``load`` applied before the indentation (see ``preloads``); the run reports the target's
         displacement under it as ``effect_outputs[f"{effect}_target_displacement_mm"]``."""
+        if any(name == effect for name, _ in self.preloads):
+            raise ValueError(f"effect {effect!r}: adds a second preload; an effect adds at most one (sum its loads)")
         return self._added("preloads", effect, (effect, load), "add_preload takes a callable load(pm, basis, physics)", load)
 
     def add_event(self, effect: str, event: Any) -> Physics:
         """With ``event`` (a ``fem.physics.RampEvent``) watched at every load step (see ``events``)."""
         if any(name == effect for name, _ in self.events):
             raise ValueError(f"effect {effect!r}: adds a second ramp event; an effect adds at most one")
-        if not callable(getattr(event, "excess", None)):
-            raise TypeError(f"effect {effect!r}: add_event takes a fem.physics.RampEvent (with excess and after); got {event!r}")
+        if not isinstance(event, RampEvent):
+            raise TypeError(f"effect {effect!r}: add_event takes a fem.physics.RampEvent (subclass it); got {event!r}")
         return dataclasses.replace(self, events=(*self.events, (effect, event)))
 
     def add_output(self, effect: str, key: str, output: Callable[..., Any]) -> Physics:
@@ -147,5 +150,5 @@ class Physics:
         if not isinstance(key, str) or not key.isidentifier():
             raise TypeError(f"effect {effect!r}: add_output's key {key!r} is not an identifier")
         if any(k == key for _, k, _ in self.outputs):
-            raise ValueError(f"effect {effect!r}: output {key!r} is already added by another effect")
+            raise ValueError(f"effect {effect!r}: output {key!r} is already added (each key once)")
         return self._added("outputs", effect, (effect, key, output), "add_output takes a callable output(view)", output)

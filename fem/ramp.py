@@ -221,7 +221,8 @@ class Events:
 
     def which(self, state: State) -> RampEvent:
         s = self.strain(state)[0]
-        return max(self.events, key=lambda event: event.excess(state.contact.normal_force, s))
+        force = 0.0 if state.contact is None else state.contact.normal_force
+        return max(self.events, key=lambda event: event.excess(force, s))
 
 
 def run(params: PhantomParams, physics: Physics, config: ModelConfig, solver_of: Callable[[Setup], StepSolver],
@@ -252,13 +253,14 @@ def run(params: PhantomParams, physics: Physics, config: ModelConfig, solver_of:
     iterations: list[int] = []
     last: State | None = None
     try:
+        tic = time.perf_counter()
         for (effect, _), q_pre in zip(physics.preloads, solver.preload(loads)):
             d = (probe @ q_pre).reshape(-1, DIM) @ frame.T
             outputs[f"{effect}_target_displacement_mm"] = [float(c) for c in d[:TRACKED_POINTS].mean(axis=0)]
-        tic = time.perf_counter()
         for key in solver.step_output_keys:
             outputs[key] = []
         skin = None
+        rest = 0.0
         if any(event.needs_strain for _, event in physics.events):
             skin = SkinStrain(body.basis, pm.material, large=physics.large_deformation)
             rest = skin.largest(solver.field(None))[0]
@@ -266,8 +268,14 @@ def run(params: PhantomParams, physics: Physics, config: ModelConfig, solver_of:
                 if event.needs_strain:
                     event.check_preloaded(rest)
             outputs["skin_strain"] = []
+        for effect, event in physics.events:
+            if event.excess(0.0, rest) >= 0.0:
+                raise ValueError(f"effect {effect!r}: its ramp event has happened before the indentor touches (excess "
+                                 f"{event.excess(0.0, rest):.4g} >= 0 at rest); allowed: an event that the indentation brings on")
         events = Events(physics.events, None if skin is None else lambda s: skin.largest(solver.field(s)))
-        for _, key, _ in physics.outputs:
+        for effect, key, _ in physics.outputs:
+            if key in outputs:
+                raise ValueError(f"effect {effect!r}: output {key!r} is already one of the run's outputs; choose another key")
             outputs[key] = []
         residual = math.nan
         face = 0.0
@@ -281,8 +289,17 @@ def run(params: PhantomParams, physics: Physics, config: ModelConfig, solver_of:
                 if events.excess(state, measured[0]) > 0.0:
                     at = solver.locate(events.excess, face, delta, state, where)
                     events.happened = event = events.which(at)
-                    outputs.update(event.outputs(at.face_mm, at.contact.normal_force, events.strain(at) if skin else None))
-                    residual = event.after(at.contact.normal_force)
+                    name = next(effect for effect, e in physics.events if e is event)
+                    reported = event.outputs(at.face_mm, at.contact.normal_force, events.strain(at) if event.needs_strain else None)
+                    clash = sorted(set(reported) & set(outputs))
+                    if clash:
+                        raise ValueError(f"effect {name!r}: its event's output {clash[0]!r} is already one of the run's outputs")
+                    outputs.update(reported)
+                    force_at = at.contact.normal_force
+                    residual = event.after(force_at)
+                    if not (math.isfinite(residual) and 0.0 <= residual <= force_at):
+                        raise ValueError(f"effect {name!r}: its event's after({force_at:.4g} N) gave {residual:.4g}; allowed: a "
+                                         f"force between 0 and the force at the event, {force_at:.4g} N")
                     state = solver.carry(residual, at, delta, where)
                     measured = events.strain(state)
             else:

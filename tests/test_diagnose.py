@@ -255,5 +255,23 @@ def test_the_profile_interval_interpolates_its_ends_and_says_when_the_grid_does_
     logged = profile_interval(np.exp(x), (x - 2.0) ** 2, 1.0, log=True)
     assert logged.low == pytest.approx(np.e) and logged.high == pytest.approx(np.e**3)
     assert iv.union(edge).low == 0.0 and iv.union(edge).open_low and iv.union(edge).high == pytest.approx(3.0)
+    dip = profile_interval(np.arange(7.0), np.array([0.0, 0.5, 2.0, 0.2, 0.1, 3.0, 4.0]), 1.0)  # a second dip within the level
+    assert dip.low == 0.0 and dip.open_low and dip.high == pytest.approx(4.0 + 0.9 / 2.9)
+    failed = profile_interval(np.arange(5.0), np.array([np.nan, 2.0, 0.0, np.inf, 5.0]), 1.0)  # failed runs count as outside
+    assert failed.low == pytest.approx(1.5) and failed.high == 3.0 and not failed.open_low and not failed.open_high
+    assert quadratic_interval((1.0, 2.0, 3.0), (1.0, 0.0, np.nan), 4.0) is None
     assert quadratic_interval((1.0, 2.0, 3.0), (1.0, 0.0, 1.0), 4.0) == (pytest.approx(0.0), pytest.approx(4.0))
     assert quadratic_interval((1.0, 2.0, 3.0), (1.0, 2.0, 1.0), 4.0) is None  # opens downwards: no interval
+
+
+def test_the_strength_of_evidence_and_the_pushed_parameters_read_as_they_should():
+    from validation.diagnose import _pushed, evidence
+
+    assert evidence(100.0, 97.0, 4.0).startswith("evidence none: the objective falls 100.0 -> 97.0, within the test's level 4.00")
+    assert evidence(100.0, 95.0, 4.0).startswith("evidence weak")  # Kass & Raftery: 2 ln B of 5
+    assert evidence(100.0, 92.0, 4.0).startswith("evidence strong")
+    assert evidence(104.8, 35.5, 4.0) == "evidence very strong: the objective (prior penalty included) falls 104.8 -> 35.5"
+    base = {"support_removed_fraction": {"prior_sds": -7.9}, "skin_thickness_mm": {"prior_sds": 1.2}}
+    text = _pushed(base, {"support_removed_fraction": {"prior_sds": 0.1}, "skin_thickness_mm": {"prior_sds": 0.3}}, "contact_friction")
+    assert text == "; to fit without it the baseline moves support_removed_fraction -7.9 prior sds, contact_friction keeps it at +0.1"
+    assert _pushed({"skin_thickness_mm": {"prior_sds": 2.9}}, {}, "x") == ""

@@ -333,7 +333,7 @@ def test_a_strain_threshold_that_gravity_alone_passes_is_refused(effects):
     rupture = {"name": "rupture", "params": {"strain_threshold": 1e-4}}
     heavy = {"name": "gravity", "params": {"density_kg_m3": 1000.0}}
     with pytest.raises(ValueError, match=r"parameter 'strain_threshold': got 0.0001, but the skin's largest principal "
-                                         r"strain under its own weight is already [0-9.e-]+ .*allowed: above"):
+                                         r"strain under the preloads \(its own weight\) is already [0-9.e-]+ .*allowed: above"):
         run(effects=[*effects, heavy, rupture], load_steps=2)
 
 

@@ -97,11 +97,49 @@ class Winkler(Effect):
         return physics.set(cls.name, support_mode="free").add_stiffness(cls.name, term)
 
 
+class Overshoot(Cap):
+    def after(self, force_n: float) -> float:
+        return 2.0 * force_n
+
+
+class Past(RampEvent):
+    def excess(self, force_n: float, strain: float) -> float:
+        return 1.0
+
+
+class BadAfter(Effect):
+    name = "bad_after"
+    description = "an event whose force after it exceeds the force at it"
+
+    @classmethod
+    def apply(cls, physics: Physics, values) -> Physics:  # noqa: ANN001
+        return physics.add_event(cls.name, Overshoot(0.1))
+
+
+class Early(Effect):
+    name = "early"
+    description = "an event that has happened at rest"
+
+    @classmethod
+    def apply(cls, physics: Physics, values) -> Physics:  # noqa: ANN001
+        return physics.add_event(cls.name, Past())
+
+
+class Clash(Effect):
+    name = "clash"
+    description = "an output under the key of another effect's preload output"
+
+    @classmethod
+    def apply(cls, physics: Physics, values) -> Physics:  # noqa: ANN001
+        return physics.add_output(cls.name, "weight_target_displacement_mm", lambda view: 0.0)
+
+
 @pytest.fixture
 def installed(monkeypatch):
     """The effects above discovered through entry points, as an installed plug-in's would be."""
     names = {"dissolved_target": "DissolvedTarget", "weight": "Weight", "force_cap": "ForceCap",
-             "largest_displacement": "LargestDisplacement", "winkler": "Winkler"}
+             "largest_displacement": "LargestDisplacement", "winkler": "Winkler", "bad_after": "BadAfter", "early": "Early",
+             "clash": "Clash"}
     eps = [EntryPoint(name, f"{__name__}:{target}", effects.ENTRY_POINT_GROUP) for name, target in names.items()]
     monkeypatch.setattr(effects, "entry_points", lambda group: eps if group == effects.ENTRY_POINT_GROUP else [])
     monkeypatch.setattr(effects, "_REGISTRY", None)
@@ -166,7 +204,7 @@ def test_extension_points_refuse_what_is_not_one():
     p = Physics(phantom=PhantomParams(), friction=0.1)
     with pytest.raises(TypeError, match="effect 'x': add_preload takes a callable"):
         p.add_preload("x", 3.0)
-    with pytest.raises(TypeError, match="effect 'x': add_event takes a fem.physics.RampEvent"):
+    with pytest.raises(TypeError, match="effect .x.: add_event takes a fem.physics.RampEvent"):
         p.add_event("x", object())
     with pytest.raises(ValueError, match="adds a second ramp event"):
         p.add_event("x", Cap(1.0)).add_event("x", Cap(2.0))
@@ -188,3 +226,13 @@ def test_a_boundary_term_on_named_facets_is_the_built_in_foundation_under_either
     np.testing.assert_allclose(_motion_force(mine), _motion_force(built_in), rtol=1e-9)
     bonded = simulate(PhantomParams(), config.replaced(effects=extra))
     assert _motion_force(mine)[-1, 0] > 1.01 * _motion_force(bonded)[-1, 0]  # the springs let the phantom move
+
+
+@pytest.mark.parametrize("effects, message", [
+    (({"name": "bad_after"},), "effect 'bad_after': its event's after(0.1 N) gave 0.2; allowed: a force between 0 and"),
+    (({"name": "early"},), "effect 'early': its ramp event has happened before the indentor touches"),
+    (({"name": "weight"}, {"name": "clash"}), "effect 'clash': output 'weight_target_displacement_mm' is already one of the run's"),
+])
+def test_an_extension_that_breaks_the_ramps_rules_is_refused_with_its_name(installed, effects, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        simulate(PhantomParams(), COARSE.replaced(effects=effects))

@@ -68,7 +68,7 @@ def run_case(case: Case, cache: Any, truth_cache: Any, config: ModelConfig | Non
         "fitted": None if top is None else top.best, "truth": truth,
         "interval": None if top is None or top.interval is None else list(top.interval),
         "interval_open_ends": None if top is None or top.profile is None else [top.profile.open_low, top.profile.open_high],
-        "covers_truth": None if truth is None or top.interval is None else bool(top.interval[0] <= truth <= top.interval[1]),
+        "covers_truth": None if truth is None or top.profile is None else bool(top.profile.covers(truth)),
         "heldout_rmse_mm": None if top is None else top.heldout_rmse_mm,
         "baseline_heldout_rmse_mm": d.baseline_heldout_rmse_mm, "quantities": d.quantities,
         # the ranking's held-out error (every quantity in units of its uncertainty), and the motion's alone in mm

@@ -109,13 +109,13 @@ def candidates() -> dict[str, Candidate]:
 
 
 DIAGNOSIS_REFINEMENT = 0.5
+"""The diagnosis mesh's refinement (``diagnose --mesh-refinement``; the reference is the configuration's own mesh)."""
 MESH_ORDER = 1.8
 """The order of convergence taken for the reference mesh's discretisation error (Richardson's estimate from the
 diagnosis mesh and the reference, which widens the intervals): the median of the observed orders of the P2 target
-motion and force in the convergence studies (``runs/convergence``, three cases, refinements 0.71-2.8: 0.8 to 3.6)."""
-
-
-"""The diagnosis mesh's refinement (``diagnose --mesh-refinement``; the reference is the configuration's own mesh)."""
+motion and force in the convergence studies (``runs/convergence``, three cases, refinements 0.71-2.8: 0.8 to 3.6).
+The error is a bias shared by neighbouring points; the intervals count it as independent per point, which the
+battery's coverage (15 of 15) and the plug-in's (3 of 3) bear out for the effects tried."""
 
 
 @dataclass
@@ -148,6 +148,8 @@ class Scored:
     """Leave-one-condition-out RMS error of every fitted quantity in units of its uncertainty (the ranking's)."""
     profile: ProfileInterval | None = None
     """The interval with its open ends (``interval`` is its ``(low, high)``)."""
+    evaluated_range: tuple[float, float] | None = None
+    """The smallest and largest parameter values that ran."""
     log_scale: bool = False
     """Whether the grid's parameter is interpolated in its log."""
 
@@ -380,10 +382,11 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         force_ratio = np.where(np.abs(coarse_force) > 0, reference_force / coarse_force, 1.0)
     base_coarse = reference / ratio
     # The reference mesh's own discretisation error, for the intervals: Richardson's estimate from the two meshes.
-    u_model = u
-    if coarse != config:
+    u_model = None
+    if coarse != config and coarse.mesh_refinement != config.mesh_refinement:
         r = config.mesh_refinement / coarse.mesh_refinement
-        u_model = np.sqrt(u**2 + (np.abs(reference - base_coarse) / (r**MESH_ORDER - 1.0)) ** 2) if r > 1 else u
+        rr = max(r, 1.0 / r) ** MESH_ORDER  # the finer mesh's error is |difference| / (rr - 1), the coarser's rr times it
+        u_model = np.sqrt(u**2 + (np.abs(reference - base_coarse) / (rr - 1.0) * (1.0 if r > 1 else rr)) ** 2)
     # The uncertain parameters' relative sensitivities (one prior sd, at the baseline, diagnosis mesh).
 
     def sensitivities(cfg: ModelConfig, at: np.ndarray) -> np.ndarray:
@@ -475,12 +478,15 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
         ranking.sort(key=_rank_key)
     if confirm and ranking and ranking[0].profile is not None and not candidates()[ranking[0].name].threshold:
         _confirm_interval(ranking[0], candidates()[ranking[0].name], lambda v: run(_with_effect(config, candidates()[ranking[0].name], v)),
-                          y, u_model, prior, lr_crit, W)
+                          y, u if u_model is None else u_model, prior, lr_crit, W)
     for s in ranking:
         s.explains = _explains(s, base_fit.predictions, y, u, group_masks)
     detectable = detectable_rms_mm(u[:m], M, df_pe)
     significant = lof["significant"]
     top = ranking[0] if ranking else None
+    fitted_params = {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, base_fit.theta)}
+    best_nuisance = {} if top is None else {nu.field: _nuisance_value(nu, th) for nu, th in
+                                            zip(used, fit_nuisance(top.raw, y, u, top.sensitivities, prior, W=W).theta)}
     if not significant:
         outcome, message = "none_detectable", (
             f"no missing effect detectable: the model agrees with the measurements within the noise; a systematic "
@@ -493,10 +499,16 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                                        f"{top.heldout_rmse_mm:.4f} mm" + (
                                            f" ({' and '.join(qty.names)} in units of their uncertainty: {base_loco_z:.2f} -> "
                                            f"{top.heldout_rms_z:.2f})" if qty.force.size else ""))
+        message += "; " + evidence(base_obj, top.objective, lr_crit) + _pushed(fitted_params, best_nuisance, top.name)
     else:
+        left = _left(top, y, u, group_masks) if top is not None else None
         outcome, message = "not_in_library", (
             "a missing effect is present but none of the library explains it: the residuals stay significant after "
-            f"the best candidate ({top.name if top else 'none ran'})")
+            f"the best candidate ({top.name if top else 'none ran'})" + (
+                "" if top is None else f", which explains {top.explains[0] if top.explains else 'no group'} (the objective "
+                f"falls {base_obj:.1f} -> {top.objective:.1f}; one that explained the data would leave about {M})"
+                + (f"; what is left: {left}" if left else ""))
+            + _pushed(fitted_params, best_nuisance, top.name if top else None))
     pairs = []
     if top is not None and outcome == "missing":
         for other in ranking[1:]:
@@ -505,9 +517,6 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 revealed = sorted(set(registry()[top.name].revealed_by) ^ set(registry()[other.name].revealed_by)) or \
                     sorted(set(registry()[top.name].revealed_by) | set(registry()[other.name].revealed_by))
                 pairs.append({"effects": [top.name, other.name], "separated_by": revealed})
-    fitted_params = {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, base_fit.theta)}
-    best_nuisance = {} if top is None else {nu.field: _nuisance_value(nu, th) for nu, th in
-                                            zip(used, fit_nuisance(top.raw, y, u, top.sensitivities, prior, W=W).theta)}
     return Diagnosis(outcome, message, ranking, base_fit.chi2, base_loco, lof, pairs, detectable, config, not_run,
                      groups=baseline_cmp.groups, refitted_groups=refitted_groups, nuisance=[nu.label() for nu in used], baseline_nuisance=fitted_params,
                      best_nuisance=best_nuisance, mesh_correction_rms=float(np.sqrt(np.mean((ratio[:m] - 1) ** 2))),
@@ -534,10 +543,11 @@ def _confirm_interval(top: Scored, cand: Candidate, run_at: Any, y: np.ndarray, 
         return
     found = quadratic_interval((prof.low, top.best, prof.high), tuple(objective), lr_crit, top.log_scale)
     if found is None:
-        top.failures.append("interval on the reference mesh: the profile is not convex there; the diagnosis mesh's kept")
+        top.failures.append("interval on the reference mesh: the profile there is not convex (or not finite); the diagnosis mesh's kept")
         return
-    lo, hi = max(found[0], min(cand.grid)), min(found[1], max(cand.grid))
-    top.profile = prof.union(ProfileInterval(lo, hi, prof.open_low or lo <= min(cand.grid), prof.open_high or hi >= max(cand.grid)))
+    first, last = top.evaluated_range  # the values that ran: the parabola is not taken beyond them
+    lo, hi = max(found[0], first), min(found[1], last)
+    top.profile = prof.union(ProfileInterval(lo, hi, prof.open_low or lo <= first, prof.open_high or hi >= last))
     top.interval = (top.profile.low, top.profile.high)
 
 
@@ -654,7 +664,8 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
     delta = base_obj - float(objective[i])
     return Scored(name, cand.parameter, best, interval, fits[i].chi2, float(objective[i]), _aicc(float(objective[i]), k, len(y)),
                   held_mm, delta, k_par > 0 and delta > lr_crit, fits[i].predictions,
-                  failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z, profile=profile, log_scale=log)
+                  failures, raw=P[i], k_eff=k, sensitivities=Js[i], heldout_rms_z=held_z, profile=profile, log_scale=log,
+                  evaluated_range=(float(min(values)), float(max(values))) if k_par else None)
 
 
 def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray],
@@ -671,6 +682,41 @@ def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray,
         nearest = ok[np.argmin(np.abs(np.log(ok) - math.log(value)))] if ok.size else at[0]
         out[i] = held[nearest][i]
     return out
+
+
+EVIDENCE = ((6.0, "weak"), (10.0, "strong"), (math.inf, "very strong"))
+"""Labels of the objective's fall (twice the log likelihood ratio, prior penalty included) from the baseline to a
+candidate, by Kass & Raftery's scale (1995, doi:10.1080/01621459.1995.10476572): up to 6 weak, 6-10 strong,
+above very strong; below the likelihood-ratio test's level the candidate is not distinguishable at all."""
+PUSHED_SDS = 3.0
+"""A baseline that moves an uncertain parameter beyond this many prior sds to fit is evidence in itself."""
+
+
+def evidence(base_objective: float, objective: float, crit: float) -> str:
+    """The strength of evidence for a candidate, on the objective the ranking uses (``EVIDENCE``)."""
+    drop = base_objective - objective
+    if drop <= crit:
+        return f"evidence none: the objective falls {base_objective:.1f} -> {objective:.1f}, within the test's level {crit:.2f}"
+    label = next(name for limit, name in EVIDENCE if drop <= limit)
+    return f"evidence {label}: the objective (prior penalty included) falls {base_objective:.1f} -> {objective:.1f}"
+
+
+def _pushed(baseline: dict[str, dict[str, float]], with_effect: dict[str, dict[str, float]], name: str | None) -> str:
+    """The uncertain parameters the baseline pushes beyond ``PUSHED_SDS`` prior sds, and where the effect keeps them."""
+    parts = []
+    for field_name, v in baseline.items():
+        if abs(v["prior_sds"]) > PUSHED_SDS:
+            after = with_effect.get(field_name)
+            back = "" if after is None or name is None else f", {name} keeps it at {after['prior_sds']:+.1f}"
+            parts.append(f"{field_name} {v['prior_sds']:+.1f} prior sds{back}")
+    return "" if not parts else "; to fit without it the baseline moves " + "; ".join(parts)
+
+
+def _left(s: Scored, y: np.ndarray, u: np.ndarray, masks: dict[tuple[str, str], np.ndarray]) -> str | None:
+    """The group whose misfit the candidate leaves largest (its chi^2 per point)."""
+    after = ((s.predictions - y) / u) ** 2
+    worst = max(((float(after[mk].mean()), f"{f} {lab}") for (f, lab), mk in masks.items() if mk.any()), default=None)
+    return None if worst is None else f"{worst[1]} (chi2 per point {worst[0]:.1f})"
 
 
 def _explains(s: Scored, base_pred: np.ndarray, y: np.ndarray, u: np.ndarray,

@@ -171,13 +171,15 @@ class ProfileInterval:
     open_low: bool
     open_high: bool
 
-    def covers(self, value: float) -> bool:
-        return self.low <= value <= self.high
-
     def union(self, other: ProfileInterval) -> ProfileInterval:
-        lo = self if self.low <= other.low else other
-        hi = self if self.high >= other.high else other
-        return ProfileInterval(lo.low, hi.high, lo.open_low, hi.open_high)
+        low, high = min(self.low, other.low), max(self.high, other.high)
+        open_low = any(iv.open_low for iv in (self, other) if iv.low == low)
+        open_high = any(iv.open_high for iv in (self, other) if iv.high == high)
+        return ProfileInterval(low, high, open_low, open_high)
+
+    def covers(self, value: float) -> bool:
+        """Whether ``value`` lies in it (beyond an open end counts: the data do not bound it there)."""
+        return (self.open_low or self.low <= value) and (self.open_high or value <= self.high)
 
     def describe(self) -> str:
         ends = [f"{'at or below ' if self.open_low else ''}{self.low:.4g}", f"{self.high:.4g}{' or above' if self.open_high else ''}"]
@@ -185,35 +187,40 @@ class ProfileInterval:
 
 
 def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log: bool = False) -> ProfileInterval:
-    """The interval of ``ProfileInterval`` from the profile ``objective`` at increasing parameter ``values``;
-    each end is interpolated linearly (in the log of the parameter when ``log``) between the last value inside
-    and the first outside, so that it is never narrower than the data allow because the values are discrete
-    and never of zero width while a value on either side lies outside."""
+    """The interval of ``ProfileInterval`` from the profile ``objective`` at increasing parameter ``values``: from
+    the outermost values within the level on either side (a second dip within it counts), each end interpolated
+    linearly (in the log of the parameter when ``log``) towards the next value out, so that it is never narrower
+    than the data allow because the values are discrete, and never of zero width while a value lies outside on
+    either side. A non-finite objective (a failed run) counts as outside, and an end next to one is put at it (what
+    lies between is unknown)."""
     x = np.asarray(values, float)
     o = np.asarray(objective, float)
+    finite = np.isfinite(o)
+    if not finite.any():
+        raise ValueError("profile_interval: no finite objective")
     fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
     t = fwd(x)
-    i = int(np.argmin(o))
-    level = o[i] + crit
+    level = float(np.min(o[finite])) + crit
+    inside = np.flatnonzero(finite & (o <= level))
 
-    def end(step: int) -> tuple[float, bool]:
-        j = i
-        while 0 <= j + step < len(x) and o[j + step] <= level:
-            j += step
-        k = j + step
+    def end(j: int, k: int) -> tuple[float, bool]:
         if not 0 <= k < len(x):
             return float(x[j]), True
+        if not finite[k]:
+            return float(x[k]), False
         f = (level - o[j]) / (o[k] - o[j])  # o[k] > level >= o[j]
         return float(back(t[j] + f * (t[k] - t[j]))), False
 
-    (low, open_low), (high, open_high) = end(-1), end(+1)
+    (low, open_low), (high, open_high) = end(int(inside[0]), int(inside[0]) - 1), end(int(inside[-1]), int(inside[-1]) + 1)
     return ProfileInterval(low, high, open_low, open_high)
 
 
 def quadratic_interval(values: tuple[float, float, float], objective: tuple[float, float, float], crit: float,
                        log: bool = False) -> tuple[float, float] | None:
     """The ends where the parabola through three ``(value, objective)`` points (in the log of the value when
-    ``log``) rises ``crit`` above its minimum; ``None`` when it does not open upwards."""
+    ``log``) rises ``crit`` above its minimum; ``None`` when it does not open upwards or a value is not finite."""
+    if not (np.isfinite(values).all() and np.isfinite(objective).all()):
+        return None
     fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
     t = fwd(np.asarray(values, float))
     a, b, c = np.polyfit(t, np.asarray(objective, float), 2)

@@ -6,7 +6,7 @@ support, no damage) needs no effect. ``ModelConfig(effects=[{"name": ..., "param
 ``targetmotion simulate --effect NAME:key=value,...`` switches one on; ``targetmotion effects --json`` lists
 them. Each effect declares its parameters (units, bounds, default, and the baseline value at which it
 reduces exactly to the baseline model) and writes its settings into ``Physics`` (``resolve_physics``),
-which is all that ``fem.model`` reads. ``registry()`` is every effect by name, plug-ins included; a plug-in
+which is all that the core (``fem.ramp`` and its step solvers) reads. ``registry()`` is every effect by name, plug-ins included; a plug-in
 is an ``Effect`` subclass named by an entry point (``my_effect = "my_package.module:MyEffect"``), and one that
 fails to load, or takes a built-in's name, is an error naming the entry point.
 

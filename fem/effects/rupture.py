@@ -16,7 +16,7 @@ stiffness and the needle shaft's friction along the cut (the paper's preliminary
 elements; this is the release model of the same event).
 
 The event is a ``fem.physics.RampEvent`` (``SkinRupture``), which the ramp (``fem.ramp``) watches. With
-``large_deformation`` the model is the same (``fem.newton.Release``): the face position
+``large_deformation`` the model is the same (``fem.newton.NewtonSolver.locate`` and ``carry``): the face position
 at which the force or the skin's strain reaches its threshold within its load step, and the one to which the
 surface relaxes, are each found by Brent's method, every trial a Newton solve from the last converged state; the
 released state is then held (no rate effect), the indentor cutting in. Frictionless, it is the large-deformation
@@ -110,5 +110,5 @@ class SkinRupture(RampEvent):
         limit = self.strain_threshold
         if strain >= limit:
             raise ValueError(f"effect 'rupture', parameter 'strain_threshold': got {limit:g}, but the skin's largest principal "
-                             f"strain under its own weight is already {strain:.6g} before the indentor touches it; allowed: "
+                             f"strain under the preloads (its own weight) is already {strain:.6g} before the indentor touches it; allowed: "
                              f"above {strain:.6g}")
