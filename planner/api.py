@@ -251,18 +251,29 @@ class Guard:
 
 class RateLimit:
     """ASGI middleware: at most ``per_second`` requests a second from one client address (a token bucket of
-    ``burst``), the rest answered 429 with ``Retry-After``; off when ``per_second`` is 0."""
+    ``burst``), the rest answered 429 with ``Retry-After``; off when ``per_second`` is 0. A bucket that has
+    filled up again is dropped (at most once a second, ``prune``): it is the same as a new client's, and a
+    server open to a ward's network meets many addresses."""
 
     def __init__(self, app: Any, per_second: float = 0.0, burst: int = 20) -> None:
         self.app, self.rate, self.burst = app, float(per_second), max(1, int(burst))
         self._buckets: dict[str, tuple[float, float]] = {}
         self._lock = threading.Lock()
+        self._pruned_at = time.monotonic()
+
+    def prune(self, now: float) -> None:
+        """Drop the buckets that are full again (call with the lock held)."""
+        self._buckets = {c: (tokens, last) for c, (tokens, last) in self._buckets.items()
+                         if tokens + (now - last) * self.rate < self.burst}
+        self._pruned_at = now
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
         if scope["type"] == "http" and self.rate > 0:
             client = (scope.get("client") or ("?", 0))[0]
             now = time.monotonic()
             with self._lock:
+                if now - self._pruned_at >= 1.0:
+                    self.prune(now)
                 tokens, last = self._buckets.get(client, (float(self.burst), now))
                 tokens = min(float(self.burst), tokens + (now - last) * self.rate)
                 allowed = tokens >= 1.0

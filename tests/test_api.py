@@ -152,3 +152,35 @@ def test_a_corrupt_model_stops_startup_with_a_clear_message(tmp_path, planning_m
     proc = _serve(tmp_path / "missing", _free_port())
     _, err = proc.communicate(timeout=90)
     assert proc.returncode == 2 and re.search(r"--model \S+missing: no such model directory; allowed: .champion.", err), err
+
+
+def test_the_rate_limiter_forgets_clients_whose_bucket_has_filled_again(monkeypatch):
+    """A bucket full again is a new client's: it is dropped, so a server that meets many addresses does not grow."""
+    import asyncio
+
+    import planner.api as api
+
+    clock = [1000.0]
+    monkeypatch.setattr(api.time, "monotonic", lambda: clock[0])
+    sent = []
+
+    async def app(scope, receive, send):  # noqa: ANN001, ANN202
+        sent.append(scope["client"][0])
+
+    async def send(message):  # noqa: ANN001, ANN202
+        if "status" in message:
+            sent.append(message["status"])
+
+    limiter = api.RateLimit(app, per_second=2.0, burst=3)
+    for i in range(500):
+        asyncio.run(limiter({"type": "http", "client": (f"10.0.{i // 256}.{i % 256}", 1)}, None, send))
+    assert len(limiter._buckets) == 500
+    for _ in range(4):  # one client over its burst: the fourth request is refused
+        asyncio.run(limiter({"type": "http", "client": ("10.9.9.9", 1)}, None, send))
+    assert sent[-1] == 429
+    clock[0] += 0.9  # not yet a second: nothing pruned, the busy client still limited
+    asyncio.run(limiter({"type": "http", "client": ("10.9.9.9", 1)}, None, send))
+    assert len(limiter._buckets) == 501
+    clock[0] += 1.0  # every bucket has refilled (3 tokens at 2 a second): all dropped but the one just used
+    asyncio.run(limiter({"type": "http", "client": ("10.9.9.9", 1)}, None, send))
+    assert list(limiter._buckets) == ["10.9.9.9"]
