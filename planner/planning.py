@@ -496,7 +496,10 @@ class Planner:
         ub = u[0] + d_lat + (s - s1)  # lateral displacement at s: lateral = offset - entry + u
         mag = np.hypot(ub, vb)
         naive_lat = o_m[-m:] - naive_entry + nu
-        rows = f.extrapolating[:n]
+        # The draws were predicted at s1; whether they extrapolate is read where the needle is planned, at s.
+        at_s = {c: w[:n] for c, w in final.items()}
+        at_s.update(_aim_columns(o_all[:n], np.full(n, s), aware))
+        rows, _ = self.model.extrapolation(at_s, explain=False)
         first = np.flatnonzero(rows)[:3]
         return {"entry": s, "tip": tip, "approximation": float(math.hypot(approx_u, approx_v)), "approx_u": approx_u,
                 "approx_v": approx_v, "expected": float(np.hypot(lat, d + vb - tip).mean()), "bound": bound,
@@ -507,8 +510,8 @@ class Planner:
                 "naive_motion": float(np.hypot(nu, nv).mean()),
                 "naive_miss": float(np.hypot(naive_lat, base["target_depth_mm"][pick] + nv - depth_planned).mean()),
                 "extrapolating": bool(rows.mean() > EXTRAPOLATING_FRACTION), "extrap_share": float(rows.mean()),
-                "reasons": [] if first.size == 0 else sorted({r for rs in self.model.predict_columns(
-                    {c: w[first] for c, w in final.items()}).reasons for r in rs})}
+                "reasons": [] if first.size == 0 else sorted({r for rs in self.model.extrapolation(
+                    {c: w[first] for c, w in at_s.items()})[1] for r in rs})}
 
     def _entries(self, params: PhantomParams, case: str, aware: bool, k: int) -> np.ndarray:
         """``k`` entries, increasing: over the model's trained entries where it knows them, else those that keep

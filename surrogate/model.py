@@ -213,6 +213,12 @@ class Surrogate:
                     reasons[i].append(fixed_message(name, row[name], self._fixed[name], row))
         return flagged, reasons
 
+    def extrapolation(self, cols: dict[str, Any], explain: bool = True) -> tuple[np.ndarray, list[list[str]]]:
+        """Which rows of ``cols`` (as ``predict_columns`` takes them) lie outside the trained inputs, and why
+        (``explain``), without running the network: the check alone, for inputs already predicted elsewhere."""
+        X, allf = self._features(cols)
+        return self._flags(X, allf, explain)
+
     def predict_columns(self, cols: dict[str, Any], explain: bool = True) -> Prediction:
         """Predict for columns of PhantomParams fields plus ``indentation_mm`` (arrays of equal length).
 

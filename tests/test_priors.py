@@ -221,3 +221,23 @@ def test_edges_of_the_input_space_are_refused_not_guessed(planner):
     est = PhantomEstimate.from_params(PhantomParams(poisson_ratio=0.45))
     assert est.mean_params().poisson_ratio == 0.45
     assert planner.plan(est).status == "refused"  # the model was trained at 0.3 only
+
+
+def test_a_sampled_plans_extrapolation_is_read_at_its_planned_entry(planner, monkeypatch):
+    """The draws are predicted at a first guess of the entry; whether they lie outside the trained inputs is
+    read where the plan puts the needle, and the model's check alone agrees with its predictions' flags."""
+    seen = []
+    real = planner.model.extrapolation
+
+    def spy(cols, explain=True):  # noqa: ANN001, ANN202
+        seen.append({c: np.array(v) for c, v in cols.items()})
+        return real(cols, explain)
+
+    monkeypatch.setattr(planner.model, "extrapolation", spy)
+    plan = planner.plan(PARTIAL)
+    assert plan.status == "ok" and seen
+    np.testing.assert_allclose(seen[0]["entry_mm"], PARTIAL.offset_mm + plan.entry_shift_mm, atol=1e-9)
+    cols = {**seen[0], "entry_mm": np.linspace(-12.0, 12.0, seen[0]["entry_mm"].size)}  # some outside the trained -8..8
+    flags, _ = real(cols)
+    assert flags.any() and not flags.all()
+    assert np.array_equal(flags, planner.model.predict_columns(cols).extrapolating)
