@@ -109,10 +109,6 @@ class Setup:
     """The time step of a timed (viscoelastic) ramp; ``None`` for a quasi-static one."""
     timings: dict[str, float]
 
-    @property
-    def basis(self) -> Basis:
-        return self.body.basis
-
 
 @dataclass(frozen=True)
 class StepView:
@@ -204,10 +200,6 @@ class Events:
         self.events = [event for _, event in events]
         self.strain_of = strain_of
         self.happened: RampEvent | None = None
-
-    @property
-    def needs_strain(self) -> bool:
-        return self.strain_of is not None
 
     def strain(self, state: State) -> tuple[float, Any]:
         return (0.0, None) if self.strain_of is None else self.strain_of(state)

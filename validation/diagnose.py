@@ -536,7 +536,8 @@ def _confirm_interval(top: Scored, cand: Candidate, run_at: Any, y: np.ndarray, 
     try:
         objective = []
         for value in (prof.low, top.best, prof.high):
-            fit = fit_nuisance(run_at(value), y, u, top.sensitivities, prior, W=W)
+            p = top.raw if value == top.best and top.confirmed else run_at(value)  # the confirmation's run, once
+            fit = fit_nuisance(p, y, u, top.sensitivities, prior, W=W)
             objective.append(fit.chi2 + fit.penalty)
     except (FEError, ValueError) as exc:
         top.failures.append(f"interval on the reference mesh: {exc}")
