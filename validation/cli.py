@@ -51,6 +51,8 @@ def _diagnose(args: argparse.Namespace) -> int:
     from validation.fitting import NUISANCE
     from validation.measurements import read_measurements
 
+    if args.max_effects < 1:  # before the file is read: a bound no diagnosis can meet
+        raise ValueError(f"--max-effects: got {args.max_effects}; allowed: an integer >= 1")
     df = read_measurements(args.measurements)
     config = ModelConfig.from_dict(load_record_file(args.config, "config", "--config"))
     base = PhantomParams.from_dict(load_record_file(args.params, "params", "--params"))
@@ -58,7 +60,7 @@ def _diagnose(args: argparse.Namespace) -> int:
     result = diagnose(df, config, base, effects=effects, cache=None if args.no_cache else Path(args.cache),
                       sigma_mm=args.sigma_mm, nuisance=() if args.no_refit else NUISANCE,
                       mesh_refinement=None if args.mesh_refinement <= 0 else args.mesh_refinement, workers=args.workers,
-                      progress=not args.json)
+                      progress=not args.json, max_effects=args.max_effects)
     doc = result.to_dict()
     if args.apply:
         atomic_write_text(args.apply, dumps_json(result.best_config().to_dict(), indent=1) + "\n")
@@ -106,7 +108,7 @@ def register(subparsers: Any) -> None:
     cp.add_argument("--json", action="store_true", help="print one JSON object")
     cp.set_defaults(func=_compare)
 
-    from validation.diagnose import DIAGNOSIS_REFINEMENT
+    from validation.diagnose import DIAGNOSIS_REFINEMENT, MAX_EFFECTS
 
     dg = subparsers.add_parser("diagnose", help="rank the physical effects that could explain the model's errors")
     dg.add_argument("--measurements", required=True, metavar="M.csv", help="a measurement file (CSV or Parquet)")
@@ -121,7 +123,9 @@ def register(subparsers: Any) -> None:
     dg.add_argument("--workers", type=int, default=2, metavar="N", help="processes for the FE runs that do not depend on the data (default 2)")
     dg.add_argument("--no-refit", action="store_true",
                     help="keep the baseline's uncertain parameters (skin modulus and thickness, target depth, support) fixed")
-    dg.add_argument("--apply", metavar="OUT.json", help="write the configuration with the winning effect on at its fitted value")
+    dg.add_argument("--max-effects", type=int, default=MAX_EFFECTS, metavar="N",
+                    help=f"select at most N effects, each sought with the ones before it on (default {MAX_EFFECTS}; 1: the best single one)")
+    dg.add_argument("--apply", metavar="OUT.json", help="write the configuration with the selected effects on at their fitted values")
     dg.add_argument("--cache", default=str(default_cache()), metavar="DIR",
                     help="store of FE runs, reused across diagnoses (default cache/fe in the state home)")
     dg.add_argument("--no-cache", action="store_true", help="run every FE run afresh and store none")

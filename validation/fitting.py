@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,7 +110,36 @@ def leave_one_out(p: np.ndarray, y: np.ndarray, u: np.ndarray, J: np.ndarray, pr
     return objective, pred
 
 
-def interpolated(values: list[float], P: np.ndarray, log: bool, n: int = 121, scale: np.ndarray | None = None,
+AXES = ("linear", "log", "ratio")
+"""How a grid's parameter is interpolated: in itself, in its log (a parameter spanning decades), or in
+``v / (1 + v)`` (a parameter from 0 to infinity whose infinite end is a point of the grid: the bonded
+contact law is a Coulomb coefficient without limit)."""
+
+
+def axis_maps(axis: bool | str) -> tuple[Any, Any]:
+    """The forward and back maps of ``axis`` (one of ``AXES``; ``True``/``False``: log/linear)."""
+    kind = {True: "log", False: "linear"}.get(axis, axis) if isinstance(axis, bool) else axis
+    if kind == "linear":
+        return (lambda v: v), (lambda t: t)
+    if kind == "log":
+        return np.log, np.exp
+    if kind == "ratio":
+        def fwd(v: Any) -> Any:
+            v = np.asarray(v, float)
+            with np.errstate(invalid="ignore"):
+                out = np.where(np.isinf(v), 1.0, v / (1.0 + v))
+            return out if out.ndim else float(out)
+
+        def back(t: Any) -> Any:
+            t = np.asarray(t, float)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out = np.where(t >= 1.0, np.inf, t / (1.0 - t))
+            return out if out.ndim else float(out)
+        return fwd, back
+    raise ValueError(f"axis: got {axis!r}; allowed: {', '.join(AXES)}")
+
+
+def interpolated(values: list[float], P: np.ndarray, log: bool | str, n: int = 121, scale: np.ndarray | None = None,
                  threshold: np.ndarray | None = None, span: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Predictions between the evaluated parameter ``values`` (rows of ``P``), shape-preserving (PCHIP) in
     the parameter (its log when ``log``): ``n`` values spanning them (or ``span``, inside their range), the
@@ -124,7 +154,7 @@ def interpolated(values: list[float], P: np.ndarray, log: bool, n: int = 121, sc
     values = np.asarray(values, float)
     if len(values) < 2:
         return values, P
-    fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
+    fwd, back = axis_maps(log)
     x = fwd(values)
     a, b = (x[0], x[-1]) if span is None else (max(fwd(span[0]), x[0]), min(fwd(span[1]), x[-1]))
     grid = np.union1d(np.linspace(a, b, n), x[(x >= a) & (x <= b)])
@@ -181,12 +211,14 @@ class ProfileInterval:
         """Whether ``value`` lies in it (beyond an open end counts: the data do not bound it there)."""
         return (self.open_low or self.low <= value) and (self.open_high or value <= self.high)
 
-    def describe(self) -> str:
-        ends = [f"{'at or below ' if self.open_low else ''}{self.low:.4g}", f"{self.high:.4g}{' or above' if self.open_high else ''}"]
+    def describe(self, fmt: Any = None) -> str:
+        """The interval as text (``fmt``: how a value reads; default four significant figures)."""
+        fmt = fmt or (lambda v: f"{v:.4g}")
+        ends = [f"{'at or below ' if self.open_low else ''}{fmt(self.low)}", f"{fmt(self.high)}{' or above' if self.open_high else ''}"]
         return "-".join(ends) + (" (reaches the grid's end: the data do not bound it there)" if self.open_low or self.open_high else "")
 
 
-def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log: bool = False) -> ProfileInterval:
+def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log: bool | str = False) -> ProfileInterval:
     """The interval of ``ProfileInterval`` from the profile ``objective`` at increasing parameter ``values``: from
     the outermost values within the level on either side (a second dip within it counts), each end interpolated
     linearly (in the log of the parameter when ``log``) towards the next value out, so that it is never narrower
@@ -198,7 +230,7 @@ def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log
     finite = np.isfinite(o)
     if not finite.any():
         raise ValueError("profile_interval: no finite objective")
-    fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
+    fwd, back = axis_maps(log)
     t = fwd(x)
     level = float(np.min(o[finite])) + crit
     inside = np.flatnonzero(finite & (o <= level))
@@ -216,12 +248,12 @@ def profile_interval(values: np.ndarray, objective: np.ndarray, crit: float, log
 
 
 def quadratic_interval(values: tuple[float, float, float], objective: tuple[float, float, float], crit: float,
-                       log: bool = False) -> tuple[float, float] | None:
+                       log: bool | str = False) -> tuple[float, float] | None:
     """The ends where the parabola through three ``(value, objective)`` points (in the log of the value when
     ``log``) rises ``crit`` above its minimum; ``None`` when it does not open upwards or a value is not finite."""
     if not (np.isfinite(values).all() and np.isfinite(objective).all()):
         return None
-    fwd, back = (np.log, np.exp) if log else ((lambda v: v), (lambda v: v))
+    fwd, back = axis_maps(log)
     t = fwd(np.asarray(values, float))
     a, b, c = np.polyfit(t, np.asarray(objective, float), 2)
     if not a > 0:

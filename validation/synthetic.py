@@ -32,7 +32,8 @@ DEPTHS_MM: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
 class Truth:
     """What a synthetic experiment hides."""
 
-    hidden: EffectSpec | None
+    hidden: EffectSpec | tuple[EffectSpec, ...] | None
+    """The effect (or effects, applied together) the truth has; ``None``: none."""
     seed: int
     mesh_refinement: float = 1.5
     phantoms: tuple[tuple[str, str, float], ...] = PHANTOMS
@@ -51,6 +52,10 @@ class Truth:
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"Truth.{name}: got {value!r}; allowed: a finite number >= 0"
                                  + (" (or None: no force column)" if name == "force_noise_n" else ""))
+
+    @property
+    def effects(self) -> tuple[EffectSpec, ...]:
+        return () if self.hidden is None else self.hidden if isinstance(self.hidden, tuple) else (self.hidden,)
 
     def perturbation(self) -> dict[str, float]:
         """Each uncertain parameter's shift in prior sds (from the seed: reproducible)."""
@@ -74,7 +79,7 @@ def _truth_predictor(truth: Truth, cache: Any = None) -> Any:
     from validation.predict import Predictor
 
     cfg = ModelConfig(mesh_refinement=truth.mesh_refinement,
-                      effects=() if truth.hidden is None else (truth.hidden,))
+                      effects=truth.effects)
     return Predictor(config=cfg, kind="fe", cache=cache)
 
 

@@ -109,13 +109,27 @@ class DiagnosisGrid:
     held_at: tuple[Any, ...] = ()
     """For a threshold: the values at which the punctured phantom's sensitivities to the uncertain parameters
     are run (a punctured point takes those of the value nearest the fitted one that punctures it too)."""
+    axis: str | None = None
+    """How the fit interpolates between the values: ``linear``, ``log``, ``ratio`` (``v / (1 + v)``, for a
+    grid reaching infinity); ``None``: in the log where the positive values span a decade, else linear."""
+    choices: Mapping[Any, Mapping[str, Any]] = field(default_factory=dict)
+    """Values of the grid that stand for a discrete choice of the effect's other parameters instead (the
+    contact law's ``inf``: ``{"law": "bonded"}``): the run at such a value takes those parameters."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "values", tuple(self.values))
         object.__setattr__(self, "held_at", tuple(self.held_at))
         object.__setattr__(self, "fixed", dict(self.fixed))
+        object.__setattr__(self, "choices", {k: dict(v) for k, v in dict(self.choices).items()})
         if not self.values:
             raise TypeError("DiagnosisGrid.values: empty; give the parameter values diagnose should run")
+        if self.axis not in (None, "linear", "log", "ratio"):
+            raise TypeError(f"DiagnosisGrid.axis: got {self.axis!r}; allowed: linear, log, ratio or None")
+        stray = [k for k in self.choices if k not in self.values]
+        if stray:
+            raise TypeError(f"DiagnosisGrid.choices: {stray[0]!r} is not one of the values")
+        if self.axis != "ratio" and any(isinstance(v, float) and math.isinf(v) for v in self.values):
+            raise TypeError(f"DiagnosisGrid.values: inf needs axis 'ratio' (got {self.axis!r}): only there is it a point of the axis")
 
 
 class Effect:
@@ -165,6 +179,8 @@ class Effect:
                 out.append("diagnosis.parameter is None but the effect has parameters: name the one diagnose fits")
             elif any(k not in names for k in g.fixed):
                 out.append(f"diagnosis.fixed names {sorted(k for k in g.fixed if k not in names)[0]!r}, not one of its parameters")
+            elif any(k not in names for c in g.choices.values() for k in c):
+                out.append("diagnosis.choices names a parameter that is not one of its parameters")
         if getattr(cls.apply, "__func__", None) is Effect.apply.__func__:
             out.append("apply is not implemented")
         return out
@@ -204,7 +220,8 @@ class Effect:
             "cost": cls.cost,
             "diagnosis": None if cls.diagnosis is None else {
                 "parameter": cls.diagnosis.parameter, "values": [_json_number(v) for v in cls.diagnosis.values],
-                "fixed": dict(cls.diagnosis.fixed)},
+                "fixed": dict(cls.diagnosis.fixed), "axis": cls.diagnosis.axis,
+                "choices": {str(_json_number(k)): dict(v) for k, v in cls.diagnosis.choices.items()}},
             "source": cls.source,
             "version": cls.version,
         }

@@ -29,7 +29,10 @@ class ContactFriction(Effect):
             default=0.1, baseline=0.1, low=0.0, high=2.0),
     )
     revealed_by = ("force", "misalignment")
-    diagnosis = DiagnosisGrid(parameter="coefficient", values=(0.0, 0.2, 0.4, 0.6, 0.8, 1.0), fixed={"law": "coulomb"})
+    diagnosis = DiagnosisGrid(parameter="coefficient", values=(0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 2.0, math.inf),
+                              fixed={"law": "coulomb"}, axis="ratio", choices={math.inf: {"law": "bonded"}})
+    """The coefficient from frictionless (0) to bonded (no limit: the stick law, a point of the grid like any value),
+    interpolated in mu / (1 + mu)."""
 
     @classmethod
     def is_baseline(cls, values: Mapping[str, Any]) -> bool:
