@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from fem.params import EffectSpec, ModelConfig
-from validation.diagnose import diagnose
+from validation.diagnose import diagnose, json_value
 from validation.synthetic import Truth, measurements
 
 HIDDEN: dict[str, EffectSpec] = {
@@ -92,15 +92,10 @@ def _truth_value(case: Case, effect: str, parameter: str | None) -> Any:
 def _fitted(case: Case, s: Any) -> dict[str, Any]:
     """One fitted effect against the hidden truth: its value, interval and whether the interval covers it."""
     truth = _truth_value(case, s.name, s.parameter)
-    return {"effect": s.name, "parameter": s.parameter, "fitted": _plain(s.best), "fitted_label": s.label, "truth": _plain(truth),
-            "interval": None if s.interval is None else [_plain(v) for v in s.interval],
+    return {"effect": s.name, "parameter": s.parameter, "fitted": json_value(s.best), "fitted_label": s.label, "truth": json_value(truth),
+            "interval": None if s.interval is None else [json_value(v) for v in s.interval],
             "interval_open_ends": None if s.profile is None else [s.profile.open_low, s.profile.open_high],
             "covers_truth": None if truth is None or s.profile is None else bool(s.profile.covers(truth))}
-
-
-def _plain(v: Any) -> Any:
-    """A value for JSON (an unlimited coefficient as ``"inf"``)."""
-    return ("inf" if v > 0 else "-inf") if isinstance(v, float) and math.isinf(v) else v
 
 
 def run_case(case: Case, cache: Any, truth_cache: Any, config: ModelConfig | None = None,

@@ -232,8 +232,8 @@ class Scored:
     """The fitted value as a user reads it (``Candidate.label``)."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"effect": self.name, "parameter": self.parameter, "fitted": _json_value(self.best), "fitted_label": self.label,
-                "interval": None if self.interval is None else [_json_value(v) for v in self.interval],
+        return {"effect": self.name, "parameter": self.parameter, "fitted": json_value(self.best), "fitted_label": self.label,
+                "interval": None if self.interval is None else [json_value(v) for v in self.interval],
                 "chi2": self.chi2, "objective": self.objective, "aicc": self.aicc, "heldout_rmse_mm": self.heldout_rmse_mm,
                 "heldout_rms_z": self.heldout_rms_z, "delta_chi2": self.delta_chi2, "distinguishable_from_baseline": self.distinguishable,
                 "interval_open_ends": None if self.profile is None else [self.profile.open_low, self.profile.open_high],
@@ -937,7 +937,7 @@ def _select_next(ctx: _Context, cur: SetFit, names: Sequence[str], step_crit: An
         v = _swept(ctx, s.name, ctx.pool[s.name].grid, cur.members, cur.objective)
         if v is not None:
             verified.append(v)
-            record["verified"][v.name] = {"fitted": _json_value(v.best), "delta_objective": v.delta_chi2, "heldout_rms_z": v.heldout_rms_z}
+            record["verified"][v.name] = {"fitted": json_value(v.best), "delta_objective": v.delta_chi2, "heldout_rms_z": v.heldout_rms_z}
     verified = _ranked(verified)
     new = next((v for v in verified if v.delta_chi2 > crit and v.heldout_rms_z < cur.heldout_rms_z), None)
     if new is None:
@@ -1195,9 +1195,9 @@ def _score(name: str, cand: Candidate, evaluated: dict[Any, np.ndarray], y: np.n
                   column=column, column_sd=column_sd, label=cand.label(best))
 
 
-def _json_value(v: Any) -> Any:
-    """A fitted value for JSON: an unlimited one (the bonded law's coefficient) as ``"inf"``."""
-    return "inf" if isinstance(v, float) and math.isinf(v) and v > 0 else v
+def json_value(v: Any) -> Any:
+    """A fitted value for JSON: an unlimited one (the bonded law's coefficient) as ``"inf"`` (``"-inf"``)."""
+    return ("inf" if v > 0 else "-inf") if isinstance(v, float) and math.isinf(v) else v
 
 
 def _punctured_sensitivities(value: float, threshold: np.ndarray, J: np.ndarray, held: dict[Any, np.ndarray],
