@@ -185,8 +185,8 @@ MAX_EFFECTS = 2
 """The default bound on the effects a diagnosis selects (``diagnose --max-effects``): each beyond the first costs
 two FE grids with the others on."""
 VERIFIED = 2
-"""Candidates for the next effect run as FE grids with the selected ones on (the best by the screen; the
-second shows whether the data can tell them apart)."""
+"""At most this many candidates for the next effect run as FE grids with the selected ones on: the best by the
+screen, and the runner-up where ``RUNNER_UP`` holds (whether the data can tell the two apart)."""
 
 
 @dataclass
@@ -591,14 +591,14 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
     detectable = detectable_rms_mm(u[:m], M, df_pe)
     significant = lof["significant"]
     top = ranking[0] if ranking else None
-    fitted_params = {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, base_fit.theta)}
+    fitted_params = _shifts(used, base_fit.theta)
     # Forward selection: the best single effect, when it is distinguishable and lowers the held-out error,
     # then the next one with it on, until none passes or ``max_effects`` are selected.
     chosen: SetFit | None = None
     steps: list[dict[str, Any]] = []
     pairs: list[dict[str, Any]] = []
-    brought_back = top is not None and _brings_back(fitted_params, {nu.field: _nuisance_value(nu, th) for nu, th in zip(
-        used, fit_nuisance(top.raw, y, u, top.sensitivities, prior, W=W).theta)})
+    brought_back = top is not None and _brings_back(fitted_params, _shifts(used, fit_nuisance(top.raw, y, u, top.sensitivities,
+                                                                                             prior, W=W).theta))
     if significant and top is not None and top.distinguishable and (
             top.heldout_rms_z < base_loco_z or (brought_back and top.heldout_rms_z <= (1.0 + HELDOUT_TIE) * base_loco_z)):
         chosen = SetFit([top], top.raw, top.predictions, top.chi2, top.objective, top.heldout_rms_z, top.heldout_rmse_mm,
@@ -621,9 +621,9 @@ def diagnose(df: pd.DataFrame, config: ModelConfig | None = None, base: PhantomP
                 break
             chosen = found
     best_set = chosen.members if chosen is not None else ([top] if top is not None else [])
-    best_nuisance = {} if not best_set else {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, fit_nuisance(
+    best_nuisance = {} if not best_set else _shifts(used, fit_nuisance(
         chosen.raw if chosen is not None else top.raw, y, u, chosen.J_nu if chosen is not None else top.sensitivities,
-        prior, W=W).theta)}
+        prior, W=W).theta)
     fmt = {s.name: _formatter(pool[s.name]) for s in best_set}
     if not significant:
         outcome, message = "none_detectable", (
@@ -761,7 +761,7 @@ def _set_config(cfg: ModelConfig, pool: dict[str, Candidate], members: Sequence[
     return cfg
 
 
-def _columns(members: Sequence[Scored], q: int, M: int) -> tuple[np.ndarray, np.ndarray]:
+def _columns(members: Sequence[Scored], M: int) -> tuple[np.ndarray, np.ndarray]:
     """The members' own parameters as linear columns (relative change per unit of each on its axis), refitted
     with the uncertain parameters when another effect is swept; a threshold has none."""
     cols = [(s.column, s.column_sd) for s in members if s.column is not None]
@@ -787,7 +787,7 @@ def _fit_in_set(ctx: _Context, name: str, evaluated: dict[Any, np.ndarray], othe
     those points alone, its objective's fall measured from ``base_raw`` (the set's predictions) on them."""
     cand = ctx.pool[name]
     M, q = len(ctx.y), ctx.prior.size
-    cols, sds = _columns(others, q, M)
+    cols, sds = _columns(others, M)
     J_nu = _nuisance_J(ctx, others)
     J = np.hstack([J_nu, cols])
     prior = np.concatenate([ctx.prior, sds])
@@ -1089,6 +1089,11 @@ def _with_predictions(points: pd.DataFrame, pred: np.ndarray) -> pd.DataFrame:
     out["error_mm"] = pred - out["measured_mm"]
     out["z"] = out["error_mm"] / out["u_mm"]
     return out
+
+
+def _shifts(used: Sequence[Nuisance], theta: np.ndarray) -> dict[str, dict[str, float]]:
+    """Every uncertain parameter's fitted shift (``_nuisance_value``), by its field."""
+    return {nu.field: _nuisance_value(nu, th) for nu, th in zip(used, theta)}
 
 
 def _nuisance_value(nu: Nuisance, theta: float) -> dict[str, float]:
