@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench story
+.PHONY: venv browser demo test bench story
 
 venv: $(STAMP)
 
@@ -17,8 +17,14 @@ $(STAMP): pyproject.toml
 demo: venv
 	$(VENV)/bin/targetmotion demo --out runs/demo
 
+# The planning station's browser tests drive Debian's Chromium; installed here when missing (as root, with apt-get).
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ]; then apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	else echo "chromium and chromedriver are missing: sudo apt-get install chromium chromium-driver (the browser tests skip without them)"; fi
+
 # Default suite, then the slow tests; "no tests collected" (exit 5) is fine for the slow run only.
-test: venv
+test: venv browser
 	$(VENV)/bin/python -m pytest
 	$(VENV)/bin/python -m pytest -m slow; rc=$$?; if [ $$rc -eq 5 ]; then echo "no slow tests collected"; exit 0; fi; exit $$rc
 

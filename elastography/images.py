@@ -158,15 +158,26 @@ def _suffix(path: Path) -> str:
     return path.suffix.lower()
 
 
-def _read_csv(path: Path) -> tuple[np.ndarray, tuple[float, float] | None]:
+def _read_csv(path: Path, data: bytes | None = None) -> tuple[np.ndarray, tuple[float, float] | None]:
+    import io
+
     spacing = None
-    with open(path, encoding="utf-8") as fh:
+    if data is not None:
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ImageError(f"{path}: not a UTF-8 text (CSV) file") from None
+        opened = lambda: io.StringIO(text)  # noqa: E731
+    else:
+        opened = lambda: open(path, encoding="utf-8")  # noqa: E731
+    with opened() as fh:
         first = fh.readline()
     if first.startswith("#") and "pixel_spacing_mm" in first:
         spacing = check_spacing(first.split(":", 1)[-1].replace("=", " ").replace(",", " ").split(),
                                 f"{path}: pixel_spacing_mm")
     try:
-        array = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+        with opened() as fh:
+            array = np.loadtxt(fh, delimiter=",", comments="#", ndmin=2)
     except ValueError as exc:
         raise ImageError(f"{path}: not a numeric CSV grid ({exc})") from None
     return array, spacing
@@ -184,14 +195,18 @@ def _dicom_spacing(ds: object, path: Path) -> tuple[float, float] | None:
     return None
 
 
-def _read_dicom(path: Path) -> tuple[np.ndarray, tuple[float, float] | None, float | None]:
+def _read_dicom(path: Path, data: bytes | None = None) -> tuple[np.ndarray, tuple[float, float] | None, float | None]:
+    """The pixels (modality LUT applied), spacing and frame time; nothing else of the header leaves here, so no
+    patient field (name, ID, birth date) reaches a record, a message or a log."""
+    import io
+
     import pydicom
     from pydicom.errors import InvalidDicomError
     from pydicom.pixels import apply_modality_lut
 
     try:
-        ds = pydicom.dcmread(path)
-    except (InvalidDicomError, OSError) as exc:
+        ds = pydicom.dcmread(io.BytesIO(data) if data is not None else path)
+    except (InvalidDicomError, OSError, EOFError) as exc:
         raise ImageError(f"{path}: not a readable DICOM file ({exc})") from None
     if "PixelData" not in ds:
         raise ImageError(f"{path}: the DICOM file has no pixel data (PixelData, 7FE0,0010)")
@@ -214,23 +229,46 @@ def _read_dicom(path: Path) -> tuple[np.ndarray, tuple[float, float] | None, flo
     return array, _dicom_spacing(ds, path), frame_time
 
 
-def _load(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], Path]:
-    p = Path(path)
-    if not p.is_file():
-        raise ImageError(f"{p}: no such file")
-    suffix = _suffix(p)
+@dataclass(frozen=True)
+class Upload:
+    """An image held in memory (an upload to the HTTP API): its bytes, its format as a file suffix, and the label
+    that stands for it in messages and records. It is never written to disk, and its file name is not kept."""
+
+    data: bytes
+    suffix: str
+    label: str = "uploaded image"
+
+    def __post_init__(self) -> None:
+        suffix = self.suffix.lower() if self.suffix.startswith(".") else f".{self.suffix.lower()}"
+        if suffix not in FORMATS:
+            raise ImageError(f"{self.label}: unknown image format {self.suffix!r}; expected one of {', '.join(FORMATS)}")
+        object.__setattr__(self, "suffix", suffix)
+
+
+FORMATS = (".npz", ".npy", ".csv", ".dcm", ".dicom")
+"""Suffixes of the image formats read (a DICOM file may also come without one)."""
+
+
+def _load(path: str | os.PathLike[str] | Upload) -> tuple[dict[str, np.ndarray], Path]:
+    if isinstance(path, Upload):
+        p, data, suffix = Path(path.label), path.data, path.suffix
+    else:
+        p, data = Path(path), None
+        if not p.is_file():
+            raise ImageError(f"{p}: no such file")
+        suffix = _suffix(p)
     if suffix in (".npz", ".npy"):
         from fem.io import load_arrays
 
         try:
-            return load_arrays(p), p
+            return load_arrays(p.with_name(p.name + suffix) if data is not None else p, data=data), p
         except ValueError as exc:
-            raise ImageError(str(exc)) from None
+            raise ImageError(str(exc).replace(p.name + suffix, p.name)) from None
     if suffix == ".csv":
-        array, spacing = _read_csv(p)
+        array, spacing = _read_csv(p, data)
         return {"array": array, **({"pixel_spacing_mm": np.array(spacing)} if spacing else {})}, p
     if suffix in (".dcm", ".dicom") or suffix == "":
-        array, spacing, frame_time = _read_dicom(p)
+        array, spacing, frame_time = _read_dicom(p, data)
         out = {"array": array}
         if spacing:
             out["pixel_spacing_mm"] = np.array(spacing)
@@ -246,7 +284,7 @@ def _spacing_of(data: dict[str, np.ndarray], given: object, path: Path) -> tuple
     if "pixel_spacing_mm" in data:
         return check_spacing(data["pixel_spacing_mm"], f"{path}: pixel_spacing_mm")
     raise ImageError(f"{path}: no pixel spacing in the file; give it (axial_mm, lateral_mm), "
-                     "e.g. --pixel-spacing 0.2 0.2")
+                     "e.g. --pixel-spacing 0.2 0.2 (HTTP: pixel_spacing_mm=0.2,0.2)")
 
 
 def _array_of(data: dict[str, np.ndarray], keys: tuple[str, ...], path: Path) -> np.ndarray:
@@ -256,9 +294,9 @@ def _array_of(data: dict[str, np.ndarray], keys: tuple[str, ...], path: Path) ->
     raise ImageError(f"{path}: no array under {' or '.join(map(repr, keys))}; found {sorted(data)}")
 
 
-def read_strain_image(path: str | os.PathLike[str], pixel_spacing_mm: object = None,
+def read_strain_image(path: str | os.PathLike[str] | Upload, pixel_spacing_mm: object = None,
                       origin_mm: object = None) -> StrainImage:
-    """Read a 2D axial strain image (see the module docstring for the formats)."""
+    """Read a 2D axial strain image from a file or an ``Upload`` (see the module docstring for the formats)."""
     data, p = _load(path)
     array = _array_of(data, ("strain",), p)
     if array.ndim == 3 and array.shape[0] == 1:
@@ -269,8 +307,9 @@ def read_strain_image(path: str | os.PathLike[str], pixel_spacing_mm: object = N
         raise ImageError(f"{p}: strain image of dtype {array.dtype}; expected numbers")
     if origin_mm is None and "origin_mm" in data:
         origin_mm = tuple(data["origin_mm"])
+    spacing = _spacing_of(data, pixel_spacing_mm, p)  # its messages name the file already
     try:
-        return StrainImage(array, _spacing_of(data, pixel_spacing_mm, p), origin_mm, source=str(p))
+        return StrainImage(array, spacing, origin_mm, source=str(p))
     except ImageError as exc:
         raise ImageError(f"{p}: {exc}") from None
 

@@ -299,6 +299,8 @@ def value_at(result: FEResult, indentation_mm: float, quantity: str = "target_mo
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    if args.vtk and (Path(args.vtk).is_dir() or Path(args.vtk).suffix.lower() != ".vtu"):
+        raise ValueError(f"--vtk {args.vtk}: give the path of a .vtu file to write (VTK unstructured grid, for ParaView)")
     params, config = build_inputs(args)
     plot_section = None
     if args.figure is not None:
@@ -309,6 +311,10 @@ def _simulate(args: argparse.Namespace) -> int:
     with _stdout_to_stderr():
         sol = solve(params, config)
     result: FEResult = sol.result
+    if args.vtk and result.status == "ok":
+        from fem.export import write_vtu  # meshio loads only for --vtk
+
+        logger.info("simulate: wrote %s (ParaView)", write_vtu(sol, args.vtk))
     if plot_section is not None and result.status == "ok":
         Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
         with _stdout_to_stderr():
@@ -362,7 +368,7 @@ def _demo(args: argparse.Namespace) -> int:
     config = ModelConfig() if args.mesh_refinement is None else ModelConfig(mesh_refinement=args.mesh_refinement)
     cases = paper_cases()
     from fem.figures import plot_motion_curves
-    from fem.model import simulate
+    from fem.model import solve
 
     out = Path(args.out) if args.out else home_path("demo", "fe")
     results: dict[str, FEResult] = {}
@@ -373,7 +379,12 @@ def _demo(args: argparse.Namespace) -> int:
         result = None
         try:
             with _stdout_to_stderr():
-                result = simulate(params, config)
+                sol = solve(params, config, keep_field=args.vtk)
+            result = sol.result
+            if args.vtk and result.status == "ok":
+                from fem.export import write_vtu  # meshio loads only for --vtk
+
+                logger.info("demo: wrote %s", write_vtu(sol, out / f"{name}.vtu"))
         except FEError as exc:
             failure = str(exc)
         if result is not None:
@@ -467,7 +478,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     output = sim.add_argument_group("output")
     output.add_argument("--json", action="store_true", help="print one JSON object (the result summary) instead of a table")
-    output.add_argument("--figure", metavar="PATH", help="save the displacement field on a section through the target")
+    output.add_argument("--figure", metavar="PATH", help="save the deformed section through the target: displacement "
+                        "magnitude, and the target's displacement arrow")
+    output.add_argument("--vtk", metavar="OUT.vtu", help="write the mesh with displacement, stress and materials for ParaView")
     sim.set_defaults(func=_simulate)
 
     demo = subparsers.add_parser(
@@ -484,5 +497,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="X",
         help="ModelConfig.mesh_refinement for every case (default: the model's default)",
     )
+    demo.add_argument("--vtk", action="store_true", help="also write each case's field as CASE.vtu in the output directory (ParaView)")
     demo.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     demo.set_defaults(func=_demo)

@@ -68,14 +68,18 @@ def plot_motion_curves(
     return _save(fig, path)
 
 
-def plot_section(solution, path: str | os.PathLike[str], *, deformed: bool = False) -> Path:  # noqa: ANN001
-    """Displacement magnitude on the image plane ``y = 0`` through the target (the paper's Fig. 5B).
+def plot_section(solution, path: str | os.PathLike[str], *, deformed: bool = True) -> Path:  # noqa: ANN001
+    """The deformed section through the target on the image plane ``y = 0`` (the paper's Fig. 5B): displacement
+    magnitude, the target at rest (dashed) and displaced (solid) with its displacement arrow, the indentor face
+    at its final depth.
 
     The mesh is mirror-symmetric about ``y = 0``, so the section is a set of mesh facets and the field is
-    drawn at its nodes without interpolation. ``solution`` is a ``fem.model.Solution`` with its field kept.
+    drawn at its nodes without interpolation. Contour levels fall on round numbers (``MaxNLocator``), so the
+    colourbar reads 0, 0.2, 0.4 ... mm. ``solution`` is a ``fem.model.Solution`` with its field kept.
     """
     import numpy as np
     from matplotlib.patches import Circle
+    from matplotlib.ticker import MaxNLocator
     from matplotlib.tri import Triangulation
 
     if solution.displacement is None:
@@ -90,25 +94,32 @@ def plot_section(solution, path: str | os.PathLike[str], *, deformed: bool = Fal
     if deformed:
         lateral, depth = lateral + g.lateral @ u, depth + g.axis @ u
     tri = Triangulation(lateral, depth, facets.T)
-    fig = Figure(figsize=(5.6, 4.6))
+    fig = Figure(figsize=(6.4, 5.2), constrained_layout=True)
     ax = fig.add_subplot()
-    levels = np.linspace(0.0, max(float(magnitude.max()), 1e-12), 21)
-    cs = ax.tricontourf(tri, magnitude, levels=levels, cmap="viridis")
-    fig.colorbar(cs, ax=ax, label="displacement magnitude (mm)")
-    centre = (float(g.lateral @ g.target_center), float(g.axis @ (g.target_center - g.axis_origin)))
-    ax.add_patch(Circle(centre, g.target_radius_mm, fill=False, color="white", lw=0.8, ls="--"))
+    levels = MaxNLocator(nbins=12).tick_values(0.0, max(float(magnitude.max()), 1e-12))
+    levels = levels[levels <= magnitude.max() + 1e-12 * (levels[1] - levels[0]) + (levels[1] - levels[0])]
+    cs = ax.tricontourf(tri, magnitude, levels=levels, cmap="viridis", extend="neither")
+    bar = fig.colorbar(cs, ax=ax, label="displacement magnitude (mm)", shrink=0.9)
+    bar.set_ticks(levels[::2] if len(levels) > 8 else levels)
+    res = solution.result
+    centre = np.array([float(g.lateral @ g.target_center), float(g.axis @ (g.target_center - g.axis_origin))])
+    du, dv, _ = res.final.centroid_displacement_mm
+    moved = centre + np.array([du, dv])
+    ax.add_patch(Circle(tuple(centre), g.target_radius_mm, fill=False, color="white", lw=0.8, ls="--", label="target at rest"))
+    ax.add_patch(Circle(tuple(moved), g.target_radius_mm, fill=False, color="white", lw=1.2, label="target displaced"))
+    ax.annotate("", xy=tuple(moved), xytext=tuple(centre),
+                arrowprops={"arrowstyle": "-|>", "color": "#ff5a36", "lw": 1.6, "shrinkA": 0, "shrinkB": 0, "mutation_scale": 12})
+    ax.text(0.02, 0.02, f"target centre moved: lateral {du:+.3f} mm, axial {dv:+.3f} mm", transform=ax.transAxes,
+            color="white", fontsize="small")
     ax.axhline(g.skin_thickness_mm, color="white", lw=0.6, ls=":")
     r = g.indentor_radius_mm
-    ax.plot([-r, r], [0.0, 0.0], color="red", lw=3, solid_capstyle="butt", label="indentor face")
-    res = solution.result
-    ax.set_title(
-        f"{res.params.geometry}, {res.params.support} support: {res.final.indentation_mm:g} mm indentation, "
-        f"target motion {res.target_motion_mm:.3f} mm",
-        fontsize="small",
-    )
+    face = res.final.indentation_mm if deformed else 0.0
+    ax.plot([-r, r], [face, face], color="red", lw=3, solid_capstyle="butt", label="indentor face")
+    ax.set_title(f"{res.params.geometry}, {res.params.support} support: {res.final.indentation_mm:g} mm indentation, "
+                 f"target motion {res.target_motion_mm:.3f} mm" + (" (deformed, to scale)" if deformed else ""), fontsize="small")
     ax.set_xlabel("lateral (mm)")
     ax.set_ylabel("depth below the skin along the indentor axis (mm)")
     ax.invert_yaxis()
     ax.set_aspect("equal")
-    ax.legend(loc="lower right", fontsize="x-small", frameon=False)
+    ax.legend(loc="lower right", fontsize="x-small", frameon=True, facecolor="#00000055", labelcolor="white", edgecolor="none")
     return _save(fig, path)

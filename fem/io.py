@@ -124,20 +124,26 @@ def _bytes(n: int) -> str:
     return f"{n / 1024**3:.1f} GiB" if n >= 1024**3 else f"{n / 1024**2:.2f} MiB"
 
 
-def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES) -> dict[str, Any]:
+def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES, data: bytes | None = None) -> dict[str, Any]:
     """The arrays of an ``.npy`` (under ``"array"``) or ``.npz`` file, read without pickles, each header checked
-    first (``MAX_ARRAY_BYTES``); every failure is a ``ValueError`` naming the file and what is wrong with it."""
+    first (``MAX_ARRAY_BYTES``); every failure is a ``ValueError`` naming the file and what is wrong with it.
+    With ``data`` the file's bytes are read from memory (an upload) and ``path`` only names it and its format."""
+    import io
     import zipfile
 
     import numpy as np
 
     path = Path(path)
+
+    def opened() -> Any:
+        return io.BytesIO(data) if data is not None else open(path, "rb")
+
     try:
         if path.suffix.lower() == ".npz":
-            if path.stat().st_size == 0:
+            if (len(data) if data is not None else path.stat().st_size) == 0:
                 raise ValueError(f"{path}: empty file; expected a NumPy .npz archive")
             try:
-                zf = zipfile.ZipFile(path)
+                zf = zipfile.ZipFile(opened())
             except zipfile.BadZipFile:
                 raise ValueError(f"{path}: not a NumPy .npz archive (not a zip file)") from None
             out = {}
@@ -156,7 +162,7 @@ def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES) 
             if not out:
                 raise ValueError(f"{path}: holds no arrays")
             return out
-        with open(path, "rb") as fh:
+        with opened() as fh:
             _checked_header(fh, str(path), max_bytes)
             fh.seek(0)
             return {"array": np.lib.format.read_array(fh, allow_pickle=False)}

@@ -28,16 +28,17 @@ import time
 import typing
 from typing import Any, Literal
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Query, Request
 from fastapi_offline import FastAPIOffline
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from fem.params import GEOMETRIES, PHANTOM_BOUNDS, SUPPORTS, PhantomParams
 from planner.estimate import PhantomEstimate
-from surrogate.features import BONDED_AS
+from planner.station import SENSITIVITY_STEPS as _STEPS
+from surrogate.features import BONDED_AS, DEFAULT_FRICTION
 from planner.planning import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, MIN_SAMPLES, Plan, Planner
 
 logger = logging.getLogger(__name__)
@@ -183,6 +184,24 @@ class PredictResponse(BaseModel):
     model_version: str
 
 
+class SectionRequest(BaseModel):
+    """The phantom to draw."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    params: PhantomParamsModel = Field(default_factory=PhantomParamsModel)  # type: ignore[valid-type]
+
+
+class SensitivityRequest(BaseModel):
+    """The phantom, depth and friction to perturb around."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+    params: PhantomParamsModel = Field(default_factory=PhantomParamsModel)  # type: ignore[valid-type]
+    indentation_mm: float = Field(DEFAULT_INDENTATION_MM, gt=0.0, le=20.0, allow_inf_nan=False)
+    friction: float = Field(DEFAULT_FRICTION, ge=0.0, le=BONDED_AS, allow_inf_nan=False)
+    steps: dict[Literal[tuple(_STEPS)], float] | None = Field(  # type: ignore[valid-type]
+        None, description="a step per parameter (mm, or a factor above 1 for a modulus) instead of the defaults")
+
+
 class ErrorMessage(BaseModel):
     detail: str
 
@@ -294,17 +313,19 @@ async def _send_json(send: Any, status: int, content: dict, headers: list | None
 
 
 class BodyLimit:
-    """ASGI middleware: refuse request bodies over ``limit`` bytes with 413, whether or not they say their length."""
+    """ASGI middleware: refuse request bodies over ``limit`` bytes with 413, whether or not they say their length;
+    paths in ``larger`` (an image upload) have their own limit."""
 
-    def __init__(self, app: Any, limit: int = MAX_BODY_BYTES) -> None:
-        self.app, self.limit = app, limit
+    def __init__(self, app: Any, limit: int = MAX_BODY_BYTES, larger: dict[str, int] | None = None) -> None:
+        self.app, self.default, self.larger = app, limit, dict(larger or {})
 
     async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        limit = self.larger.get(scope.get("path", ""), self.default)
         for key, value in scope.get("headers", []):
-            if key == b"content-length" and value.isdigit() and int(value) > self.limit:
-                return await self._refuse(send)
+            if key == b"content-length" and value.isdigit() and int(value) > limit:
+                return await self._refuse(send, limit)
         # Read the whole body first (at most ``limit`` bytes are kept), then replay it to the app.
         chunks, seen, more = [], 0, True
         while more:
@@ -312,14 +333,38 @@ class BodyLimit:
             if message["type"] != "http.request":
                 return await self.app(scope, _replay([message], receive), send)
             seen += len(message.get("body", b""))
-            if seen > self.limit:
-                return await self._refuse(send)
+            if seen > limit:
+                return await self._refuse(send, limit)
             chunks.append(message)
             more = message.get("more_body", False)
         await self.app(scope, _replay(chunks, receive), send)
 
-    async def _refuse(self, send: Any) -> None:
-        await _send_json(send, 413, {"detail": f"request body over {self.limit} bytes"})
+    async def _refuse(self, send: Any, limit: int) -> None:
+        await _send_json(send, 413, {"detail": f"request body over {limit} bytes"})
+
+
+class TokenAuth:
+    """ASGI middleware: with a ``token``, every API request (``/v1/...``) must carry ``Authorization: Bearer
+    <token>`` or is answered 401; the page and its assets (no data in them) load without it, so the page can
+    ask for the token. Off (``token`` None) on a loopback address."""
+
+    PUBLIC = ("/", "/docs", "/redoc", "/openapi.json", "/favicon.ico")
+
+    def __init__(self, app: Any, token: str | None = None) -> None:
+        self.app, self.token = app, token.encode() if token else None
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and self.token is not None:
+            path = scope.get("path", "")
+            if not (path in self.PUBLIC or path.startswith(("/station/", "/docs/", "/static-offline-docs/"))):
+                import hmac
+
+                given = dict(scope.get("headers", [])).get(b"authorization", b"")
+                if not hmac.compare_digest(given, b"Bearer " + self.token):
+                    return await _send_json(send, 401, {"detail": "this server requires its access token: send "
+                                                                  "'Authorization: Bearer <token>' (see targetmotion serve's start message)"},
+                                            [(b"www-authenticate", b"Bearer")])
+        await self.app(scope, receive, send)
 
 
 def _replay(messages: list[dict], receive: Any) -> Any:
@@ -389,9 +434,105 @@ class PlanPool:
             self._pool.shutdown(wait=False, cancel_futures=True)
 
 
-def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_workers: int = 2) -> FastAPI:
+def _station_routes(app: FastAPI, planner: Planner) -> None:
+    """The page, its assets and the routes only it needs (``/v1/space``, ``/v1/section``, ``/v1/sensitivity``,
+    ``/v1/estimate``) on ``app``."""
+    from starlette.concurrency import run_in_threadpool
+
+    from fem.paths import package_data
+    from planner.station import ASSETS, MAX_UPLOAD_BYTES, SENSITIVITY_STEPS, sensitivity, space
+
+    errors = ERRORS
+
+    def params_of(body: Any) -> PhantomParams:
+        return PhantomParams.from_dict(body.params.model_dump())
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    def page() -> Any:
+        return FileResponse(package_data("planner", "station", "index.html"), media_type="text/html")
+
+    @app.get("/station/{name}", include_in_schema=False)
+    def asset(name: str) -> Any:
+        if name not in ASSETS:
+            return JSONResponse(status_code=404, content={"detail": f"no station asset {name!r}"})
+        kind = {"html": "text/html", "js": "text/javascript", "css": "text/css"}[name.rsplit(".", 1)[1]]
+        return FileResponse(package_data("planner", "station", name), media_type=kind)
+
+    @app.get("/v1/space")
+    def get_space() -> dict:
+        """The planning form's fields: labels, units, defaults, allowed and trained ranges."""
+        return space(planner)
+
+    @app.post("/v1/section", responses=errors)
+    def post_section(body: SectionRequest) -> Any:
+        """The phantom's section through the needle axis in the image frame (lateral, depth; mm), for drawing."""
+        from planner.section import section
+
+        try:
+            return section(params_of(body))
+        except (ValueError, TypeError) as exc:
+            return _record_error(exc, "params")
+
+    @app.post("/v1/sensitivity", responses=errors)
+    def post_sensitivity(body: SensitivityRequest) -> Any:
+        """How much the predicted target motion changes as each parameter moves by its step either way."""
+        try:
+            steps = body.steps or {}
+            for name, step in steps.items():
+                kind = SENSITIVITY_STEPS[name][0]
+                if not (math.isfinite(step) and (step > 1.0 if kind == "factor" else step > 0.0)):
+                    raise ValueError(f"steps.{name}: got {step!r}; allowed: {'a factor > 1' if kind == 'factor' else 'a step > 0'}")
+            return {"indentation_mm": body.indentation_mm, "friction": body.friction, "model_version": planner.version,
+                    "parameters": sensitivity(planner, params_of(body), body.indentation_mm, body.friction, steps)}
+        except (ValueError, TypeError) as exc:
+            return _record_error(exc, "params")
+
+    @app.post("/v1/estimate", responses={**errors, 413: {"description": f"an image over {MAX_UPLOAD_BYTES} bytes"}},
+              openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {
+                  "schema": {"type": "string", "format": "binary"}}}}})
+    async def post_estimate(
+        request: Request,
+        format: Literal["npz", "npy", "csv", "dcm"] = Query(..., description="the image's file format"),
+        pixel_spacing_mm: str | None = Query(None, pattern=r"^[0-9.eE+-]+,[0-9.eE+-]+$",
+                                             description="AXIAL,LATERAL in mm, where the file does not carry it"),
+        geometry: Literal[GEOMETRIES] = Query("cube"),  # type: ignore[valid-type]
+        support: Literal[SUPPORTS] = Query("full"),  # type: ignore[valid-type]
+        gel_modulus_kpa: float = Query(10.0, gt=0.0, le=1e4, allow_inf_nan=False),
+        indentor_x_mm: float = Query(0.0, ge=-100.0, le=100.0, allow_inf_nan=False,
+                                     description="the needle line's lateral position in the image (0: its middle)"),
+    ) -> Any:
+        """A strain image (the request body, in memory only) -> modulus map -> ``PhantomEstimate`` (the body of a
+        ``POST /v1/plan`` as ``estimate``), with the fit's values, standard deviations and residual."""
+        from elastography.images import ImageError, Upload, read_strain_image
+        from elastography.inverse import InverseConfig
+        from elastography.pipeline import CompressionSetup, run_elastography
+
+        data = await request.body()
+        if not data:
+            return JSONResponse(status_code=422, content={"detail": [{"loc": ["body"], "msg": "empty body: send the image's bytes",
+                                                                       "type": "value_error"}]})
+
+        def run() -> dict:
+            spacing = [float(v) for v in pixel_spacing_mm.split(",")] if pixel_spacing_mm else None
+            image = read_strain_image(Upload(data, format), pixel_spacing_mm=spacing)
+            setup = CompressionSetup(gel_modulus_kpa=gel_modulus_kpa, indentor_x_mm=indentor_x_mm, geometry=geometry,
+                                     support=support)
+            result = run_elastography(image, setup, InverseConfig(poisson_ratio=setup.poisson_ratio))
+            doc = result.to_dict()
+            return {k: doc[k] for k in ("estimate", "segmentation", "image")} | {
+                "reconstruction": {k: doc["reconstruction"][k] for k in ("iterations", "converged", "seconds")}}
+
+        try:
+            return await run_in_threadpool(run)
+        except (ImageError, ValueError) as exc:  # ReconstructionError is a ValueError
+            return JSONResponse(status_code=422, content={"detail": [{"loc": ["body"], "msg": str(exc), "type": "value_error"}]})
+
+
+def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_workers: int = 2,
+               token: str | None = None) -> FastAPI:
     """The app with its planner loaded (a model reference, or a ``Planner``); ``rate_limit`` requests a second
-    per client (0: no limit); ``plan_workers`` processes for large plans (0, or a ``Planner``: threads only)."""
+    per client (0: no limit); ``plan_workers`` processes for large plans (0, or a ``Planner``: threads only);
+    ``token``: the access token every API request must carry (``TokenAuth``; None: none asked)."""
     import contextlib
 
     from starlette.concurrency import run_in_threadpool
@@ -458,7 +599,11 @@ def create_app(model: str | Planner = "champion", rate_limit: float = 0.0, plan_
                                  "estimate" if body.estimate is not None else "params")
         return result.to_dict()
 
-    app.add_middleware(BodyLimit)
+    from planner.station import MAX_UPLOAD_BYTES
+
+    _station_routes(app, planner)
+    app.add_middleware(BodyLimit, larger={"/v1/estimate": MAX_UPLOAD_BYTES})
+    app.add_middleware(TokenAuth, token=token)
     app.add_middleware(RateLimit, per_second=rate_limit)
     app.add_middleware(Guard)
     return app

@@ -14,7 +14,7 @@ import logging
 import os
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NoReturn
 
 from fem.errors import FEError
@@ -34,7 +34,8 @@ STAGES = {  # the module whose ``register`` adds a command, and the command's on
     "demo": ("planner.commands", "plans for the paper's phantoms with the shipped champion (make demo's job)"),
     "predict": ("planner.commands", "target motion and force for one phantom and depth (surrogate, milliseconds)"),
     "plan": ("planner.commands", "predict target motion and propose the insertion offset (surrogate, milliseconds)"),
-    "serve": ("planner.commands", "the HTTP API (FastAPI under uvicorn): /v1/predict, /v1/plan, /v1/model, /v1/health"),
+    "serve": ("planner.commands", "the HTTP API (FastAPI under uvicorn) and the planning page at /"),
+    "station": ("planner.commands", "the planning station: start the server, print its address, open the page"),
     "elastography": ("elastography.cli", "strain image -> modulus map -> skin/target parameters (PhantomEstimate)"),
     "strain": ("elastography.cli", "RF frames -> axial displacement -> strain image (.npz)"),
     "track": ("elastography.cli", "B-mode sequence -> target motion (DIC) -> measurement file"),

@@ -88,6 +88,47 @@ def _predict(args: argparse.Namespace) -> int:
     return 0
 
 
+TOKEN_ENV = "TARGETMOTION_TOKEN"
+TOKEN_FILE = "server-token"
+"""The access token of a server open beyond this machine: ``$TARGETMOTION_TOKEN``, else this file in the state home
+(made, readable by its owner only, the first time such a server starts)."""
+
+
+def is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve beyond this machine
+
+
+def server_token(host: str) -> tuple[str | None, str]:
+    """The token a server on ``host`` asks for (None on loopback) and where it comes from."""
+    import os
+    import secrets
+
+    from fem.io import atomic_write_text
+    from fem.paths import home_path
+
+    if is_loopback(host):
+        return None, ""
+    given = os.environ.get(TOKEN_ENV, "").strip()
+    if given:
+        return given, f"${TOKEN_ENV}"
+    path = home_path(TOKEN_FILE)
+    if path.is_file():
+        text = path.read_text(encoding="utf-8").strip()
+        if text:
+            return text, str(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, secrets.token_urlsafe(24) + "\n")
+    path.chmod(0o600)
+    return path.read_text(encoding="utf-8").strip(), f"{path} (new)"
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -102,16 +143,44 @@ def _serve(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate-limit: got {args.rate_limit:g}; allowed: requests a second >= 0 (0: no limit)")
     if args.plan_workers < 0:
         raise ValueError(f"--plan-workers: got {args.plan_workers}; allowed: a number of processes >= 0")
-    app = create_app(args.model, rate_limit=args.rate_limit, plan_workers=args.plan_workers)  # loads the model now: a bad model fails here, before the port opens
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port: got {args.port}; allowed: 0 to 65535")
+    token, source = (None, "") if args.openapi else server_token(args.host)
+    # Loads the model now: a bad model fails here, before the port opens.
+    app = create_app(args.model, rate_limit=args.rate_limit, plan_workers=args.plan_workers, token=token)
     if args.openapi:
         from fem.io import atomic_write_text
 
         atomic_write_text(args.openapi, json.dumps(app.openapi(), indent=1, sort_keys=True) + "\n")
         print(f"OpenAPI schema: {args.openapi}")
         return 0
-    logger.info("serving %s on http://%s:%d (OpenAPI at /openapi.json)", app.state.planner.version, args.host, args.port)
+    shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    print(f"planning station: http://{shown}:{args.port}/  (API: /v1/..., docs: /docs; model {app.state.planner.version})",
+          flush=True)
+    if token:
+        print(f"open beyond this machine ({args.host}): every API request needs the access token from {source}; "
+              "the page asks for it once", flush=True)
+    if getattr(args, "open", False):
+        import webbrowser
+
+        webbrowser.open(f"http://{shown}:{args.port}/")
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, access_log=args.access_log, workers=1)
     return 0
+
+
+def _server_options(sv: argparse.ArgumentParser, model_choices: str) -> None:
+    sv.add_argument("--host", default="127.0.0.1",
+                    help="bind address (default 127.0.0.1, this machine only; any other asks every API request for a token)")
+    sv.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    sv.add_argument("--model", default="champion", metavar="MODEL", help=f"{model_choices}, loaded once at start (default champion)")
+    sv.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"),
+                    help="uvicorn's log level (default warning)")
+    sv.add_argument("--access-log", action="store_true", help="log every request")
+    sv.add_argument("--threads", type=int, default=1, metavar="N", help="BLAS threads for the surrogate (default 1)")
+    sv.add_argument("--plan-workers", type=int, default=2, metavar="N",
+                    help="processes for plans of 1024 draws or more and plans with a test push, so they never hold up the rest (default 2; 0: threads)")
+    sv.add_argument("--rate-limit", type=float, default=0.0, metavar="PER_S",
+                    help="most requests a second from one client address, the rest answered 429 (default 0: no limit)")
 
 
 def register(subparsers: Any) -> None:
@@ -177,17 +246,17 @@ def register(subparsers: Any) -> None:
     pr.add_argument("--json", action="store_true", help="print one JSON object")
     pr.set_defaults(func=_predict)
 
-    sv = subparsers.add_parser("serve", help="the HTTP API (FastAPI under uvicorn): /v1/predict, /v1/plan, /v1/model, /v1/health")
-    sv.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, this machine only)")
-    sv.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    sv.add_argument("--model", default="champion", metavar="MODEL", help=f"{MODEL_CHOICES}, loaded once at start (default champion)")
-    sv.add_argument("--log-level", default="warning", choices=("critical", "error", "warning", "info", "debug"),
-                    help="uvicorn's log level (default warning)")
-    sv.add_argument("--access-log", action="store_true", help="log every request")
-    sv.add_argument("--threads", type=int, default=1, metavar="N", help="BLAS threads for the surrogate (default 1)")
-    sv.add_argument("--plan-workers", type=int, default=2, metavar="N",
-                    help="processes for plans of 1024 draws or more and plans with a test push, so they never hold up the rest (default 2; 0: threads)")
-    sv.add_argument("--rate-limit", type=float, default=0.0, metavar="PER_S",
-                    help="most requests a second from one client address, the rest answered 429 (default 0: no limit)")
+    sv = subparsers.add_parser("serve", help="the HTTP API (FastAPI under uvicorn) and the planning page at /",
+                               description="The HTTP API (/v1/plan, /v1/predict, /v1/estimate, ...; docs at /docs) and the "
+                                           f"planning station at /. On an address other than loopback every API request "
+                                           f"needs an access token (${TOKEN_ENV}, else the state home's {TOKEN_FILE}).")
+    _server_options(sv, MODEL_CHOICES)
     sv.add_argument("--openapi", metavar="PATH", help="write the OpenAPI schema to PATH and exit (planner/openapi.json is the committed one)")
     sv.set_defaults(func=_serve)
+
+    st = subparsers.add_parser("station", help="the planning station: start the server, print its address, open the page",
+                               description="Starts `targetmotion serve` and opens the planning page in the browser "
+                                           "(--no-open: only print its address).")
+    _server_options(st, MODEL_CHOICES)
+    st.add_argument("--no-open", dest="open", action="store_false", help="do not open a browser; only print the address")
+    st.set_defaults(func=_serve, openapi=None, open=True)

@@ -38,6 +38,53 @@ def test_table_and_section_figure(tmp_path, capsys):
     assert fig.stat().st_size > 10_000
 
 
+def test_the_field_for_paraview_is_the_runs(tmp_path, capsys):
+    """``simulate --vtk``: meshio (and VTK, where installed) reads back the run's mesh, displacement and regions."""
+    import meshio
+    import numpy as np
+
+    from fem.export import element_gradients, linear_stress
+    from fem.params import ModelConfig, PhantomParams
+
+    out = tmp_path / "field.vtu"
+    assert main(["simulate", *COARSE, "--offset-mm", "2", "--vtk", str(out)]) == 0
+    capsys.readouterr()
+    sol = fem.model.solve(PhantomParams(offset_mm=2.0), ModelConfig(mesh_refinement=0.7071, load_steps=3))
+    n = sol.mesh.mesh.p.shape[1]
+    vtu = meshio.read(out)
+    assert vtu.points.shape == (n, 3) and np.allclose(vtu.points, sol.mesh.mesh.p.T)
+    assert np.allclose(vtu.point_data["displacement_mm"], sol.displacement[:, :n].T, rtol=1e-12, atol=1e-12)
+    assert set(np.unique(vtu.cell_data["material"][0])) == {0, 1, 2}  # skin, gel, target
+    # The stress: the law applied to each element's gradient; under the indentor the skin is in compression.
+    stress = linear_stress(element_gradients(sol.basis, sol.displacement), sol.mesh.material.astype(int),
+                           np.array([0.5, 0.01, 0.5]), 0.3)
+    assert np.allclose(vtu.cell_data["stress_mpa"][0][:, 2], stress[:, 2, 2])
+    centroids = sol.mesh.mesh.p[:, sol.mesh.mesh.t].mean(axis=1)
+    under = (np.hypot(centroids[0], centroids[1]) < 1.0) & (centroids[2] > 40.0)
+    assert np.median(vtu.cell_data["stress_mpa"][0][under, 2]) < 0
+    assert "linear elastic" in out.read_text()[:600]
+    # The pieces on closed forms: a linear field's gradient is its matrix in every element; uniaxial strain's stress.
+    A = np.array([[0.01, 0.002, 0.0], [0.0, -0.003, 0.001], [0.004, 0.0, 0.02]])
+    linear = A @ sol.basis.doflocs
+    assert np.allclose(element_gradients(sol.basis, linear), A, atol=1e-12)
+    lam, mu = 0.5 * 0.3 / (1.3 * 0.4), 0.5 / 2.6
+    uni = linear_stress(np.diag([0.01, 0.0, 0.0])[None], np.array([0]), np.array([0.5]), 0.3)[0]
+    assert uni == pytest.approx(np.diag([(lam + 2 * mu) * 0.01, lam * 0.01, lam * 0.01]))
+    try:
+        import vtk  # noqa: F401 - optional: ParaView's own reader
+    except ImportError:
+        pass
+    else:
+        from vtk import vtkXMLUnstructuredGridReader
+
+        reader = vtkXMLUnstructuredGridReader()
+        reader.SetFileName(str(out))
+        reader.Update()
+        assert reader.GetOutput().GetNumberOfPoints() == n
+    assert main(["simulate", "--vtk", str(tmp_path)]) == 2
+    assert "give the path of a .vtu file" in capsys.readouterr().err
+
+
 def test_table_shows_the_rupture_and_the_penetration(capsys):
     """``--effect rupture:strain_threshold=...``: the rupture's point in the footer, the cut depth as a column."""
     assert main(["simulate", *COARSE, "--effect", "rupture:strain_threshold=0.05"]) == 0

@@ -24,7 +24,7 @@ PX_MM = 0.09  # the paper's B-mode pixels
 # --- images and readers -------------------------------------------------------------------------------
 
 def _dicom(path, frames: np.ndarray, *, spacing=(0.2, 0.2), slope=1.0, frame_time_ms=None, pixels=True,
-           ultrasound_regions=False):
+           ultrasound_regions=False, patient=None):
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
 
@@ -36,6 +36,8 @@ def _dicom(path, frames: np.ndarray, *, spacing=(0.2, 0.2), slope=1.0, frame_tim
     ds.file_meta = meta
     ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
     ds.Modality = "US"
+    for key, value in (patient or {}).items():  # PatientName, PatientID, PatientBirthDate...
+        setattr(ds, key, value)
     data = frames[None] if frames.ndim == 2 else frames
     ds.Rows, ds.Columns = data.shape[-2:]
     ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"

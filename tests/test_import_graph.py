@@ -18,6 +18,7 @@ LOCAL_ALLOWED = {
     ("fem", "fem.model"): "import fem stays light (numpy only); the FE stack (scikit-fem, gmsh) loads on the first run",
     ("fem.cli", "fem.model"): "the CLI starts without the FE stack (scikit-fem, gmsh): --help and errors answer at once",
     ("fem.cli", "fem.figures"): "matplotlib loads only for a command that draws",
+    ("fem.cli", "fem.export"): "meshio loads only for --vtk",
     ("fem.effects.support_condition", "fem.springs"): "the declarations load with fem.params, before scikit-fem, which "
                                                       "its foundation's term needs only in a run",
 }
