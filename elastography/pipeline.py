@@ -113,6 +113,7 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
 
     from matplotlib.colors import LogNorm
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
     from fem.io import atomic_write_bytes
 
@@ -131,7 +132,9 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
     vmax = max(float(np.percentile(m.modulus, 99.5)), 2.0)
     im1 = axes[1].imshow(m.modulus, extent=map_ext, cmap="viridis", norm=LogNorm(0.5, vmax), aspect="equal")
     axes[1].set_title(f"B. relative modulus ({m.iterations} iterations)")
-    fig.colorbar(im1, ax=axes[1], shrink=0.8, label="E / E_gel")
+    bar = fig.colorbar(im1, ax=axes[1], shrink=0.8, label="modulus / gel modulus")
+    bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    bar.ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:g}" if f"{v:g}"[0] in "25" else ""))
     axes[2].imshow(m.modulus, extent=map_ext, cmap="gray", norm=LogNorm(0.5, vmax), aspect="equal")
     Z, X = np.meshgrid(zm, xm, indexing="ij")
     for mask, colour, label in ((seg.skin_mask, "tab:orange", "skin"), (seg.target_mask, "tab:red", "target")):
@@ -143,9 +146,12 @@ def save_figure(result: ElastographyResult, path: str | os.PathLike[str]) -> Pat
     axes[2].text(0.02, 0.02, f"skin {v['skin_modulus_ratio']:.1f}x, {v['skin_thickness_mm']:.2f} mm\n"
                  f"target {v['target_modulus_ratio']:.1f}x, d {v['target_diameter_mm']:.2f} mm at {v['target_depth_mm']:.2f} mm",
                  transform=axes[2].transAxes, color="white", fontsize=8, va="bottom")
-    for ax in axes:
+    for ax in axes:  # one depth label, on the left: a label beside every panel meets the colourbar before it
         ax.set_xlabel("lateral (mm)")
-        ax.set_ylabel("depth (mm)")
+    axes[0].set_ylabel("depth (mm)")
+    for ax in axes[1:]:
+        ax.sharey(axes[0])
+        ax.tick_params(labelleft=False)
     buf = io.BytesIO()
     fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=120)
     return atomic_write_bytes(path, buf.getvalue())

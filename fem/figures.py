@@ -105,21 +105,22 @@ def plot_section(solution, path: str | os.PathLike[str], *, deformed: bool = Tru
     centre = np.array([float(g.lateral @ g.target_center), float(g.axis @ (g.target_center - g.axis_origin))])
     du, dv, _ = res.final.centroid_displacement_mm
     moved = centre + np.array([du, dv])
-    ax.add_patch(Circle(tuple(centre), g.target_radius_mm, fill=False, color="white", lw=0.8, ls="--", label="target at rest"))
-    ax.add_patch(Circle(tuple(moved), g.target_radius_mm, fill=False, color="white", lw=1.2, label="target displaced"))
+    ax.add_patch(Circle(tuple(centre), g.target_radius_mm, fill=False, color="white", lw=0.8, ls="--"))
+    ax.add_patch(Circle(tuple(moved), g.target_radius_mm, fill=False, color="white", lw=1.2))
+    ax.plot([], [], color="0.3", lw=0.8, ls="--", label="target at rest")
+    ax.plot([], [], color="0.3", lw=1.2, label="target displaced (arrow: its centre's motion)")
     ax.annotate("", xy=tuple(moved), xytext=tuple(centre),
                 arrowprops={"arrowstyle": "-|>", "color": "#ff5a36", "lw": 1.6, "shrinkA": 0, "shrinkB": 0, "mutation_scale": 12})
-    ax.text(0.02, 0.02, f"target centre moved: lateral {du:+.3f} mm, axial {dv:+.3f} mm", transform=ax.transAxes,
-            color="white", fontsize="small")
     ax.axhline(g.skin_thickness_mm, color="white", lw=0.6, ls=":")
     r = g.indentor_radius_mm
     face = res.final.indentation_mm if deformed else 0.0
     ax.plot([-r, r], [face, face], color="red", lw=3, solid_capstyle="butt", label="indentor face")
-    ax.set_title(f"{res.params.geometry}, {res.params.support} support: {res.final.indentation_mm:g} mm indentation, "
-                 f"target motion {res.target_motion_mm:.3f} mm" + (" (deformed, to scale)" if deformed else ""), fontsize="small")
+    ax.set_title(f"{res.params.geometry}, {res.params.support} support: {res.final.indentation_mm:g} mm indentation"
+                 + (" (deformed, to scale)" if deformed else "") + f"\ntarget motion {res.target_motion_mm:.3f} mm; its centre "
+                 f"moved {du:+.3f} mm laterally, {dv:+.3f} mm axially", fontsize="small")
     ax.set_xlabel("lateral (mm)")
     ax.set_ylabel("depth below the skin along the indentor axis (mm)")
     ax.invert_yaxis()
     ax.set_aspect("equal")
-    ax.legend(loc="lower right", fontsize="x-small", frameon=True, facecolor="#00000055", labelcolor="white", edgecolor="none")
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=3, fontsize="small", frameon=False)
     return _save(fig, path)

@@ -1,19 +1,16 @@
 """``targetmotion demo``: the main job of ``make demo``, offline, on the committed champion.
 
-Loads the champion shipped with the package, plans for the paper's baseline phantom and its three
-experimental cases at the paper's 6 mm indentation, with the default friction and support priors, then
+Loads the champion shipped with the package, plans for the paper's three experimental cases (case 1's
+phantom is Table I's baseline) at the paper's 6 mm indentation, with the default friction and support priors, then
 case 2 again with the example test push shipped with the package (``planner/examples/test_push.csv``),
-prints the plans, and writes ``index.html`` (a table and a figure) and ``plans.json`` to ``--out``
-(default ``demo/`` in the state home; ``make demo`` names ``runs/demo``). The baseline phantom of Table I is
-also case 1's phantom (cube, full support).
+prints the plans, and writes ``index.html`` (a table and a figure), ``plans.png`` and ``plans.json`` to ``--out``
+(default ``demo/`` in the state home; ``make demo`` names ``runs/demo``).
 """
 
 from __future__ import annotations
 
 import argparse
 import base64
-import html
-import io
 import json
 import logging
 from pathlib import Path
@@ -27,36 +24,57 @@ from fem.params import PhantomParams
 logger = logging.getLogger(__name__)
 
 
-
 def demo_phantoms() -> dict[str, tuple[str, PhantomParams]]:
-    cases = paper_cases()
-    out = {"baseline": ("Table I baseline (= case 1's phantom)", PhantomParams())}
-    out.update({k: (CASE_LABELS[k], p) for k, p in cases.items()})
-    return out
+    """The paper's cases; case 1's phantom is Table I's baseline, so it is planned once."""
+    labels = {**CASE_LABELS, "cube_full": f"{CASE_LABELS['cube_full']} (the Table I baseline)"}
+    return {k: (labels[k], p) for k, p in paper_cases().items()}
 
 
-def _figure(plans: dict[str, Any]) -> str:
+SHORT = {"cube_full": "case 1: cube, full support", "cube_partial": "case 2: cube, partial support",
+         "hemisphere": "case 3: hemisphere", "cube_partial_push": "case 2, narrowed by a test push"}
+"""Figure labels (the table gives the full ones)."""
+
+
+def _figure(plans: dict[str, Any]):  # noqa: ANN202 - a matplotlib Figure
+    """Target motion per phantom, and the miss of naive aiming against the planned bound on a log axis (a planned
+    miss of microns and a naive one of millimetres both readable)."""
+    import numpy as np
     from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
 
-    fig = Figure(figsize=(8, 3.2))
-    ax = fig.add_subplot(1, 2, 1)
-    names = list(plans)
-    x = range(len(names))
-    motion = [plans[n].motion_mm for n in names]
-    err = [[plans[n].motion_mm - plans[n].motion_lo_mm for n in names], [plans[n].motion_hi_mm - plans[n].motion_mm for n in names]]
-    ax.bar(x, motion, yerr=err, capsize=4)
-    ax.set_xticks(list(x), names, rotation=20, fontsize="small")
-    ax.set_ylabel("predicted target motion (mm)")
-    ax = fig.add_subplot(1, 2, 2)
-    ax.bar([i - 0.2 for i in x], [plans[n].naive_miss_mm for n in names], 0.4, label="naive aiming")
-    ax.bar([i + 0.2 for i in x], [plans[n].residual_miss_hi_mm for n in names], 0.4, label="planned (90 % bound)")
-    ax.set_xticks(list(x), names, rotation=20, fontsize="small")
-    ax.set_ylabel("miss distance (mm)")
-    ax.legend(frameon=False, fontsize="small")
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    return base64.b64encode(buf.getvalue()).decode()
+    names = list(plans)[::-1]  # top to bottom in the table's order
+    y = np.arange(len(names))
+    labels = [SHORT.get(n, n) for n in names]
+    fig = Figure(figsize=(10.5, 0.55 * len(names) + 1.9), constrained_layout=True)
+    ax, bx = fig.subplots(1, 2, sharey=True, gridspec_kw={"width_ratios": [1, 1.25]})
+    motion = np.array([plans[n].motion_mm for n in names])
+    err = np.array([[plans[n].motion_mm - plans[n].motion_lo_mm for n in names],
+                    [plans[n].motion_hi_mm - plans[n].motion_mm for n in names]])
+    ax.barh(y, motion, xerr=err, capsize=3, color="#7a1f4d", alpha=0.8)
+    for yi, m, hi in zip(y, motion, err[1]):
+        ax.annotate(f"{m:.2f}", (m + hi, yi), xytext=(6, -3), textcoords="offset points", fontsize="small")
+    ax.set_yticks(y, labels)
+    ax.set_xlabel("predicted target motion (mm), 90 % interval")
+    ax.set_xlim(0, 1.3 * float((motion + err[1]).max()))
+    naive = np.array([plans[n].naive_miss_mm for n in names])
+    bound = np.array([plans[n].residual_miss_hi_mm for n in names])
+    refused = [plans[n].status != "ok" for n in names]
+    bx.barh(y + 0.2, naive, 0.38, color="#c2410c", label="naive aim: straight above the target")
+    bars = bx.barh(y - 0.2, bound, 0.38, color="#1f5fbf", label="planned aim: 90 % bound on the miss")
+    for bar, r in zip(bars, refused):
+        if r:
+            bar.set_hatch("//")
+            bar.set_facecolor("#c9d6ea")
+    for yi, a, b, r in zip(y, naive, bound, refused):
+        bx.annotate(f"{a:.2f}", (a, yi + 0.2), xytext=(4, -3), textcoords="offset points", fontsize="x-small")
+        bx.annotate(f"{b:.3f}" + (" refused" if r else ""), (b, yi - 0.2), xytext=(4, -3), textcoords="offset points",
+                    fontsize="x-small")
+    bx.set_xscale("log")
+    bx.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    bx.set_xlim(0.5 * float(min(naive.min(), bound.min())), 8 * float(max(naive.max(), bound.max())))
+    bx.set_xlabel("miss distance (mm, log scale)")
+    bx.legend(loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2, frameon=False, fontsize="small")
+    return fig
 
 
 def _signed(value: float | None) -> str:
@@ -64,25 +82,20 @@ def _signed(value: float | None) -> str:
 
 
 def write_html(plans: dict[str, Any], labels: dict[str, str], path: Path, version: str) -> Path:
-    rows = "".join(
-        f"<tr><td>{html.escape(labels[n])}</td><td>{p.status}</td><td>{p.motion_mm:.3f} [{p.motion_lo_mm:.3f}, {p.motion_hi_mm:.3f}]</td>"
-        f"<td>{p.displacement_mm[0]:+.3f} / {p.displacement_mm[1]:+.3f}</td><td>{_signed(p.entry_shift_mm)}</td>"
-        f"<td>{_signed(p.depth_correction_mm)}</td><td>{p.naive_miss_mm:.3f}</td><td>{p.residual_miss_mm:.3f} (&le; {p.residual_miss_hi_mm:.3f})</td>"
-        f"<td>{html.escape('; '.join(p.reasons))}</td></tr>"
-        for n, p in plans.items()
-    )
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>targetmotion demo: plans</title>
-<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}} td,th{{padding:2px 8px;font-size:small}}</style></head><body>
-<h1>Needle insertion plans for the paper's phantoms</h1>
-<p>Indentation before puncture {next(iter(plans.values())).indentation_mm:g} mm; model {html.escape(version)}. Motion in mm
-with its 90 % interval; lateral/axial components in the image plane; the entry shift moves the entry point along the image
-plane's lateral axis, the depth correction advances the needle beyond the planned target depth.</p>
-<table border="1" cellspacing="0"><tr><th>phantom</th><th>status</th><th>target motion</th><th>lateral / axial</th>
-<th>entry shift</th><th>depth correction</th><th>naive miss</th><th>planned miss</th><th>notes</th></tr>{rows}</table>
-<img src="data:image/png;base64,{_figure(plans)}">
-</body></html>"""
-    atomic_write_text(path, page)
-    return path
+    """The page (table and figure) at ``path``, and the figure beside it as ``plans.png``."""
+    from fem.io import atomic_write_bytes
+    from fem.pages import figure_uri, write_page
+
+    fig = _figure(plans)
+    uri = figure_uri(fig, dpi=110)
+    atomic_write_bytes(path.with_name("plans.png"), base64.b64decode(uri.split(",", 1)[1]))
+    rows = [{"label": labels[n], "status": p.status, "motion": p.motion_mm, "lo": p.motion_lo_mm, "hi": p.motion_hi_mm,
+             "u": p.displacement_mm[0], "v": p.displacement_mm[1], "shift": _signed(p.entry_shift_mm),
+             "depth": _signed(p.depth_correction_mm), "naive": p.naive_miss_mm, "miss": p.residual_miss_mm,
+             "bound": p.residual_miss_hi_mm, "notes": "; ".join(p.reasons)} for n, p in plans.items()]
+    return write_page(path, "demo.html", title="Needle insertion plans for the paper's phantoms", rows=rows,
+                      indentation_mm=f"{next(iter(plans.values())).indentation_mm:g}", figure=uri,
+                      version=f"model {version}")
 
 
 def _demo(args: argparse.Namespace) -> int:

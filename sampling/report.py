@@ -6,9 +6,6 @@ campaign (design ``oat``). Every number on the page is read from those files.
 
 from __future__ import annotations
 
-import base64
-import html
-import io
 import logging
 from pathlib import Path
 
@@ -16,7 +13,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from fem.io import atomic_write_text
+from fem.pages import figure_uri, write_page
 from sampling.designs import Design
 from sampling.store import ResultStore, run_key
 
@@ -36,12 +33,6 @@ LABELS = {
     "target_depth_mm": "target depth (mm)",
     "offset_mm": "indentor/target offset (mm)",
 }
-
-
-def _png(fig: Figure) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    return base64.b64encode(buf.getvalue()).decode()
 
 
 def oat_curves(design: Design, store: ResultStore, depth_mm: float = 6.0) -> pd.DataFrame:
@@ -99,7 +90,8 @@ def surrogate_comparison(fe: pd.DataFrame, sur: pd.DataFrame, depth: float) -> p
     return pd.DataFrame(rows)
 
 
-def _comparison_html(cmp: pd.DataFrame, depth: float) -> str:
+def _comparison(cmp: pd.DataFrame, depth: float) -> dict:
+    """The page's FE-against-surrogate section: its figure and rows."""
     fig = Figure(figsize=(7.5, 3.2))
     ax = fig.add_subplot()
     x = np.arange(len(cmp))
@@ -109,19 +101,9 @@ def _comparison_html(cmp: pd.DataFrame, depth: float) -> str:
     ax.set_xticks(x, [LABELS.get(n, n) for n in cmp["parameter"]], rotation=25, ha="right", fontsize="small")
     ax.set_ylabel(f"total index ST at {depth:g} mm")
     ax.legend(frameon=False)
-    png = _png(fig)
-    rows = "".join(
-        f"<tr><td>{html.escape(r.parameter)}</td><td>{r.S1_fe:.3f} &plusmn; {r.S1_fe_conf:.3f}</td>"
-        f"<td>{r.S1_surrogate:.3f} &plusmn; {r.S1_surrogate_conf:.3f}</td><td>{r.ST_fe:.3f} &plusmn; {r.ST_fe_conf:.3f}</td>"
-        f"<td>{r.ST_surrogate:.3f} &plusmn; {r.ST_surrogate_conf:.3f}</td><td>{'yes' if r.S1_agree and r.ST_agree else 'NO'}</td></tr>"
-        for r in cmp.itertuples()
-    )
-    n_agree = int((cmp["S1_agree"] & cmp["ST_agree"]).sum())
-    return (f"<h2>FE against the surrogate</h2><p>The surrogate's indices come from {cmp['N_surrogate'].iloc[0]} base samples "
-            f"(predictions), the FE's from {cmp['N_fe'].iloc[0]} (full FE runs). For {n_agree} of {len(cmp)} parameters both "
-            "indices agree within the sum of their interval half-widths.</p>"
-            f'<img src="data:image/png;base64,{png}"><table border="1" cellspacing="0"><tr><th>parameter</th><th>S1 FE</th>'
-            f"<th>S1 surrogate</th><th>ST FE</th><th>ST surrogate</th><th>agree</th></tr>{rows}</table>")
+    rows = [dict(r._asdict(), parameter=LABELS.get(r.parameter, r.parameter)) for r in cmp.itertuples(index=False)]
+    return {"figure": figure_uri(fig), "rows": rows, "n_fe": int(cmp["N_fe"].iloc[0]),
+            "n_surrogate": int(cmp["N_surrogate"].iloc[0]), "agree": int((cmp["S1_agree"] & cmp["ST_agree"]).sum())}
 
 
 def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFrame, out: Path, title: str,
@@ -139,7 +121,7 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
     ax.set_xticks(x, [LABELS.get(n, n) for n in at.index], rotation=25, ha="right", fontsize="small")
     ax.set_ylabel(f"Sobol index, motion at {depth:g} mm")
     ax.legend(frameon=False)
-    bars = _png(fig)
+    bars = figure_uri(fig)
 
     fig = Figure(figsize=(10, 5.5))
     names = list(dict.fromkeys(curves["parameter"]))
@@ -157,7 +139,7 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
             ax.set_xscale("log")
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    oat_png = _png(fig)
+    oat_png = figure_uri(fig)
 
     conv = sobol[sobol["depth_mm"] == depth]
     fig = Figure(figsize=(7.5, 3.2))
@@ -168,7 +150,7 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
     ax.set_xlabel("Saltelli base sample N")
     ax.set_ylabel("total index ST")
     ax.legend(fontsize="x-small", frameon=False, ncol=2)
-    conv_png = _png(fig)
+    conv_png = figure_uri(fig)
 
     ranked = at.sort_values("ST", ascending=False)
     important = [LABELS.get(n, n) for n, r in ranked.iterrows() if r["ST"] - r["ST_conf"] > 0.05]
@@ -179,23 +161,9 @@ def write_report(sobol: pd.DataFrame, curves: pd.DataFrame, changes: pd.DataFram
         f"{', '.join(minor) or 'none'} matter little (total index below 0.05 with its interval). For pre-operative "
         "planning, the first group must be measured (elastography, imaging) before the prediction can be trusted."
     )
-    rows = "".join(
-        f"<tr><td>{html.escape(r.parameter)}</td><td>{r.from_value:g} &rarr; {r.to_value:g}</td><td>{r.ours_pct:+.0f} %</td>"
-        f"<td>{r.paper_pct:+.0f} %</td><td>{'yes' if r.same_sign else 'NO'}</td></tr>"
-        for r in changes.itertuples()
-    )
-    table = at[["S1", "S1_conf", "ST", "ST_conf"]].to_html(float_format=lambda v: f"{v:.3f}")
-    comparison = "" if surrogate_sobol is None else _comparison_html(surrogate_comparison(sobol, surrogate_sobol, depth), depth)
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}} td,th{{padding:2px 8px}}</style></head><body>
-<h1>{html.escape(title)}</h1>
-<p>{html.escape(summary)}</p>
-<h2>Sobol indices (SALib, 95 % bootstrap half-widths)</h2><img src="data:image/png;base64,{bars}">{table}
-<h2>Convergence of the total indices with N</h2><img src="data:image/png;base64,{conv_png}">
-<h2>One at a time around the baseline (the paper's Fig. 9)</h2><img src="data:image/png;base64,{oat_png}">
-<table border="1" cellspacing="0"><tr><th>parameter</th><th>change</th><th>ours</th><th>paper</th><th>same sign</th></tr>{rows}</table>
-{comparison}
-</body></html>"""
-    path = Path(out) / "index.html"
-    atomic_write_text(path, page)
+    table = at[["S1", "S1_conf", "ST", "ST_conf"]].rename(index=LABELS).to_html(float_format=lambda v: f"{v:.3f}")
+    changes = [dict(r._asdict(), parameter=LABELS.get(r.parameter, r.parameter)) for r in changes.itertuples(index=False)]
+    comparison = None if surrogate_sobol is None else _comparison(surrogate_comparison(sobol, surrogate_sobol, depth), depth)
+    path = write_page(Path(out) / "index.html", "sensitivity.html", title=title, summary=summary, bars=bars, table=table,
+                      convergence=conv_png, oat=oat_png, changes=changes, comparison=comparison, width="60em")
     return path

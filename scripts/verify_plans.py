@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 
 from fem.io import atomic_write_text
 from fem.params import ModelConfig, PhantomParams
@@ -150,8 +151,11 @@ def main() -> int:
     ap.add_argument("--indentation-mm", type=float, default=6.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=None, help="default runs/reports/plan_verification_<mode>")
+    ap.add_argument("--redraw", action="store_true", help="only redraw misses.png from the table.csv in --out (no FE)")
     args = ap.parse_args()
     out_dir = Path(args.out or Path("runs") / "reports" / f"plan_verification_{args.mode}")
+    if args.redraw:
+        return redraw(out_dir)
     planner = Planner.load(args.model)
     rng = np.random.default_rng(args.seed)
     d = args.indentation_mm
@@ -245,29 +249,52 @@ def main() -> int:
 
 
 def figure(df: pd.DataFrame, path: Path) -> None:
-    """FE miss against the stated bound, before (and after) the test push, one colour per group."""
+    """Per configuration, on one log axis: the FE miss of naive aiming, of the plan, and the plan's stated bound
+    (and the same after the test push); configurations grouped and labelled by group, largest naive miss first."""
+
     pushed = "pushed_fe_miss_mm" in df
-    fig = Figure(figsize=(10 if pushed else 5.5, 4.2))
-    panels = [("fe_plan_miss_mm", "predicted_bound_mm", "plan with the priors")]
+    panels = [("fe_plan_miss_mm", "predicted_bound_mm", "plan" + (" with the priors" if "true_friction" in df else ""))]
     if pushed:
         panels.append(("pushed_fe_miss_mm", "pushed_bound_mm", "remade with a test push"))
-    lim = 1.1 * max(df[[c for p in panels for c in p[:2]]].max())
-    for i, (miss, bound, title) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), i + 1)
-        for g, s in df.groupby("group"):
-            ax.scatter(s[bound], s[miss], label=g, s=22)
-        ax.plot([1e-3, lim], [1e-3, lim], "k--", lw=0.7, label="miss = bound")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+    df = df.sort_values(["group", "fe_naive_miss_mm"], ascending=[True, False]).reset_index(drop=True)
+    gap = 0.8  # between groups
+    y, ticks, labels, at = [], [], [], 0.0
+    for g, s in df.groupby("group", sort=False):
+        ys = at + np.arange(len(s))
+        y.extend(ys)
+        ticks.append(ys.mean())
+        labels.append(f"{g} ({len(s)})")
+        at = ys[-1] + 1 + gap
+    y = np.array(y)
+    fig = Figure(figsize=(5.2 * len(panels) + 1.6, 0.2 * len(df) + 1.8), constrained_layout=True)
+    axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
+    values = df[["fe_naive_miss_mm", *[c for p in panels for c in p[:2]]]].to_numpy()
+    lo, hi = 0.5 * float(np.nanmin(values[values > 0])), 2.0 * float(np.nanmax(values))
+    for ax, (miss, bound, title) in zip(axes, panels):
+        ax.hlines(y, df[miss], df["fe_naive_miss_mm"], color="0.85", lw=1, zorder=1)
+        ax.scatter(df["fe_naive_miss_mm"], y, s=22, color="#c2410c", label="naive aim (FE)", zorder=3)
+        ax.scatter(df[miss], y, s=22, color="#1f5fbf", label="planned aim (FE)", zorder=3)
+        ax.scatter(df[bound], y, marker="|", s=90, color="#1f5fbf", label="stated 90 % bound", zorder=2)
         covered = (df[miss] <= df[bound]).mean()
-        ax.set_title(f"{title}: bound covers {100 * covered:.0f} %", fontsize=10)
-        ax.set_xlabel("stated 90 % bound on the miss (mm)")
-        ax.set_ylabel("FE miss with the plan's aim (mm)")
-        if i == 0:
-            ax.legend(fontsize="x-small", frameon=False, loc="upper left")
-    fig.tight_layout()
+        ax.set_title(f"{title}: median miss {df['fe_naive_miss_mm'].median():.2f} -> {df[miss].median():.3f} mm; "
+                     f"bound covers {100 * covered:.0f} %", fontsize=9)
+        ax.set_xscale("log")
+        ax.set_xlim(lo, hi)
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.set_xlabel("miss distance in FE (mm, log scale)")
+        ax.grid(True, axis="x", alpha=0.3)
+    axes[0].set_yticks(ticks, labels)
+    axes[0].invert_yaxis()
+    axes[0].legend(fontsize="x-small", loc="lower left", frameon=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)
+
+
+def redraw(out_dir: Path) -> int:
+    """The figure again from a committed ``table.csv`` (no FE run)."""
+    figure(pd.read_csv(out_dir / "table.csv"), out_dir / "misses.png")
+    print(f"redrew {out_dir / 'misses.png'} from {out_dir / 'table.csv'}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 
 from fem.io import atomic_write_bytes
 from surrogate.model import Surrogate
@@ -73,38 +74,67 @@ def _save(fig: Figure, path: Path) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+CASE_TITLES = {"cube_full": "cube, full support", "cube_partial": "cube, partial support",
+               "hemisphere_full": "hemisphere, full support", "hemisphere_partial": "hemisphere, partial support"}
+INPUT_LABELS = {"skin_thickness_mm": "skin thickness (mm)", "skin_modulus_mpa": "skin modulus (MPa)",
+                "target_modulus_mpa": "target modulus (MPa)", "target_diameter_mm": "target diameter (mm)",
+                "target_depth_mm": "target depth (mm)", "offset_mm": "lateral target offset (mm)",
+                "indentation_mm": "indentation (mm)"}
+
+
 def figures(p: pd.DataFrame, out: Path) -> dict[str, Path]:
-    """Parity plot, relative error against each input, and coverage by case and depth."""
+    """Residuals against the FE value and their distribution per case, relative error against each input (coloured
+    by case), and coverage by case and depth."""
     out = Path(out)
     paths = {}
-    fig = Figure(figsize=(4.8, 4.4))
-    ax = fig.add_subplot()
+    cases = list(dict.fromkeys(p["case"]))
+    colour = {c: f"C{i}" for i, c in enumerate(cases)}
+    # Residuals, not parity: at 0.1 % error every point of a parity plot sits on its line.
+    fig = Figure(figsize=(10, 4.0), constrained_layout=True)
+    ax, bx = fig.subplots(1, 2)
     for case, g in p.groupby("case"):
-        ax.scatter(g["target_motion_mm"], g["pred_motion_mm"], s=3, alpha=0.5, label=case)
-    lim = [0, float(max(p["target_motion_mm"].max(), p["pred_motion_mm"].max())) * 1.05]
-    ax.plot(lim, lim, "k-", lw=0.8)
+        ax.scatter(g["target_motion_mm"], 1e3 * (g["pred_motion_mm"] - g["target_motion_mm"]), s=3, alpha=0.35,
+                   color=colour[case], label=CASE_TITLES.get(case, case), rasterized=True)
+        err = np.sort(100 * g["rel_error"].to_numpy())
+        bx.plot(err, np.arange(1, err.size + 1) / err.size, color=colour[case],
+                label=f"{CASE_TITLES.get(case, case)}: p95 {np.quantile(err, 0.95):.2f} %")
+    ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("FE target motion (mm)")
-    ax.set_ylabel("surrogate (mm)")
-    ax.legend(fontsize="x-small", markerscale=3, frameon=False)
-    paths["parity"] = _save(fig, out / "parity.png")
+    ax.set_ylabel("surrogate - FE (µm)")
+    ax.set_title("error of each test row", fontsize="medium")
+    ax.legend(fontsize="x-small", markerscale=4, frameon=False)
+    bx.set_xscale("log")
+    bx.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    bx.axhline(0.95, color="0.5", lw=0.6, ls=":")
+    bx.set_xlabel("relative error of target motion (%, log scale)")
+    bx.set_ylabel("fraction of test rows at or below")
+    bx.set_title("distribution per case", fontsize="medium")
+    bx.legend(fontsize="x-small", frameon=False, loc="upper left")
+    paths["residuals"] = _save(fig, out / "residuals.png")
 
-    inputs = [c for c in ("skin_thickness_mm", "skin_modulus_mpa", "target_modulus_mpa", "target_diameter_mm", "target_depth_mm", "offset_mm", "indentation_mm") if c in p]
-    fig = Figure(figsize=(11, 5.5))
-    for k, c in enumerate(inputs):
-        ax = fig.add_subplot(2, 4, k + 1)
-        ax.scatter(p[c], 100 * p["rel_error"], s=2, alpha=0.4)
-        ax.set_xlabel(c, fontsize="small")
-        ax.set_ylabel("relative error (%)", fontsize="small")
+    inputs = [c for c in INPUT_LABELS if c in p]
+    fig = Figure(figsize=(12, 5.6), constrained_layout=True)
+    axes = fig.subplots(2, 4, sharey=True).ravel()
+    for ax, c in zip(axes, inputs):
+        for case, g in p.groupby("case"):
+            ax.scatter(g[c], 100 * g["rel_error"], s=2, alpha=0.3, color=colour[case], rasterized=True,
+                       label=CASE_TITLES.get(case, case))
+        ax.set_xlabel(INPUT_LABELS[c], fontsize="small")
+        ax.set_yscale("log")
         if c.endswith("modulus_mpa"):
             ax.set_xscale("log")
-    fig.tight_layout()
+    for ax in axes[::4]:
+        ax.set_ylabel("relative error (%)", fontsize="small")
+    for ax in axes[len(inputs):]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize="x-small", markerscale=4, frameon=False)
     paths["error_vs_inputs"] = _save(fig, out / "error_vs_inputs.png")
 
     fig = Figure(figsize=(6, 3.4))
     ax = fig.add_subplot()
     for case, g in p.groupby("case"):
         cov = g.groupby(g["indentation_mm"].round(6))["covered"].mean()
-        ax.plot(cov.index, 100 * cov.values, marker="o", ms=3, label=case)
+        ax.plot(cov.index, 100 * cov.values, marker="o", ms=3, label=CASE_TITLES.get(case, case), color=colour[case])
     ax.axhspan(85, 95, color="green", alpha=0.1, label="85-95 %")
     ax.axhline(90, color="k", lw=0.6)
     ax.set_xlabel("indentation (mm)")

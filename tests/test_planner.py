@@ -151,7 +151,7 @@ def test_demo_plans_the_paper_phantoms_and_writes_the_summary(planning_model_dir
 
     assert main(["demo", "--model", str(planning_model_dir), "--out", str(tmp_path), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
-    assert set(doc["plans"]) == {"baseline", "cube_full", "cube_partial", "hemisphere", "cube_partial_push"}
+    assert set(doc["plans"]) == {"cube_full", "cube_partial", "hemisphere", "cube_partial_push"}
     assert doc["plans"]["cube_full"]["status"] == "ok"
     assert {d["name"] for d in doc["plans"]["cube_partial"]["inputs"]} == {"friction", "support_edge"}
     assert doc["plans"]["hemisphere"]["status"] == "refused"  # the synthetic model never saw a hemisphere
@@ -162,7 +162,8 @@ def test_demo_plans_the_paper_phantoms_and_writes_the_summary(planning_model_dir
     page = (tmp_path / "index.html").read_text()
     assert "case 2: cube, partial support" in page and "data:image/png;base64," in page
     assert "narrowed by a test push" in page
-    assert json.loads((tmp_path / "plans.json").read_text())["baseline"]["params"]["support"] == "full"
+    assert json.loads((tmp_path / "plans.json").read_text())["cube_full"]["params"]["support"] == "full"
+    assert "(mm)" in page and "Table I baseline" in page and page.count("case 1: cube, full support") == 1
 
 
 def test_a_model_that_knows_the_entry_plans_over_it_with_no_approximation():

@@ -169,7 +169,7 @@ def test_training_is_an_mlflow_run_and_the_champion_moves_only_when_beaten(tmp_p
     assert len(client.get_metric_history(run.info.run_id, "val_loss")) == good["epochs"]
     assert run.data.metrics["test_p95_rel_error"] == pytest.approx(good["test"]["p95_rel_error"])
     figures = {a.path for a in client.list_artifacts(run.info.run_id, "figures")}
-    assert figures == {"figures/parity.png", "figures/error_vs_inputs.png", "figures/coverage.png"}
+    assert figures == {"figures/residuals.png", "figures/error_vs_inputs.png", "figures/coverage.png"}
     import mlflow
 
     mlflow.set_tracking_uri(uri)

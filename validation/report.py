@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import html
 import io
 import logging
 import re
@@ -44,24 +43,34 @@ def figures(c: Comparison, out: Path) -> dict[str, Path]:
         made["force"] = _save(_against_indentation(c, final, cases, "measured_force_n", "sd_force_n", "u_force_n",
                                                    "force_verdict", "force_n", "indentor force (N)"),
                               out / "force_measured_vs_predicted.png")
-    # Residuals (z) by group.
-    fams = list(dict.fromkeys(c.groups["family"])) if not c.groups.empty else []
-    if fams:
-        fig, axes = plt.subplots(1, len(fams), figsize=(3.6 * len(fams), 3.6), squeeze=False, constrained_layout=True)
-        from validation.compare import _groups
+    # Residuals (z) by group: one panel per family of groups, a family that splits the points exactly as an earlier
+    # one does (the case and the geometry, with one support per geometry) left out as redundant.
+    from validation.compare import _groups
 
-        groups = _groups(pts)
-        for ax, fam in zip(axes[0], fams):
-            members = [(lab, m) for f, lab, m in groups if f == fam]
+    groups = _groups(pts)
+    panels, seen = [], set()
+    for fam in (dict.fromkeys(c.groups["family"]) if not c.groups.empty else []):
+        members = [(lab, m) for f, lab, m in groups if f == fam]
+        split = frozenset(frozenset(np.flatnonzero(np.asarray(m))) for _, m in members)
+        if split not in seen:
+            seen.add(split)
+            panels.append((fam, members))
+    if panels:
+        ncols = min(3, len(panels))
+        nrows = -(-len(panels) // ncols)
+        fig, axes = plt.subplots(nrows, ncols, figsize=(4.4 * ncols, 3.3 * nrows), squeeze=False, constrained_layout=True)
+        for ax, (fam, members) in zip(axes.ravel(), panels):
             for i, (lab, m) in enumerate(members):
                 z = pts.loc[m, "z"].to_numpy()
                 ax.scatter(np.full(z.size, i) + np.linspace(-0.15, 0.15, z.size), z, s=14)
-            ax.axhline(c.overall["critical_z"], color="tab:red", lw=0.8, ls=":")
-            ax.axhline(-c.overall["critical_z"], color="tab:red", lw=0.8, ls=":")
+            for sign in (1, -1):
+                ax.axhline(sign * c.overall["critical_z"], color="tab:red", lw=0.8, ls=":")
             ax.axhline(0, color="0.5", lw=0.6)
             ax.set_xticks(range(len(members)), [lab for lab, _ in members], rotation=30, ha="right", fontsize=7)
-            ax.set_title(fam)
+            ax.set_title(f"by {fam}", fontsize="medium")
             ax.set_ylabel("error / uncertainty (z)")
+        for ax in axes.ravel()[len(panels):]:
+            ax.set_visible(False)
         made["residuals"] = _save(fig, out / "residuals_by_group.png")
     # Residual map over the condition space: indentation against case, coloured by z.
     fig, ax = plt.subplots(figsize=(6, 3.2), constrained_layout=True)
@@ -103,6 +112,19 @@ def _against_indentation(c: Comparison, rows_all, cases: list[str], measured: st
     return fig
 
 
+HEADINGS = {
+    "fig8": ("Measured and predicted target motion (the paper's Fig. 8)",
+             "Per case: the measured means with their standard deviation (red where they deviate beyond the uncertainty) "
+             "over the model's curves (dashed)."),
+    "force": ("Measured and predicted indentor force", "As above, for the force."),
+    "residuals": ("Errors by group, in units of their uncertainty",
+                  "Each point is one measurement's z = error / uncertainty, grouped as the lack-of-fit tests group them; "
+                  "dotted: the critical |z|."),
+    "map": ("Where in the conditions the errors lie", "Each measurement at its indentation and case, coloured by z."),
+}
+"""Each figure's heading and caption on the report page."""
+
+
 def write_report(c: Comparison, out: str | Path, title: str = "Model against measurements") -> dict[str, Path]:
     """Figures, tables (CSV, JSON) and ``index.html`` under ``out``, each written atomically."""
     out = Path(out)
@@ -111,15 +133,14 @@ def write_report(c: Comparison, out: str | Path, title: str = "Model against mea
     made["points"] = atomic_write_text(out / "points.csv", spreadsheet_safe(c.points).to_csv(index=False))
     made["groups"] = atomic_write_text(out / "groups.csv", spreadsheet_safe(c.groups).to_csv(index=False))
     made["json"] = atomic_write_text(out / "comparison.json", dumps_json(c.to_dict(), indent=1) + "\n")
-    fails = c.where_it_fails()
-    body = [f"<h1>{html.escape(title)}</h1>", f"<pre>{html.escape(c.summary())}</pre>",
-            "<h2>Where it fails</h2>",
-            "<ul>" + "".join(f"<li>{html.escape(s)}</li>" for s in fails) + "</ul>" if fails else "<p>No group deviates significantly.</p>",
-            *[f'<h2>{html.escape(k)}</h2><img src="{p.name}" style="max-width:100%">' for k, p in made.items() if p.suffix == ".png"],
-            "<h2>Groups</h2>", c.groups.to_html(index=False, float_format=lambda v: f"{v:.4g}"),
-            "<h2>Points</h2>", c.points.drop(columns=["phantom_id"]).to_html(index=False, float_format=lambda v: f"{v:.4g}")]
-    page = "<!doctype html><meta charset='utf-8'><title>" + html.escape(title) + "</title><body style='font-family:sans-serif'>" + "\n".join(body) + "</body>"
-    made["html"] = atomic_write_text(out / "index.html", page)
+    from fem.pages import write_page
+
+    shown = [{"heading": HEADINGS[k][0], "caption": HEADINGS[k][1], "src": p.name} for k, p in made.items()
+             if p.suffix == ".png" and k in HEADINGS]
+    fmt = lambda v: f"{v:.4g}"  # noqa: E731
+    made["html"] = write_page(out / "index.html", "compare.html", title=title, summary=c.summary(), fails=c.where_it_fails(),
+                              figures=shown, groups=c.groups.to_html(index=False, float_format=fmt),
+                              points=c.points.drop(columns=["phantom_id"]).to_html(index=False, float_format=fmt))
     return made
 
 
