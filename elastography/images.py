@@ -185,13 +185,17 @@ def _read_csv(path: Path, data: bytes | None = None) -> tuple[np.ndarray, tuple[
 
 def _dicom_spacing(ds: object, path: Path) -> tuple[float, float] | None:
     if "PixelSpacing" in ds:  # row spacing (between rows, i.e. axial), column spacing, in mm
-        return check_spacing([float(v) for v in ds.PixelSpacing], f"{path}: PixelSpacing")
+        return check_spacing(np.ravel(np.asarray(ds.PixelSpacing, dtype=object)).tolist(), f"{path}: PixelSpacing")
     regions = getattr(ds, "SequenceOfUltrasoundRegions", None)
     if regions:
         r = regions[0]
         if "PhysicalDeltaX" in r and "PhysicalDeltaY" in r and getattr(r, "PhysicalUnitsXDirection", 3) == 3:
-            return check_spacing([10.0 * float(r.PhysicalDeltaY), 10.0 * float(r.PhysicalDeltaX)],
-                                 f"{path}: PhysicalDeltaY/X")
+            try:
+                spacing = [10.0 * float(r.PhysicalDeltaY), 10.0 * float(r.PhysicalDeltaX)]
+            except (TypeError, ValueError):
+                raise ImageError(f"{path}: PhysicalDeltaY/X: got {r.get('PhysicalDeltaY')!r}, {r.get('PhysicalDeltaX')!r}; "
+                                 "expected two numbers (cm)") from None
+            return check_spacing(spacing, f"{path}: PhysicalDeltaY/X")
     return None
 
 
@@ -245,6 +249,9 @@ class Upload:
         object.__setattr__(self, "suffix", suffix)
 
 
+UPLOAD_ARRAY_BYTES = 256 * 1024**2
+"""Most bytes the arrays of one uploaded ``.npz``/``.npy`` may decode to (a compressed archive can claim far more
+than it weighs)."""
 FORMATS = (".npz", ".npy", ".csv", ".dcm", ".dicom")
 """Suffixes of the image formats read (a DICOM file may also come without one)."""
 
@@ -261,7 +268,9 @@ def _load(path: str | os.PathLike[str] | Upload) -> tuple[dict[str, np.ndarray],
         from fem.io import load_arrays
 
         try:
-            return load_arrays(p.with_name(p.name + suffix) if data is not None else p, data=data), p
+            if data is None:
+                return load_arrays(p), p
+            return load_arrays(p.with_name(p.name + suffix), max_bytes=UPLOAD_ARRAY_BYTES, data=data), p
         except ValueError as exc:
             raise ImageError(str(exc).replace(p.name + suffix, p.name)) from None
     if suffix == ".csv":
@@ -303,10 +312,10 @@ def read_strain_image(path: str | os.PathLike[str] | Upload, pixel_spacing_mm: o
         array = array[0]
     if array.ndim != 2:
         raise ImageError(f"{p}: strain image of shape {array.shape}; expected a 2D array (rows axial, columns lateral)")
-    if not np.issubdtype(array.dtype, np.number):
-        raise ImageError(f"{p}: strain image of dtype {array.dtype}; expected numbers")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise ImageError(f"{p}: strain image of dtype {array.dtype}; expected real numbers (integers or floats)")
     if origin_mm is None and "origin_mm" in data:
-        origin_mm = tuple(data["origin_mm"])
+        origin_mm = np.ravel(data["origin_mm"])  # check_origin says what is wrong with it
     spacing = _spacing_of(data, pixel_spacing_mm, p)  # its messages name the file already
     try:
         return StrainImage(array, spacing, origin_mm, source=str(p))
@@ -328,7 +337,7 @@ def read_frames(path: str | os.PathLike[str], pixel_spacing_mm: object = None,
             raise ImageError(f"{p}: no frame time in the file; give it, e.g. --frame-rate 32")
         frame_time_s = float(data["frame_time_s"])
     try:
-        origin = tuple(data["origin_mm"]) if "origin_mm" in data else (0.0, 0.0)
+        origin = tuple(np.ravel(data["origin_mm"])) if "origin_mm" in data else (0.0, 0.0)
         return FrameStack(array, _spacing_of(data, pixel_spacing_mm, p), frame_time_s, source=str(p), origin_mm=origin)
     except ImageError as exc:
         raise ImageError(f"{p}: {exc}") from None

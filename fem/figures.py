@@ -112,9 +112,9 @@ def plot_section(solution, path: str | os.PathLike[str], *, deformed: bool = Tru
     ax.annotate("", xy=tuple(moved), xytext=tuple(centre),
                 arrowprops={"arrowstyle": "-|>", "color": "#ff5a36", "lw": 1.6, "shrinkA": 0, "shrinkB": 0, "mutation_scale": 12})
     ax.axhline(g.skin_thickness_mm, color="white", lw=0.6, ls=":")
-    r = g.indentor_radius_mm
-    face = res.final.indentation_mm if deformed else 0.0
-    ax.plot([-r, r], [face, face], color="red", lw=3, solid_capstyle="butt", label="indentor face")
+    r, c = g.indentor_radius_mm, float(g.lateral @ g.axis_origin)  # the face on the needle's line, at its final depth
+    face = float(g.axis @ (g.first_contact - g.axis_origin)) + (res.final.indentation_mm if deformed else 0.0)
+    ax.plot([c - r, c + r], [face, face], color="red", lw=3, solid_capstyle="butt", label="indentor face")
     ax.set_title(f"{res.params.geometry}, {res.params.support} support: {res.final.indentation_mm:g} mm indentation"
                  + (" (deformed, to scale)" if deformed else "") + f"\ntarget motion {res.target_motion_mm:.3f} mm; its centre "
                  f"moved {du:+.3f} mm laterally, {dv:+.3f} mm axially", fontsize="small")

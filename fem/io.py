@@ -97,8 +97,9 @@ MAX_ARRAY_BYTES = 2 * 1024**3
 allocate it before reading a byte of data."""
 
 
-def _checked_header(fh: Any, name: str, max_bytes: int) -> None:
-    """Read and check an .npy header from ``fh`` (left at the start of the data): numbers only, a size that fits."""
+def _checked_header(fh: Any, name: str, max_bytes: int) -> int:
+    """Read and check an .npy header from ``fh`` (left at the start of the data): numbers only, a size that fits;
+    the array's size in bytes."""
     import numpy as np
 
     fmt = np.lib.format
@@ -118,6 +119,7 @@ def _checked_header(fh: Any, name: str, max_bytes: int) -> None:
     if size > max_bytes:
         raise ValueError(f"{name}: its header claims an array of shape {shape} ({_bytes(size)}); "
                          f"at most {_bytes(max_bytes)} is read")
+    return size
 
 
 def _bytes(n: int) -> str:
@@ -130,6 +132,7 @@ def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES, 
     With ``data`` the file's bytes are read from memory (an upload) and ``path`` only names it and its format."""
     import io
     import zipfile
+    import zlib
 
     import numpy as np
 
@@ -147,6 +150,7 @@ def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES, 
             except zipfile.BadZipFile:
                 raise ValueError(f"{path}: not a NumPy .npz archive (not a zip file)") from None
             out = {}
+            total = 0
             with zf:
                 for info in zf.infolist():
                     if not info.filename.endswith(".npy"):
@@ -154,7 +158,7 @@ def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES, 
                     key = info.filename[:-4]
                     try:
                         with zf.open(info) as fh:
-                            _checked_header(fh, f"{path}: {key}", max_bytes)
+                            total += _checked_header(fh, f"{path}: {key}", max_bytes - total)
                         with zf.open(info) as fh:
                             out[key] = np.lib.format.read_array(fh, allow_pickle=False)
                     except zipfile.BadZipFile as exc:
@@ -172,3 +176,6 @@ def load_arrays(path: str | os.PathLike[str], max_bytes: int = MAX_ARRAY_BYTES, 
         raise ValueError(f"{path}: cannot be read as a NumPy array ({exc})") from None
     except EOFError:
         raise ValueError(f"{path}: truncated (the data ends before the array does)") from None
+    except (zlib.error, RuntimeError, NotImplementedError, OverflowError, TypeError, OSError) as exc:
+        # a damaged or encrypted archive member, an unsupported compression, a header whose shape overflows
+        raise ValueError(f"{path}: cannot be read as a NumPy array ({type(exc).__name__}: {exc})") from None

@@ -208,6 +208,7 @@ class ErrorMessage(BaseModel):
 
 ERRORS = {
     400: {"model": ErrorMessage, "description": "a body that cannot be read (not UTF-8, truncated)"},
+    401: {"model": ErrorMessage, "description": "no access token, on a server open beyond loopback (Authorization: Bearer)"},
     413: {"model": ErrorMessage, "description": f"a body over {MAX_BODY_BYTES} bytes"},
     422: {"description": "invalid input: malformed JSON, wrong types, out-of-range values, a phantom that does not fit"},
 }
@@ -359,8 +360,8 @@ class TokenAuth:
             if not (path in self.PUBLIC or path.startswith(("/station/", "/docs/", "/static-offline-docs/"))):
                 import hmac
 
-                given = dict(scope.get("headers", [])).get(b"authorization", b"")
-                if not hmac.compare_digest(given, b"Bearer " + self.token):
+                scheme, _, given = dict(scope.get("headers", [])).get(b"authorization", b"").partition(b" ")
+                if scheme.lower() != b"bearer" or not hmac.compare_digest(given.strip(), self.token):
                     return await _send_json(send, 401, {"detail": "this server requires its access token: send "
                                                                   "'Authorization: Bearer <token>' (see targetmotion serve's start message)"},
                                             [(b"www-authenticate", b"Bearer")])
@@ -476,12 +477,13 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
     @app.post("/v1/sensitivity", responses=errors)
     def post_sensitivity(body: SensitivityRequest) -> Any:
         """How much the predicted target motion changes as each parameter moves by its step either way."""
+        steps = body.steps or {}
+        for name, step in steps.items():
+            kind = SENSITIVITY_STEPS[name][0]
+            if not (math.isfinite(step) and (step > 1.0 if kind == "factor" else step > 0.0)):
+                return _record_error(ValueError(f"steps.{name}: got {step!r}; allowed: "
+                                                f"{'a factor > 1' if kind == 'factor' else 'a step > 0'}"), "steps")
         try:
-            steps = body.steps or {}
-            for name, step in steps.items():
-                kind = SENSITIVITY_STEPS[name][0]
-                if not (math.isfinite(step) and (step > 1.0 if kind == "factor" else step > 0.0)):
-                    raise ValueError(f"steps.{name}: got {step!r}; allowed: {'a factor > 1' if kind == 'factor' else 'a step > 0'}")
             return {"indentation_mm": body.indentation_mm, "friction": body.friction, "model_version": planner.version,
                     "parameters": sensitivity(planner, params_of(body), body.indentation_mm, body.friction, steps)}
         except (ValueError, TypeError) as exc:
@@ -513,7 +515,11 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
                                                                        "type": "value_error"}]})
 
         def run() -> dict:
-            spacing = [float(v) for v in pixel_spacing_mm.split(",")] if pixel_spacing_mm else None
+            try:
+                spacing = [float(v) for v in pixel_spacing_mm.split(",")] if pixel_spacing_mm else None
+            except ValueError:
+                raise ImageError(f"pixel_spacing_mm: got {pixel_spacing_mm!r}; expected two numbers AXIAL,LATERAL in mm "
+                                 "(e.g. 0.2,0.2)") from None
             image = read_strain_image(Upload(data, format), pixel_spacing_mm=spacing)
             setup = CompressionSetup(gel_modulus_kpa=gel_modulus_kpa, indentor_x_mm=indentor_x_mm, geometry=geometry,
                                      support=support)

@@ -109,8 +109,8 @@ def server_token(host: str) -> tuple[str | None, str]:
     """The token a server on ``host`` asks for (None on loopback) and where it comes from."""
     import os
     import secrets
+    import time
 
-    from fem.io import atomic_write_text
     from fem.paths import home_path
 
     if is_loopback(host):
@@ -119,14 +119,20 @@ def server_token(host: str) -> tuple[str | None, str]:
     if given:
         return given, f"${TOKEN_ENV}"
     path = home_path(TOKEN_FILE)
-    if path.is_file():
-        text = path.read_text(encoding="utf-8").strip()
-        if text:
-            return text, str(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, secrets.token_urlsafe(24) + "\n")
-    path.chmod(0o600)
-    return path.read_text(encoding="utf-8").strip(), f"{path} (new)"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:  # created readable by its owner only from the start
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:  # a server starting meanwhile made it first: read that one
+            time.sleep(0.2)
+        else:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(secrets.token_urlsafe(24) + "\n")
+            return path.read_text(encoding="utf-8").strip(), f"{path} (new)"
+    text = path.read_text(encoding="utf-8").strip()
+    if not text:
+        raise ValueError(f"{path}: the access token file is empty; delete it (a new one is made) or set ${TOKEN_ENV}")
+    return text, str(path)
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -154,7 +160,7 @@ def _serve(args: argparse.Namespace) -> int:
         atomic_write_text(args.openapi, json.dumps(app.openapi(), indent=1, sort_keys=True) + "\n")
         print(f"OpenAPI schema: {args.openapi}")
         return 0
-    shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else f"[{args.host}]" if ":" in args.host else args.host
     print(f"planning station: http://{shown}:{args.port}/  (API: /v1/..., docs: /docs; model {app.state.planner.version})",
           flush=True)
     if token:

@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from fem.params import GEOMETRIES, PHANTOM_BOUNDS, SUPPORTS, PhantomParams
+from planner.estimate import PRIOR_FRICTION, PRIOR_FRICTION_SD
 from planner.planning import DEFAULT_INDENTATION_MM, DEFAULT_TOLERANCE_MM, Planner
 from surrogate.features import BONDED_AS, DEFAULT_FRICTION
 
@@ -43,7 +44,8 @@ about one standard deviation of an elastography estimate of it (moduli as a fact
 
 
 def space(planner: Planner) -> dict[str, Any]:
-    """The form's fields: label, unit, default, allowed range, the range the model was trained on, scale."""
+    """The form's fields: label, unit, default, allowed range, Table I's range (what the shipped models were trained
+    over; a slider spans it), scale; the friction prior the plan assumes."""
     from sampling.space import table_i
 
     table = {d.name: (d.low, d.high) for d in table_i().dimensions}
@@ -55,20 +57,23 @@ def space(planner: Planner) -> dict[str, Any]:
         if name == "offset_mm":
             tlo = -thi  # the model learnt both sides (the partial support's too)
         fields.append({"name": name, "label": label, "unit": unit, "default": getattr(defaults, name), "min": lo, "max": hi,
-                       "trained": [tlo, thi], "slider": slider, "scale": scale})
+                       "table_i": [tlo, thi] if name in table else None, "slider": slider, "scale": scale})
     return {"fields": fields, "geometries": list(GEOMETRIES), "supports": list(SUPPORTS),
             "default_target_depth_mm": {g: PhantomParams(geometry=g).target_depth_mm for g in GEOMETRIES},
             "indentation_mm": {"default": DEFAULT_INDENTATION_MM, "min": 0.5, "max": 20.0},
             "tolerance_mm": {"default": DEFAULT_TOLERANCE_MM, "min": 0.05, "max": 100.0},
-            "friction": {"default": DEFAULT_FRICTION, "min": 0.0, "max": BONDED_AS}, "model_version": planner.version}
+            "friction": {"prior_mean": PRIOR_FRICTION, "prior_sd": PRIOR_FRICTION_SD, "paper": DEFAULT_FRICTION, "min": 0.0,
+                         "max": BONDED_AS}, "model_version": planner.version}
 
 
 def sensitivity(planner: Planner, params: PhantomParams, indentation_mm: float, friction: float,
                 steps: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """The change of the predicted target motion when each parameter moves by its step either way, largest first.
 
-    A step that would leave the allowed range or the phantom is taken on one side only (the half-difference is
-    then the one-sided change)."""
+    A step that would leave the allowed range or the phantom is taken on one side only (the change is then that
+    side's); with neither side allowed the change is ``None``. A central difference reads 0 where the motion is
+    symmetric in the parameter (the offset of a centred target with full support): the parameter may still
+    move the target sideways."""
     base = planner.predict(params, indentation_mm, friction)["motion_mm"]
     rows = []
     for name, (kind, default) in SENSITIVITY_STEPS.items():
@@ -83,9 +88,9 @@ def sensitivity(planner: Planner, params: PhantomParams, indentation_mm: float, 
                 moved.append((value, base))
         (lo_v, lo_m), (hi_v, hi_m) = moved
         sides = (lo_v != value) + (hi_v != value)
-        change = (hi_m - lo_m) / max(sides, 1)
+        change = (hi_m - lo_m) / sides if sides else None  # neither side allowed: unknown, not zero
         label = next(f[1] for f in FIELDS if f[0] == name)
         unit = next(f[2] for f in FIELDS if f[0] == name)
         rows.append({"name": name, "label": label, "unit": unit, "step": step, "kind": kind, "low": lo_v, "high": hi_v,
                      "motion_low_mm": lo_m, "motion_high_mm": hi_m, "change_mm": change})
-    return sorted(rows, key=lambda r: -abs(r["change_mm"]))
+    return sorted(rows, key=lambda r: -abs(r["change_mm"] or 0.0))

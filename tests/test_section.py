@@ -78,6 +78,41 @@ def test_an_upload_reads_as_its_file_does(tmp_path):
         read_strain_image(Upload(b"\xff\xfe\x00", "csv"))
     with pytest.raises(ImageError, match=r"^uploaded image: unknown image format 'tif'; expected one of .npz"):
         Upload(b"x", "tif")
+    # What a fuzzer sends: each a one-line ImageError, never another exception.
+    import io
+    import zipfile
+
+    def npz(**arrays) -> bytes:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        return buf.getvalue()
+
+    spacing = np.array([0.2, 0.2])
+    bad = {
+        "a scalar origin": npz(strain=strain, pixel_spacing_mm=spacing, origin_mm=np.array(3.0)),
+        "complex pixels": npz(strain=strain.astype(complex), pixel_spacing_mm=spacing),
+    }
+    claim = io.BytesIO()
+    np.lib.format.write_array_header_1_0(claim, {"descr": "<f8", "fortran_order": False, "shape": (20000, 20000)})
+    bad["a header claiming 3 GiB"] = claim.getvalue()
+    corrupt = io.BytesIO()
+    with zipfile.ZipFile(corrupt, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("strain.npy", b"\x93NUMPY" + b"x" * 200)
+    raw = bytearray(corrupt.getvalue())
+    raw[60:80] = b"\xff" * 20  # damage the deflated stream
+    bad["a damaged archive"] = bytes(raw)
+    for what, data in bad.items():
+        with pytest.raises(ImageError, match=r"^uploaded image"):
+            read_strain_image(Upload(data, "npy" if what.startswith("a header") else "npz"))
+            pytest.fail(what)
+    one = _dicom(tmp_path / "one.dcm", strain, spacing=None, slope=1e-6)
+    import pydicom
+
+    ds = pydicom.dcmread(one)
+    ds.PixelSpacing = 0.2  # one value where two belong
+    ds.save_as(one)
+    with pytest.raises(ImageError, match=r"^uploaded image: PixelSpacing: got 1 value\(s\) \(0.2,\); expected two"):
+        read_strain_image(Upload(one.read_bytes(), "dcm"))
 
 
 def test_the_token_is_asked_beyond_loopback_only(tmp_path, monkeypatch):

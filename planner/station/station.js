@@ -3,7 +3,8 @@
 
 const SVGNS = "http://www.w3.org/2000/svg";
 const $ = (id) => document.getElementById(id);
-const state = { space: null, estimate: null, plan: null, request: null, section: null, seq: 0, shown: 0 };
+const state = { space: null, estimate: null, plan: null, request: null, section: null, seq: 0, shown: 0, busy: false,
+                pendingSince: null, uploads: 0 };
 window.stationTimings = { replans: [], firstPlanMs: null };
 
 // --- the API -------------------------------------------------------------------------------------------
@@ -57,13 +58,13 @@ const fmt = (v, digits = 3) => (v === null || v === undefined || !isFinite(v) ? 
 const signed = (v, digits = 3) => (v === null || v === undefined ? "–" : (v >= 0 ? "+" : "−") + Math.abs(v).toFixed(digits));
 
 function sliderValue(field, position) {
-  const [lo, hi] = field.trained;
+  const [lo, hi] = field.table_i;
   const t = position / 1000;
   return field.scale === "log" ? Math.exp(Math.log(lo) + t * (Math.log(hi) - Math.log(lo))) : lo + t * (hi - lo);
 }
 
 function sliderPosition(field, value) {
-  const [lo, hi] = field.trained;
+  const [lo, hi] = field.table_i;
   const t = field.scale === "log" ? (Math.log(value) - Math.log(lo)) / (Math.log(hi) - Math.log(lo)) : (value - lo) / (hi - lo);
   return Math.round(1000 * Math.min(1, Math.max(0, t)));
 }
@@ -82,7 +83,8 @@ function buildForm(space) {
     div.innerHTML = `<label for="f-${f.name}">${f.label}${unit}</label>` +
       `<input id="f-${f.name}" type="number" step="any" min="${f.min}" max="${f.max}">` +
       (f.slider ? `<input id="s-${f.name}" type="range" min="0" max="1000" aria-label="${f.label} (what if)">` : "") +
-      `<span class="hint">trained ${tidy(f.trained[0])}–${tidy(f.trained[1])}${f.unit ? " " + f.unit : ""}; allowed ${f.min}–${f.max}</span>`;
+      `<span class="hint">${f.table_i ? `Table I ${tidy(f.table_i[0])}–${tidy(f.table_i[1])}${f.unit ? " " + f.unit : ""}; ` : ""}` +
+      `allowed ${f.min}–${f.max}</span>`;
     box.appendChild(div);
     const num = $(`f-${f.name}`);
     num.value = f.default;
@@ -159,9 +161,21 @@ function loadEstimate(estimate, values) {
 
 // --- planning ------------------------------------------------------------------------------------------
 function changed() {
-  const started = performance.now();
-  const seq = ++state.seq;
-  queueMicrotask(() => update(seq, started));
+  // At most one update in flight: changes made meanwhile are gathered into the next one (a dragged slider sends
+  // no more requests than the server answers, and never trips a rate limit).
+  ++state.seq;
+  if (state.pendingSince === null) state.pendingSince = performance.now();
+  if (!state.busy) run();
+}
+
+async function run() {
+  state.busy = true;
+  while (state.pendingSince !== null) {
+    const started = state.pendingSince, seq = state.seq;
+    state.pendingSince = null;
+    try { await update(seq, started); } catch (e) { showRefusal([`the server did not answer (${e.message})`], null, "error"); }
+  }
+  state.busy = false;
 }
 
 async function update(seq, started) {
@@ -174,13 +188,14 @@ async function update(seq, started) {
   const [plan, section, sens] = await Promise.all([
     postJSON("/v1/plan", request),
     postJSON("/v1/section", { params }),
-    postJSON("/v1/sensitivity", { params, indentation_mm: indentation }),
+    postJSON("/v1/sensitivity", { params, indentation_mm: indentation,
+                                  friction: state.estimate ? state.estimate.friction : state.space.friction.prior_mean }),
   ]);
-  if (seq < state.shown) return; // a later change is already on screen
   state.shown = seq;
   if (!plan.ok) {
     state.plan = null;
-    showRefusal(errorText(plan.body), invalidFields(plan.body));
+    if (plan.status === 422) showRefusal(errorText(plan.body), invalidFields(plan.body), "invalid input");
+    else showRefusal(errorText(plan.body), null, `error ${plan.status}`);
   } else {
     state.plan = plan.body;
     state.request = request;
@@ -195,15 +210,15 @@ async function update(seq, started) {
   document.body.dataset.planned = String(seq);
 }
 
-function showRefusal(lines, invalid) {
-  const invalidInput = Array.isArray(invalid);
+function showRefusal(lines, invalid, label = "refused") {
+  const invalidInput = Array.isArray(invalid) || label !== "refused";
   const status = $("status");
-  status.textContent = invalidInput ? "invalid input" : "refused";
+  status.textContent = label;
   status.className = "status refused";
   $("reasons").innerHTML = lines.map((l) => `<li>${escapeHTML(l)}</li>`).join("");
   if (invalidInput) {
     $("plan-table").innerHTML = ""; $("inputs-table").innerHTML = "";
-    for (const name of invalid) $(`f-${name}`).classList.add("invalid");
+    for (const name of invalid || []) $(`f-${name}`).classList.add("invalid");
   }
 }
 
@@ -214,7 +229,7 @@ function showPlan(p) {
   if (ok) {
     $("status").textContent = "ok"; $("status").className = "status ok"; $("reasons").innerHTML = "";
   } else {
-    showRefusal(p.reasons, null);
+    showRefusal(p.reasons, null, "refused");
   }
   const pct = `${Math.round(100 * p.level)} %`;
   const aim = ok ? "" : " (not for aiming)";
@@ -264,11 +279,18 @@ function viewBox(s, p) {
     return [lx0 - pad, d0 - pad, lx1 - lx0 + 2 * pad, d1 - d0 + 2 * pad];
   }
   const c = s.target.centre_mm, r = s.target.radius_mm;
-  const xs = [c[0] - r, c[0] + r, 0];
-  if (p && p.entry_point_mm) xs.push(toImage(p.entry_point_mm, s.frame)[0]);
+  const xs = [c[0] - r, c[0] + r, 0], ys = [c[1] + r];
+  if (p) {
+    for (const d of [p.displacement_mm, p.naive_displacement_mm]) { xs.push(c[0] + d[0] - r, c[0] + d[0] + r); ys.push(c[1] + d[1] + r); }
+    if (p.entry_point_mm) {
+      const e = toImage(p.entry_point_mm, s.frame), tip = e[1] + p.insertion_depth_mm, m = p.residual_miss_hi_mm;
+      xs.push(e[0] - m, e[0] + m);
+      ys.push(tip + m);
+    }
+  }
   const half = Math.max(12, (Math.max(...xs) - Math.min(...xs)) / 2 + 6);
   const mid = (Math.max(...xs) + Math.min(...xs)) / 2;
-  const top = -6, bottom = c[1] + r + 8;
+  const top = -6, bottom = Math.max(...ys) + 8;
   const size = Math.max(2 * half, bottom - top);
   return [mid - size / 2, top, size, size];
 }
@@ -347,7 +369,7 @@ function drawSensitivity(rows) {
   svg.innerHTML = "";
   const rowH = 22, left = 190, width = 420;
   svg.setAttribute("viewBox", `0 0 ${width} ${rowH * Math.max(rows.length, 1) + 22}`);
-  const biggest = Math.max(1e-6, ...rows.map((r) => Math.abs(r.change_mm)));
+  const biggest = Math.max(1e-6, ...rows.map((r) => Math.abs(r.change_mm || 0)));
   const mid = left + (width - left - 70) / 2, scale = (width - left - 70) / 2 / biggest;
   el("line", { x1: mid, y1: 0, x2: mid, y2: rowH * rows.length, stroke: "#98a2b3", "stroke-width": 1 }, svg);
   rows.forEach((r, i) => {
@@ -355,11 +377,14 @@ function drawSensitivity(rows) {
     const step = r.kind === "factor" ? `×${r.step}` : `±${r.step} ${r.unit}`;
     el("text", { x: left - 6, y: y + 15, "font-size": 12, "text-anchor": "end", fill: "#1d2430", "font-family": "sans-serif" }, svg,
        `${r.label} ${step}`);
-    const len = r.change_mm * scale;
-    el("rect", { x: Math.min(mid, mid + len), y: y + 4, width: Math.max(Math.abs(len), 0.5), height: rowH - 8,
-                 fill: r.change_mm >= 0 ? "#1f5fbf" : "#c2410c" }, svg);
+    const known = r.change_mm !== null && r.change_mm !== undefined;
+    const len = known ? r.change_mm * scale : 0;
+    if (known) {
+      el("rect", { x: Math.min(mid, mid + len), y: y + 4, width: Math.max(Math.abs(len), 0.5), height: rowH - 8,
+                   fill: r.change_mm >= 0 ? "#1f5fbf" : "#c2410c" }, svg);
+    }
     el("text", { x: width - 4, y: y + 15, "font-size": 12, "text-anchor": "end", fill: "#1d2430", "font-family": "sans-serif",
-                 "data-name": r.name }, svg, `${signed(r.change_mm)} mm`);
+                 "data-name": r.name }, svg, known ? `${signed(r.change_mm)} mm` : "at its limit");
   });
   el("text", { x: mid, y: rowH * rows.length + 16, "font-size": 11, "text-anchor": "middle", fill: "#667085", "font-family": "sans-serif" },
      svg, "change of the target motion (mm)");
@@ -384,8 +409,10 @@ async function upload(file) {
   const spacing = $("pixel-spacing").value.trim();
   if (spacing) query.set("pixel_spacing_mm", spacing);
   status.textContent = "reconstructing the modulus map…";
+  const mine = ++state.uploads;
   const response = await api("/v1/estimate?" + query, { method: "POST", headers: { "Content-Type": "application/octet-stream" },
                                                          body: await file.arrayBuffer() });
+  if (mine !== state.uploads) return; // cleared, or another image chosen, meanwhile
   if (!response.ok) { status.textContent = "the image was refused: " + errorText(response.body).join("; "); return; }
   status.textContent = `estimated from the image in ${fmt(response.body.reconstruction.seconds, 1)} s of reconstruction`;
   loadEstimate(response.body.estimate, response.body.segmentation);
@@ -397,7 +424,12 @@ function setupUpload() {
   drop.addEventListener("dragover", (e) => { e.preventDefault(); drop.classList.add("over"); });
   drop.addEventListener("dragleave", () => drop.classList.remove("over"));
   drop.addEventListener("drop", (e) => { e.preventDefault(); drop.classList.remove("over"); if (e.dataTransfer.files.length) upload(e.dataTransfer.files[0]); });
-  $("clear-estimate").addEventListener("click", () => { state.estimate = null; $("estimate").hidden = true; changed(); });
+  $("clear-estimate").addEventListener("click", () => {
+    state.uploads++;
+    state.estimate = null;
+    $("estimate").hidden = true;
+    changed();
+  });
 }
 
 // --- export ------------------------------------------------------------------------------------------------
