@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -78,20 +79,42 @@ def test_detectable_size_is_the_80_percent_power_point():
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    """An empty diagnosis store (CI diagnoses from nothing) and a copy of the committed truth store (the
-    measurement files' fine-mesh FE runs, ``validation.battery.TRUTH_STORE``; a truth it lacks is run into the
-    copy); ``TARGETMOTION_TEST_STORES=DIAG:TRUTH`` reuses existing ones for a quick local rerun."""
+    """Copies of the committed diagnosis store (the batteries' model-side FE runs, ``DIAGNOSIS_STORE``) and truth
+    store (the measurement files' fine-mesh FE runs, ``TRUTH_STORE``); a run either lacks is run into the copy,
+    and ``_stored_runs_only`` then fails the test (a stale store would cost CI an hour of FE).
+    ``TARGETMOTION_TEST_STORES=DIAG:TRUTH`` uses existing stores instead (to fill them: the slow tests with both)."""
     import os
     import shutil
 
-    from validation.battery import TRUTH_STORE
+    from validation.battery import DIAGNOSIS_STORE, TRUTH_STORE
 
     given = os.environ.get("TARGETMOTION_TEST_STORES")
     if given:
         return tuple(given.split(":", 1))
-    truth = tmp_path_factory.mktemp("truth") / "fe"
-    shutil.copytree(Path(__file__).resolve().parents[1] / TRUTH_STORE, truth)
-    return tmp_path_factory.mktemp("diagnose-fe"), truth
+    root = Path(__file__).resolve().parents[1]
+    diag, truth = tmp_path_factory.mktemp("diagnose") / "fe", tmp_path_factory.mktemp("truth") / "fe"
+    shutil.copytree(root / DIAGNOSIS_STORE, diag)
+    shutil.copytree(root / TRUTH_STORE, truth)
+    return diag, truth
+
+
+@contextlib.contextmanager
+def _stored_runs_only(store, allowed: int = 0):
+    """The block may run at most ``allowed`` FE runs into ``store`` (a copy of the committed one)."""
+    import os
+
+    from sampling.store import ResultStore
+
+    def count() -> int:
+        runs = ResultStore(store).runs()
+        return 0 if runs.empty else len(runs)
+
+    before = count()
+    yield
+    new = count() - before
+    if not os.environ.get("TARGETMOTION_TEST_STORES"):
+        assert new <= allowed, (f"{new} FE runs were missing from the committed diagnosis store: refill it with "
+                                "TARGETMOTION_TEST_STORES=runs/cache/diagnose:runs/cache/truth pytest -m slow tests/test_diagnose.py")
 
 
 def test_the_committed_truth_store_holds_every_truth_of_the_battery():
@@ -111,7 +134,8 @@ def test_battery_of_hidden_effects(stores):
     """5 hidden effects x 3 seeds, 5 null seeds, one effect outside the library (validation.battery)."""
     from validation.battery import cases, run_battery
 
-    results, s = run_battery(*stores, selection=cases())
+    with _stored_runs_only(stores[0]):
+        results, s = run_battery(*stores, selection=cases())
     summary = json.dumps(s) + "\n" + "\n".join(f"{r['hidden']} {r['seed']}: {r['outcome']} {r['ranking'][:2]} "
                                                 f"{r['worst_group']}" for r in results)
     assert s["hidden_cases"] == 15 and s["first_fraction"] >= 0.9, summary
@@ -136,7 +160,8 @@ def test_battery_of_pairs_and_of_a_bonded_indentor(stores):
     """3 pairs of hidden effects x 3 seeds and the bonded indentor on the cube x 3 seeds (validation.battery)."""
     from validation.battery import bonded_cases, pair_cases, run_battery
 
-    results, s = run_battery(*stores, selection=pair_cases() + bonded_cases())
+    with _stored_runs_only(stores[0]):
+        results, s = run_battery(*stores, selection=pair_cases() + bonded_cases())
     summary = json.dumps(s) + "\n" + "\n".join(f"{r['hidden']} {r['kind']} {r['seed']}: {r['outcome']} {r['selected']} "
                                                 f"{r['selected_fits']}" for r in results)
     assert s["pair_cases"] == 9 and s["both_named"] >= 8, summary
@@ -156,8 +181,9 @@ def test_listing_order_does_not_change_the_ranking(stores):
 
     df = measurements(Truth(HIDDEN["support_condition"], 1), stores[1])
     names = sorted(candidates())
-    a = diagnose(df, ModelConfig(), effects=names, cache=stores[0])
-    b = diagnose(df, ModelConfig(), effects=list(reversed(names)), cache=stores[0])
+    with _stored_runs_only(stores[0]):
+        a = diagnose(df, ModelConfig(), effects=names, cache=stores[0])
+        b = diagnose(df, ModelConfig(), effects=list(reversed(names)), cache=stores[0])
     assert [s.name for s in a.ranking] == [s.name for s in b.ranking]
     assert [s.best for s in a.ranking] == [s.best for s in b.ranking]
 
@@ -165,8 +191,6 @@ def test_listing_order_does_not_change_the_ranking(stores):
 @pytest.mark.slow
 def test_the_rupture_story_through_the_cli(stores, tmp_path, monkeypatch, capsys):
     """compare (the deep indentations fail) -> diagnose (rupture) -> apply -> compare (the error falls), in MLflow."""
-    from mlflow.tracking import MlflowClient
-
     from validation.battery import HIDDEN, STORY_SEED
     from validation.synthetic import Truth, write_measurements
 
@@ -174,6 +198,15 @@ def test_the_rupture_story_through_the_cli(stores, tmp_path, monkeypatch, capsys
     path = write_measurements(tmp_path / "m.csv", Truth(HIDDEN["rupture"], STORY_SEED), stores[1])
     assert "rupture" not in path.read_text() and "threshold" not in path.read_text()  # only measurements
     common = ["--measurements", str(path), "--cache", str(stores[0]), "--json"]
+    with _stored_runs_only(stores[0]):
+        _the_story(common, tmp_path, capsys)
+    assert main(["diagnose", "--measurements", str(path), "--effects", "warp_drive", "--no-mlflow"]) == 2
+    assert "unknown warp_drive" in capsys.readouterr().err
+
+
+def _the_story(common, tmp_path, capsys):
+    from mlflow.tracking import MlflowClient
+
     assert main(["compare", *common, "--model", "fe", "--out", str(tmp_path / "v0")]) == 0
     before = json.loads(capsys.readouterr().out)
     assert before["overall"]["lack_of_fit"]["significant"]
@@ -193,8 +226,6 @@ def test_the_rupture_story_through_the_cli(stores, tmp_path, monkeypatch, capsys
     steps = sorted(int(client.get_metric_history(r.info.run_id, "rmse_mm")[-1].step) for r in runs
                    if r.data.metrics.get("rmse_mm") is not None)
     assert steps == [0, 1]
-    assert main(["diagnose", "--measurements", str(path), "--effects", "warp_drive", "--no-mlflow"]) == 2
-    assert "unknown warp_drive" in capsys.readouterr().err
 
 
 def test_a_failed_fe_run_is_recorded_and_not_run_again(tmp_path, monkeypatch):

@@ -202,8 +202,12 @@ STORY_SEED = 5
 
 TRUTH_STORE = Path("runs") / "cache" / "truth"
 """The committed result store of the truths (the fine-mesh FE runs behind the battery's measurement files and
-the story's): the slow tests start from a copy of it, as from a lab's files, and diagnose from nothing.
+the story's): the slow tests start from a copy of it, as from a lab's files.
 ``python scripts/diagnosis_battery.py --truths-only`` regenerates it (:func:`run_truths`)."""
+DIAGNOSIS_STORE = Path("runs") / "cache" / "diagnose"
+"""The committed result store of the model side (every FE grid the batteries' and the story's diagnoses ask for,
+at the diagnosis mesh): the slow tests re-derive the batteries from it, and fail if a run is missing (a new model
+version: refill it by running them with ``TARGETMOTION_TEST_STORES``, see ``tests/test_diagnose.py``)."""
 
 
 def truth_runs(selection: Sequence[Case] | None = None, story: bool = True) -> list[tuple[Any, ModelConfig]]:
