@@ -211,6 +211,9 @@ def test_every_built_in_is_well_declared_and_the_conflict_hook_speaks():
 PLUGIN_TRUTH = Path(__file__).resolve().parents[1] / "runs" / "cache" / "plugin_truth"
 """The committed fine-mesh FE runs behind the graded-gel measurement files (``python
 scripts/plugin_diagnosis.py`` makes them; a missing one is run into the test's copy)."""
+PLUGIN_DIAGNOSE = Path(__file__).resolve().parents[1] / "runs" / "cache" / "plugin_diagnose"
+"""The committed diagnosis-mesh FE runs the graded-gel diagnoses ask for (``python scripts/plugin_diagnosis.py``
+fills it)."""
 
 
 @pytest.mark.slow
@@ -224,7 +227,9 @@ def test_diagnose_finds_the_plugins_effect_and_the_error_falls(with_plugin, tmp_
     from validation.synthetic import Truth, measurements
 
     truth_store = shutil.copytree(PLUGIN_TRUTH, tmp_path / "truth")
-    diag_store = tmp_path / "diagnose"  # diagnosed from nothing, as CI would
+    # The model side's FE grids, committed as the batteries' are (from empty they cost CI tens of minutes); a
+    # run the copy lacks is run into it.
+    diag_store = shutil.copytree(PLUGIN_DIAGNOSE, tmp_path / "diagnose")
     built_in = [n for n in candidates() if n in BUILT_IN]
     assert "graded_gel" in candidates() and "graded_gel" not in built_in
     gradient = 0.03
