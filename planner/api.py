@@ -443,8 +443,6 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
     from fem.paths import package_data
     from planner.station import ASSETS, MAX_UPLOAD_BYTES, SENSITIVITY_STEPS, sensitivity, space
 
-    errors = ERRORS
-
     def params_of(body: Any) -> PhantomParams:
         return PhantomParams.from_dict(body.params.model_dump())
 
@@ -464,7 +462,7 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
         """The planning form's fields: labels, units, defaults, allowed and trained ranges."""
         return space(planner)
 
-    @app.post("/v1/section", responses=errors)
+    @app.post("/v1/section", responses=ERRORS)
     def post_section(body: SectionRequest) -> Any:
         """The phantom's section through the needle axis in the image frame (lateral, depth; mm), for drawing."""
         from planner.section import section
@@ -474,7 +472,7 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
         except (ValueError, TypeError) as exc:
             return _record_error(exc, "params")
 
-    @app.post("/v1/sensitivity", responses=errors)
+    @app.post("/v1/sensitivity", responses=ERRORS)
     def post_sensitivity(body: SensitivityRequest) -> Any:
         """How much the predicted target motion changes as each parameter moves by its step either way."""
         steps = body.steps or {}
@@ -489,7 +487,7 @@ def _station_routes(app: FastAPI, planner: Planner) -> None:
         except (ValueError, TypeError) as exc:
             return _record_error(exc, "params")
 
-    @app.post("/v1/estimate", responses={**errors, 413: {"description": f"an image over {MAX_UPLOAD_BYTES} bytes"}},
+    @app.post("/v1/estimate", responses={**ERRORS, 413: {"description": f"an image over {MAX_UPLOAD_BYTES} bytes"}},
               openapi_extra={"requestBody": {"required": True, "content": {"application/octet-stream": {
                   "schema": {"type": "string", "format": "binary"}}}}})
     async def post_estimate(

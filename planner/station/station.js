@@ -326,7 +326,7 @@ function draw() {
     arrow(svg, [cx, cy], [cx + d[0], cy + d[1]], "#7a1f4d", u);
     if (p.entry_point_mm) {
       const e = toImage(p.entry_point_mm, s.frame);
-      const tip = [e[0] + 0 * p.insertion_depth_mm, e[1] + p.insertion_depth_mm];
+      const tip = [e[0], e[1] + p.insertion_depth_mm];
       el("line", { x1: e[0], y1: e[1] - 1, x2: tip[0], y2: tip[1], stroke: "#1f5fbf", "stroke-width": 0.45 * u }, svg);
       el("circle", { cx: tip[0], cy: tip[1], r: p.residual_miss_hi_mm, fill: "#15803d", "fill-opacity": 0.12, stroke: "#15803d",
                      "stroke-width": 0.2 * u, "stroke-dasharray": `${0.6 * u} ${0.4 * u}` }, svg);
