@@ -1,10 +1,14 @@
 """2D plane-stress forward model of the elastography compression: the truth that the tests invert.
 
 The phantom's cross-section (gel, a skin layer on top, a circular target) sits between rigid platens; the
-top platen moves ``compression_mm`` down (the paper: steps of 1.2 mm on a 40 mm cube). The mesh is
-gmsh's unstructured P2 triangles, conforming to the skin and the target, so it is a different mesh from
-the inverse model's 120 x 120 quadrilaterals. Coordinates: ``x`` lateral (0 at the centre), ``z`` depth
-below the skin surface (the top platen), ``z = height_mm`` at the bottom platen.
+top platen moves ``compression_mm`` down (the paper: steps of 1.2 mm on a 40 mm cube). The mesh conforms
+to the skin and the target, so it is a different mesh from the inverse model's 120 x 120 quadrilaterals,
+in one of two discretisations that share nothing but the boundary conditions: quadratic triangles (``P2``,
+gmsh's Frontal-Delaunay) or biquadratic quadrilaterals (``Q2``, gmsh's quadrilateral mesher and
+subdivision). Their strain images agree to 0.2 % RMS at the default mesh and 0.11 % refined, closer than
+either to its own refinement (``scripts/elastography_bias.py --agreement``), so an error of the inverse
+model that one of them shared with it would show against the other. Coordinates: ``x`` lateral (0 at the
+centre), ``z`` depth below the skin surface (the top platen), ``z = height_mm`` at the bottom platen.
 
 >>> ph = Phantom2D(target_modulus_ratio=5.0)
 >>> ph.target_radius_mm
@@ -19,7 +23,7 @@ from typing import ClassVar
 import gmsh
 import numpy as np
 from scipy.sparse import coo_matrix
-from skfem import Basis, BilinearForm, ElementTriP1DG, ElementTriP2, ElementVector, MeshTri, asm, condense
+from skfem import Basis, BilinearForm, ElementQuad2, ElementTriP2, ElementVector, MeshQuad, MeshTri, asm, condense
 from skfem.helpers import ddot, sym_grad, trace
 
 from elastography.images import StrainImage
@@ -29,6 +33,7 @@ from fem.params import Record
 from fem.validation import check_choice, check_number
 
 PLATENS = ("slip", "bonded")
+ELEMENTS = ("P2", "Q2")
 MATERIALS = ("gel", "skin", "target")
 
 
@@ -65,6 +70,8 @@ class Phantom2D(Record):
     """``slip``: frictionless platens (lateral expansion free); ``bonded``: no lateral motion at them."""
     mesh_size_mm: float = 0.8
     """Element size far from the interfaces; a quarter of it at the skin and the target boundary."""
+    element: str = "P2"
+    """``P2``: quadratic triangles; ``Q2``: biquadratic quadrilaterals (the independent second truth)."""
 
     def __post_init__(self) -> None:
         name = "Phantom2D"
@@ -82,6 +89,7 @@ class Phantom2D(Record):
         check_number(name, "compression_mm", self.compression_mm, 0.0, 0.3 * self.height_mm, low_open=True)
         check_choice(name, "platens", self.platens, PLATENS)
         check_number(name, "mesh_size_mm", self.mesh_size_mm, 0.05, 5.0)
+        check_choice(name, "element", self.element, ELEMENTS)
 
     @property
     def target_radius_mm(self) -> float:
@@ -93,10 +101,13 @@ class Phantom2D(Record):
         return np.array([1.0, self.skin_modulus_ratio, self.target_modulus_ratio])[_material_by_region(self, z, x)]
 
 
-def mesh_phantom_2d(ph: Phantom2D) -> tuple[MeshTri, np.ndarray]:
-    """P1 triangles (skfem, ``x`` lateral, ``y`` = depth) and each triangle's index into ``MATERIALS``."""
+def mesh_phantom_2d(ph: Phantom2D) -> tuple[MeshTri | MeshQuad, np.ndarray]:
+    """Linear triangles or quadrilaterals (skfem, ``x`` lateral, ``y`` = depth; the element's order comes
+    with the basis) and each element's index into ``MATERIALS``."""
     w, h, t, r = ph.width_mm, ph.height_mm, ph.skin_thickness_mm, ph.target_radius_mm
-    fine = ph.mesh_size_mm / 4.0
+    quads = ph.element == "Q2"
+    size = ph.mesh_size_mm * (2.0 if quads else 1.0)  # subdivision halves the quadrilaterals' size
+    fine = size / 4.0
     with gmsh_model("elastography-2d", "2D elastography phantom"):
         occ = gmsh.model.occ
         body = occ.addRectangle(-0.5 * w, 0.0, 0.0, w, h)
@@ -115,27 +126,37 @@ def mesh_phantom_2d(ph: Phantom2D) -> tuple[MeshTri, np.ndarray]:
         thr = fld.add("Threshold")
         fld.setNumber(thr, "InField", dist)
         fld.setNumber(thr, "SizeMin", fine)
-        fld.setNumber(thr, "SizeMax", ph.mesh_size_mm)
+        fld.setNumber(thr, "SizeMax", size)
         fld.setNumber(thr, "DistMin", 0.3)
         fld.setNumber(thr, "DistMax", 4.0)
         fld.setAsBackgroundMesh(thr)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
-        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.option.setNumber("Mesh.Algorithm", 8 if quads else 6)
+        if quads:  # all quadrilaterals: recombine (Blossom), then subdivide each into four
+            gmsh.option.setNumber("Mesh.RecombineAll", 1)
+            gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 1)
+            gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()
         order = np.empty(int(tags.max()) + 1, dtype=np.int64)
         order[tags.astype(np.int64)] = np.arange(tags.size)
         points = coords.reshape(-1, 3)[:, :2]
-        tris, material = [], []
+        gmsh_type, corners = (3, 4) if quads else (2, 3)
+        cells, material = [], []
         for _, surf in gmsh.model.getEntities(2):
             types, _, nodes = gmsh.model.mesh.getElements(2, surf)
-            tri = order[np.asarray(nodes[list(types).index(2)], dtype=np.int64)].reshape(-1, 3)
-            cx, cz = points[tri].mean(axis=1).T
-            tris.append(tri)
+            if set(int(k) for k in types) != {gmsh_type}:
+                raise RuntimeError(f"gmsh meshed surface {surf} with element types {list(types)}, expected only {gmsh_type}")
+            cell = order[np.asarray(nodes[0], dtype=np.int64)].reshape(-1, corners)
+            cx, cz = points[cell].mean(axis=1).T
+            cells.append(cell)
             material.append(_material_by_region(ph, cz, cx))
-    tri = np.vstack(tris)
-    mesh = MeshTri(points.T.copy(), tri.T.copy())
+    cell = np.vstack(cells)
+    x, z = points[cell, 0], points[cell, 1]
+    clockwise = (x * np.roll(z, -1, axis=1) - np.roll(x, -1, axis=1) * z).sum(axis=1) < 0
+    cell[clockwise] = cell[clockwise, ::-1]  # skfem wants counter-clockwise corners
+    mesh = (MeshQuad if quads else MeshTri)(points.T.copy(), cell.T.copy())
     return mesh, np.concatenate(material).astype(np.int8)
 
 
@@ -160,35 +181,46 @@ class ForwardSolution:
     material: np.ndarray
 
     def sample(self, z_mm: np.ndarray, x_mm: np.ndarray) -> dict[str, np.ndarray]:
-        """Axial strain and displacements at points (exact per element: the gradient of P2 is P1 per triangle)."""
+        """Axial strain and displacements at points, from the element holding each point (exact: the
+        strain is the displacement's own gradient there, no projection)."""
         shape = np.broadcast(np.asarray(z_mm), np.asarray(x_mm)).shape
         pts = np.vstack([np.broadcast_to(x_mm, shape).ravel(), np.broadcast_to(z_mm, shape).ravel()])
-        dg = self.basis.with_element(ElementTriP1DG())
-        eps_zz = dg.project(self.basis.interpolate(self.displacement).grad[1, 1])
         cells = locate(self.basis.mesh, pts)
         u = probe_matrix(self.basis, pts, cells) @ self.displacement  # stacked: all lateral, then all axial
         n = pts.shape[1]
-        out = {"strain": probe_matrix(dg, pts, cells) @ eps_zz, "u_lateral_mm": u[:n], "u_axial_mm": u[n:]}
+        strain = probe_matrix(self.basis, pts, cells, gradient=(1, 1)) @ self.displacement
+        out = {"strain": strain, "u_lateral_mm": u[:n], "u_axial_mm": u[n:]}
         return {k: v.reshape(shape) for k, v in out.items()}
 
 
-def locate(mesh: MeshTri, pts: np.ndarray) -> np.ndarray:
-    """The triangle holding each point (matplotlib's trapezoid-map finder: many points at once)."""
+def locate(mesh: MeshTri | MeshQuad, pts: np.ndarray) -> np.ndarray:
+    """The element holding each point (matplotlib's trapezoid-map finder: many points at once; a
+    quadrilateral is searched as its two triangles)."""
     from matplotlib.tri import Triangulation
 
-    cells = Triangulation(mesh.p[0], mesh.p[1], mesh.t.T).get_trifinder()(pts[0], pts[1])
+    t = mesh.t.T
+    if t.shape[1] == 4:
+        t = np.vstack([t[:, [0, 1, 2]], t[:, [0, 2, 3]]])
+    cells = Triangulation(mesh.p[0], mesh.p[1], t).get_trifinder()(pts[0], pts[1])
     if (cells < 0).any():
         i = int(np.argmax(cells < 0))
         raise ValueError(f"point ({pts[0, i]:.3f}, {pts[1, i]:.3f}) mm lies outside the phantom")
-    return np.asarray(cells, dtype=np.int64)
+    return np.asarray(cells, dtype=np.int64) % mesh.nelements
 
 
-def probe_matrix(basis: Basis, pts: np.ndarray, cells: np.ndarray) -> coo_matrix:
-    """``basis.probes(pts)`` for points already located in ``cells`` (scikit-fem's own search is quadratic)."""
+def probe_matrix(basis: Basis, pts: np.ndarray, cells: np.ndarray, gradient: tuple[int, int] | None = None) -> coo_matrix:
+    """``basis.probes(pts)`` for points already located in ``cells`` (scikit-fem's own search is quadratic);
+    with ``gradient=(i, j)`` the probe of ``d u_i / d x_j`` instead of the values."""
     local = basis.mapping.invF(pts[:, :, None], tind=cells)
-    phis = np.array([basis.elem.gbasis(basis.mapping, local, k, tind=cells)[0] for k in range(basis.Nbfun)]).ravel()
-    comp = int(np.prod(basis._base_tensor_order))
+    fields = [basis.elem.gbasis(basis.mapping, local, k, tind=cells)[0] for k in range(basis.Nbfun)]
     n = pts.shape[1]
+    if gradient is not None:
+        i, j = gradient
+        phis = np.array([f.grad[i, j] for f in fields]).ravel()
+        rows, cols = np.tile(np.arange(n), basis.Nbfun), basis.element_dofs[:, cells].ravel()
+        return coo_matrix((phis, (rows, cols)), shape=(n, basis.N)).tocsr()
+    phis = np.array([np.asarray(f) for f in fields]).ravel()
+    comp = int(np.prod(basis._base_tensor_order))
     rows = np.tile(np.arange(comp * n), basis.Nbfun)
     cols = basis.element_dofs[:, np.tile(cells, comp)].ravel()
     return coo_matrix((phis, (rows, cols)), shape=(comp * n, basis.N)).tocsr()
@@ -197,7 +229,7 @@ def probe_matrix(basis: Basis, pts: np.ndarray, cells: np.ndarray) -> coo_matrix
 def solve_forward(ph: Phantom2D) -> ForwardSolution:
     """Displacement of the compressed phantom (linear, plane stress, gel modulus 1)."""
     mesh, material = mesh_phantom_2d(ph)
-    basis = Basis(mesh, ElementVector(ElementTriP2()))
+    basis = Basis(mesh, ElementVector(ElementQuad2() if ph.element == "Q2" else ElementTriP2()))
     E = np.array([1.0, ph.skin_modulus_ratio, ph.target_modulus_ratio])[material]
     lam, mu = plane_stress_lame(E, ph.poisson_ratio)
     nqp = basis.X.shape[1]
@@ -222,9 +254,12 @@ def solve_forward(ph: Phantom2D) -> ForwardSolution:
 def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] = (0.2, 0.2),
                           field_of_view_mm: tuple[float, float] = (30.0, 30.0), noise: float = 0.05,
                           seed: int = 0, solution: ForwardSolution | None = None,
-                          noise_kind: str = "relative") -> StrainImage:
+                          noise_kind: str = "relative", pixel_samples: int = 4) -> StrainImage:
     """The axial strain image a perfect strain estimator would give, with Gaussian noise.
 
+    A pixel holds the mean strain over its area (``pixel_samples`` x ``pixel_samples`` points of it):
+    a strain estimator reports the mean over its window, and a point sample would place an interface only
+    to within a pixel (a skin line between two pixel centres reads the same wherever it lies between them).
     The image starts at the skin surface (depth 0), centred laterally. ``noise`` is the standard deviation
     of independent per-pixel noise: relative to the local strain (``eps (1 + noise N(0, 1))``), or with
     ``noise_kind="additive"`` relative to the image's median strain (``eps + noise |median| N(0, 1)``,
@@ -232,6 +267,7 @@ def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] =
     """
     check_number("simulate_strain_image", "noise", noise, 0.0, 1.0)
     check_choice("simulate_strain_image", "noise_kind", noise_kind, ("relative", "additive"))
+    check_number("simulate_strain_image", "pixel_samples", pixel_samples, 1, 16, integer=True)
     dz, dx = pixel_spacing_mm
     depth, width = field_of_view_mm
     if depth > ph.height_mm or width > ph.width_mm:
@@ -240,12 +276,14 @@ def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] =
     z = dz * (np.arange(nz) + 0.5)
     x = -0.5 * width + dx * (np.arange(nx) + 0.5)
     sol = solution or solve_forward(ph)
-    Z, X = np.meshgrid(z, x, indexing="ij")
-    strain = sol.sample(Z, X)["strain"]
+    sub = (np.arange(pixel_samples) + 0.5) / pixel_samples - 0.5
+    Z = z[:, None, None, None] + dz * sub[None, :, None, None]
+    X = x[None, None, :, None] + dx * sub[None, None, None, :]
+    Z, X = np.broadcast_arrays(Z, X)
+    strain = sol.sample(Z, X)["strain"].mean(axis=(1, 3))
     rng = np.random.default_rng(seed)
     if noise_kind == "relative":
         strain = strain * (1.0 + noise * rng.standard_normal(strain.shape))
     else:
         strain = strain + noise * abs(float(np.median(strain))) * rng.standard_normal(strain.shape)
     return StrainImage(strain, (dz, dx), (z[0], x[0]), source=f"simulated: {ph.to_json()}")
-

@@ -1,9 +1,10 @@
 """Strain image -> relative Young's modulus map: the paper's iterative plane-stress inverse FE (section II-B).
 
 A regular mesh of bilinear quadrilaterals (120 x 120 of 0.25 mm by default) covers the image from its top
-row down, centred laterally. The strain data are interpolated linearly onto the mesh nodes; the axial
-displacement they imply (the strain integrated up from the bottom edge) is imposed on the top and bottom
-edges, the sides are free. Starting from ``E = 1``, each iteration solves the plane-stress problem and
+row down, centred laterally, and continues beside it to the tissue's width (``tissue_width_mm``), where its
+free sides are. The strain data are interpolated linearly onto the mesh nodes (beyond the image, as at its
+edge); the axial displacement they imply (the strain integrated up from the bottom edge) is imposed on the
+top and bottom edges. Starting from ``E = 1``, each iteration solves the plane-stress problem and
 updates every element's modulus from its stresses and the measured strain,
 
     E^(i+1) = (sigma_y^i - nu sigma_x^i) / eps_y^data,
@@ -29,7 +30,6 @@ from typing import ClassVar
 import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import cumulative_trapezoid
-from scipy.interpolate import RegularGridInterpolator
 from scipy.ndimage import gaussian_filter
 from skfem import Basis, ElementQuad1, ElementVector, MeshQuad
 
@@ -75,6 +75,14 @@ class InverseConfig(Record):
     element-scale (checkerboard) instability that noise excites; the ratios and the geometry the
     toolkit reports come from the parametric fit (:mod:`elastography.segment`), not from this map."""
 
+    tissue_width_mm: float = 40.0
+    """Lateral extent of the compressed tissue, centred on the image (the paper's phantom: a 40 mm cube).
+    The mesh spans it: beyond the image's sides each row's data continue as at the nearest edge, so the
+    model's free sides lie where the tissue's do. A stiff skin's lateral stress, and with it the skin ratio
+    the fit reads, depends on them: modelling a 30 mm image of the 40 mm cube with free sides at the image's
+    edges read the skin ratio 5 % low on average and up to 8 % (``scripts/elastography_bias.py``). A width
+    at most the image's ends the mesh at the image's sides (the paper's model)."""
+
     def __post_init__(self) -> None:
         name = "InverseConfig"
         check_number(name, "elements_axial", self.elements_axial, 4, 1000, integer=True)
@@ -85,10 +93,17 @@ class InverseConfig(Record):
         check_number(name, "max_iterations", self.max_iterations, 1, 10_000, integer=True)
         check_number(name, "relaxation", self.relaxation, 0.0, 1.0, low_open=True)
         check_number(name, "smoothing_mm", self.smoothing_mm, 0.0, 10.0)
+        check_number(name, "tissue_width_mm", self.tissue_width_mm, 0.0, 1000.0)
 
     @property
     def extent_mm(self) -> tuple[float, float]:
+        """Depth and width of the part of the mesh under the image (the part with data)."""
         return self.elements_axial * self.element_mm, self.elements_lateral * self.element_mm
+
+    @property
+    def padding_elements(self) -> int:
+        """Elements on each side of the image's part that extend the mesh to ``tissue_width_mm``."""
+        return max(0, int(round(0.5 * (self.tissue_width_mm / self.element_mm - self.elements_lateral))))
 
 
 @dataclass(frozen=True)
@@ -149,8 +164,10 @@ def _pattern(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, elem: np.nd
 
 
 def _operator(cfg: InverseConfig) -> _Operator:
-    h = cfg.element_mm
-    mesh = MeshQuad.init_tensor(h * np.arange(cfg.elements_lateral + 1), h * np.arange(cfg.elements_axial + 1))
+    """The operator on the whole mesh: lateral node coordinates from ``-pad h`` to ``(n + pad) h``, the image's
+    part from 0 to ``n h``."""
+    h, pad = cfg.element_mm, cfg.padding_elements
+    mesh = MeshQuad.init_tensor(h * np.arange(-pad, cfg.elements_lateral + pad + 1), h * np.arange(cfg.elements_axial + 1))
     basis = Basis(mesh, ElementVector(ElementQuad1()))
     lam, mu = plane_stress_lame(1.0, cfg.poisson_ratio)
     coo = plane_stress_stiffness.coo_data(basis, lam=lam, mu=mu)
@@ -158,7 +175,7 @@ def _operator(cfg: InverseConfig) -> _Operator:
     elem = np.tile(np.arange(mesh.nelements), n_local)  # scikit-fem lays the local pairs out element-fastest
     rows, cols = coo.indices
     top, bottom = np.flatnonzero(np.isclose(mesh.p[1], 0.0)), np.flatnonzero(np.isclose(mesh.p[1], mesh.p[1].max()))
-    pin = bottom[np.argmin(np.abs(mesh.p[0, bottom] - 0.5 * mesh.p[0].max()))]
+    pin = bottom[np.argmin(np.abs(mesh.p[0, bottom] - 0.5 * cfg.elements_lateral * h))]
     fixed = np.unique(np.concatenate([basis.nodal_dofs[1, top], basis.nodal_dofs[1, bottom], basis.nodal_dofs[0, [pin]]]))
     is_fixed = np.zeros(basis.N, bool)
     is_fixed[fixed] = True
@@ -189,9 +206,11 @@ def normalise_to_gel(E: np.ndarray) -> float:
 class StrainProblem:
     """The inverse mesh laid over a strain image: the data at the elements and the boundary displacements.
 
-    ``model_strain(E)`` solves the plane-stress problem for element moduli ``E`` (scikit-fem's element
-    order) and returns the model's axial strain and lateral/axial stresses at the element centres, with
-    compression positive as in ``strain_data``.
+    Element values live on the whole mesh (the image's part and the padding beside it that reaches
+    ``tissue_width_mm``); ``to_grid`` lays them out as an (axial, lateral) image of the whole mesh and
+    ``view`` cuts the image's part from such a grid. ``model_strain(E)`` solves the plane-stress problem
+    for element moduli ``E`` (scikit-fem's element order) and returns the model's axial strain and
+    lateral/axial stresses at the element centres, with compression positive as in ``strain_data``.
     """
 
     def __init__(self, image: StrainImage, cfg: InverseConfig) -> None:
@@ -211,14 +230,27 @@ class StrainProblem:
         """The data's sign of compression (ultrasound reports it negative); the computation uses positive."""
         self.top_mm = z0 - 0.5 * dz
         self.left_mm = x0 - 0.5 * dx + 0.5 * (img_width - width)
+        """Lateral position of the image part's left edge (mesh coordinate 0)."""
         self.extent_mm = (depth, width)
-        zs, xs = image.axes_mm()
-        interp = RegularGridInterpolator((zs, xs), self.sign * image.strain, bounds_error=False, fill_value=None)
+        h, pad = cfg.element_mm, cfg.padding_elements
+        self.image = image
         self.op = op = _operator(cfg)
         mesh = self.mesh = op.basis.mesh
-        eps_nodes = interp(np.column_stack([self.top_mm + mesh.p[1], self.left_mm + mesh.p[0]]))
-        eps_elem = eps_nodes[mesh.t].mean(axis=0)  # the bilinear interpolant at each element's centre
-        wrong_sign = float(np.mean(eps_elem <= 0))
+        # Pixels -> elements: bilinear interpolation onto the nodes (beyond the image's sides the data continue
+        # as at its edge), then each element's mean of its four nodes (the interpolant at its centre).
+        zs, xs = image.axes_mm()
+        nodes = _bilinear(zs, xs, self.top_mm + mesh.p[1], self.left_mm + np.clip(mesh.p[0], 0.0, width))
+        mean = sp.csr_matrix((np.full(mesh.t.size, 0.25), (np.tile(np.arange(mesh.nelements), mesh.t.shape[0]), mesh.t.ravel())),
+                             shape=(mesh.nelements, mesh.nvertices))
+        self._to_elements = (mean @ nodes).tocsr()
+        eps_nodes = nodes @ (self.sign * image.strain.ravel())
+        eps_elem = self._to_elements @ (self.sign * image.strain.ravel())
+        centre = mesh.p[:, mesh.t].mean(axis=1)
+        self._rows, self._cols = np.floor(centre[1] / h).astype(int), np.floor(centre[0] / h).astype(int) + pad
+        self.view = np.s_[:, pad:pad + cfg.elements_lateral]
+        """The image's part of a whole-mesh grid."""
+        self.in_view = (self._cols >= pad) & (self._cols < pad + cfg.elements_lateral)
+        wrong_sign = float(np.mean(eps_elem[self.in_view] <= 0))
         if wrong_sign > 0.2:
             raise ReconstructionError(f"{100 * wrong_sign:.0f} % of the image has extension where the rest is "
                                       "compressed; a strain image of one compression step was expected")
@@ -227,30 +259,36 @@ class StrainProblem:
         # lies inside the tissue: each column's bottom moves less than the top by the column's integrated
         # strain. (The depth axis points down, so compression moves the top down: +.)
         lat = np.unique(mesh.p[0])
-        col_of, row_of = np.searchsorted(lat, mesh.p[0]), np.rint(mesh.p[1] / cfg.element_mm).astype(int)
+        col_of, row_of = np.searchsorted(lat, mesh.p[0]), np.rint(mesh.p[1] / h).astype(int)
         grid = np.zeros((cfg.elements_axial + 1, lat.size))
         grid[row_of, col_of] = eps_nodes
-        shortening = cumulative_trapezoid(grid, dx=cfg.element_mm, axis=0, initial=0.0)
+        shortening = cumulative_trapezoid(grid, dx=h, axis=0, initial=0.0)
         u_axial = shortening[-1].max() - shortening
         self._u = np.zeros(op.basis.N)
         self._u[op.basis.nodal_dofs[1]] = u_axial[row_of, col_of]
         self._u_fixed = self._u[op.fixed]
-        centre = mesh.p[:, mesh.t].mean(axis=1)
-        self._rows, self._cols = np.floor(centre[::-1] / cfg.element_mm).astype(int)
         self.centres_mm = (self.top_mm + centre[1], self.left_mm + centre[0])
+        self._imaging: sp.csr_matrix | None = None
 
     def to_grid(self, values: np.ndarray) -> np.ndarray:
-        """Element values -> an (axial, lateral) image, row 0 at the top."""
-        grid = np.empty((self.cfg.elements_axial, self.cfg.elements_lateral))
+        """Element values -> an (axial, lateral) image of the whole mesh, row 0 at the top."""
+        grid = np.empty((self.cfg.elements_axial, self.cfg.elements_lateral + 2 * self.cfg.padding_elements))
         grid[self._rows, self._cols] = values
         return grid
 
     def from_grid(self, grid: np.ndarray) -> np.ndarray:
         return grid[self._rows, self._cols]
 
+    def axes_mm(self) -> tuple[np.ndarray, np.ndarray]:
+        """Depth and lateral position of the whole mesh's element centres (the grid's rows and columns)."""
+        h, pad = self.cfg.element_mm, self.cfg.padding_elements
+        return (self.top_mm + h * (np.arange(self.cfg.elements_axial) + 0.5),
+                self.left_mm + h * (np.arange(self.cfg.elements_lateral + 2 * pad) - pad + 0.5))
+
     @property
     def strain_data_grid(self) -> np.ndarray:
-        return self.to_grid(self.strain_data)
+        """The data on the image's part of the mesh."""
+        return self.to_grid(self.strain_data)[self.view]
 
     def model_strain(self, E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Axial strain (compression positive), lateral and axial stress at the element centres."""
@@ -263,7 +301,75 @@ class StrainProblem:
         return -eps_z, 2 * mu * eps_x + lam * tr, 2 * mu * eps_z + lam * tr
 
     def model_strain_grid(self, E_grid: np.ndarray) -> np.ndarray:
+        """Whole-mesh grid of moduli -> whole-mesh grid of the model's axial strain."""
         return self.to_grid(self.model_strain(self.from_grid(E_grid))[0])
+
+    def imaged_strain_grid(self, E_grid: np.ndarray) -> np.ndarray:
+        """The model's axial strain as the data reached the elements (whole-mesh grids, compression +).
+
+        Each pixel of the image gets the model's mean strain over its area (exact: the bilinear element's
+        axial strain is linear across each element), and those pixels go to the elements as the data did.
+        Comparing the centre strains with data that went through the pixels instead biased the fitted
+        target diameter and skin ratio (``scripts/elastography_bias.py``).
+        """
+        if self._imaging is None:
+            self._imaging = (self._to_elements @ _pixel_strain_operator(self)).tocsr()
+        self.model_strain(self.from_grid(E_grid))
+        return self.to_grid(self._imaging @ self._u)
+
+
+def _bilinear(zs: np.ndarray, xs: np.ndarray, z: np.ndarray, x: np.ndarray) -> sp.csr_matrix:
+    """Weights of the bilinear interpolation from a regular grid (``zs``, ``xs``; C order) to points,
+    extrapolated linearly beyond the outermost grid points."""
+    nz, nx = zs.size, xs.size
+    fz, fx = (z - zs[0]) / (zs[1] - zs[0]), (x - xs[0]) / (xs[1] - xs[0])
+    iz, ix = np.clip(np.floor(fz).astype(int), 0, nz - 2), np.clip(np.floor(fx).astype(int), 0, nx - 2)
+    tz, tx = fz - iz, fx - ix
+    n = z.size
+    rows = np.tile(np.arange(n), 4)
+    cols = np.concatenate([(iz + a) * nx + ix + b for a in (0, 1) for b in (0, 1)])
+    vals = np.concatenate([wz * wx for wz in (1 - tz, tz) for wx in (1 - tx, tx)])
+    return sp.csr_matrix((vals, (rows, cols)), shape=(n, nz * nx))
+
+
+def _overlaps(lo: np.ndarray, width: float, h: float, n: int) -> tuple[np.ndarray, ...]:
+    """1D pieces of pixels ``[lo, lo + width)`` cut by the element edges ``k h``: for each piece the
+    pixel, the element (clamped to ``0..n-1``), its share of the pixel and its midpoint."""
+    pix, elem, share, mid = [], [], [], []
+    first, last = np.floor(lo / h).astype(int), np.ceil((lo + width) / h).astype(int)
+    for k in range(int((last - first).max())):
+        e = first + k
+        a, b = np.maximum(lo, e * h), np.minimum(lo + width, (e + 1) * h)
+        ok = b > a
+        pix.append(np.flatnonzero(ok))
+        elem.append(np.clip(e[ok], 0, n - 1))
+        share.append((b - a)[ok] / width)
+        mid.append(0.5 * (a + b)[ok])
+    return tuple(np.concatenate(v) for v in (pix, elem, share, mid))
+
+
+def _pixel_strain_operator(prob: StrainProblem) -> sp.csr_matrix:
+    """Displacement dofs -> the model's axial strain (compression +) averaged over each pixel's area."""
+    cfg, image, basis = prob.cfg, prob.image, prob.op.basis
+    (dz, dx), h, pad = image.pixel_spacing_mm, cfg.element_mm, cfg.padding_elements
+    zs, xs = image.axes_mm()
+    n_lat = cfg.elements_lateral + 2 * pad
+    zp, ze, zw, zm = _overlaps(zs - 0.5 * dz - prob.top_mm, dz, h, cfg.elements_axial)
+    xp, xe, xw, xm = _overlaps(xs - 0.5 * dx - prob.left_mm + pad * h, dx, h, n_lat)
+    pixel = (zp[:, None] * xs.size + xp[None, :]).ravel()
+    grid = np.empty((cfg.elements_axial, n_lat), dtype=np.int64)
+    grid[prob._rows, prob._cols] = np.arange(prob.mesh.nelements)
+    cells = grid[ze[:, None], xe[None, :]].ravel()
+    weight = (zw[:, None] * xw[None, :]).ravel()
+    # The piece's midpoint, kept inside its element (a pixel beyond the mesh takes the nearest element's strain).
+    pz = np.clip(zm, ze * h, (ze + 1) * h)[:, None] + 0 * xm[None, :]
+    px = np.clip(xm - pad * h, (xe - pad) * h, (xe - pad + 1) * h)[None, :] + 0 * zm[:, None]
+    pts = np.vstack([px.ravel(), pz.ravel()])
+    local = basis.mapping.invF(pts[:, :, None], tind=cells)
+    dz_phi = np.array([basis.elem.gbasis(basis.mapping, local, k, tind=cells)[0].grad[1, 1].ravel()
+                       for k in range(basis.Nbfun)])
+    return sp.csr_matrix(((-dz_phi * weight).ravel(), (np.tile(pixel, basis.Nbfun), basis.element_dofs[:, cells].ravel())),
+                         shape=(zs.size * xs.size, basis.N))
 
 
 def strain_problem(image: StrainImage, config: InverseConfig | None = None) -> StrainProblem:
@@ -280,7 +386,7 @@ def reconstruct(image: StrainImage, config: InverseConfig | None = None, *, stri
     cfg = config or InverseConfig()
     t0 = time.perf_counter()
     prob = problem or StrainProblem(image, cfg)
-    eps_data = prob.strain_data
+    eps_data, seen = prob.strain_data, prob.in_view
     E = np.ones(prob.mesh.nelements)
     history: list[dict[str, float]] = []
     eps_model = np.zeros_like(E)
@@ -294,9 +400,9 @@ def reconstruct(image: StrainImage, config: InverseConfig | None = None, *, stri
         if cfg.smoothing_mm > 0:
             step = prob.from_grid(gaussian_filter(prob.to_grid(step), cfg.smoothing_mm / cfg.element_mm, mode="nearest"))
         E_new = E * np.exp(cfg.relaxation * step)
-        E_norm = E_new / normalise_to_gel(E_new)
-        change = np.abs(E_norm / E_norm_old - 1.0)
-        misfit = float(np.sqrt(np.mean(((eps_model - eps_data) / eps_data) ** 2)))
+        E_norm = E_new / normalise_to_gel(E_new[seen])
+        change = np.abs(E_norm / E_norm_old - 1.0)[seen]
+        misfit = float(np.sqrt(np.mean(((eps_model - eps_data) / eps_data)[seen] ** 2)))
         history.append({"max_change": float(change.max()), "rms_change": float(np.sqrt(np.mean(change ** 2))),
                         "strain_misfit": misfit})
         logger.debug("inverse iteration %d: RMS change %.3g, strain misfit %.3g", it + 1, history[-1]["rms_change"], misfit)
@@ -314,9 +420,10 @@ def reconstruct(image: StrainImage, config: InverseConfig | None = None, *, stri
             + ", ".join(f"{h['rms_change']:.3g}" for h in history[-5:])
             + ". Try more iterations (max_iterations), a looser tolerance, more damping (relaxation) or a "
             "smoother strain image")
-    E_norm = E / normalise_to_gel(E)
+    E_norm = E / normalise_to_gel(E[seen])
+    z, x = prob.axes_mm()
     return ModulusMap(
-        modulus=prob.to_grid(E_norm), strain_data=prob.to_grid(eps_data * prob.sign),
-        strain_model=prob.to_grid(eps_model * prob.sign), element_mm=cfg.element_mm,
-        origin_mm=(float(prob.centres_mm[0].min()), float(prob.centres_mm[1].min())),
+        modulus=prob.to_grid(E_norm)[prob.view], strain_data=prob.to_grid(eps_data * prob.sign)[prob.view],
+        strain_model=prob.to_grid(eps_model * prob.sign)[prob.view], element_mm=cfg.element_mm,
+        origin_mm=(float(z[0]), float(x[prob.view[1]][0])),
         history=history, converged=converged, seconds=seconds)

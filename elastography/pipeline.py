@@ -60,8 +60,8 @@ class ElastographyResult:
         m, s = self.modulus_map, self.segmentation
         return {
             "estimate": self.estimate.to_dict(),
-            "segmentation": {"values": s.values, "sd": s.sd, "from_map": s.initial, "residual_rms": s.residual_rms,
-                             "fit_evaluations": s.evaluations},
+            "segmentation": {"values": s.values, "sd": s.sd, "sd_statistical": s.sd_statistical, "from_map": s.initial,
+                             "residual_rms": s.residual_rms, "fit_evaluations": s.evaluations},
             "reconstruction": {"iterations": m.iterations, "converged": m.converged, "seconds": m.seconds,
                                "history": m.history, "config": self.config.to_dict()},
             "setup": self.setup.to_dict(),
@@ -74,8 +74,10 @@ class ElastographyResult:
         return "\n".join([
             f"elastography: {self.image.source or 'strain image'} ({self.image.shape[0]} x {self.image.shape[1]} px)",
             f"inverse FE: {self.config.elements_axial} x {self.config.elements_lateral} elements of "
-            f"{self.config.element_mm} mm, {m.iterations} iterations ({'converged' if m.converged else 'NOT converged'}) "
-            f"in {m.seconds:.2f} s",
+            f"{self.config.element_mm} mm under the image"
+            + (f", {self.config.elements_lateral + 2 * self.config.padding_elements} across the "
+               f"{self.config.tissue_width_mm:g} mm tissue" if self.config.padding_elements else "")
+            + f", {m.iterations} iterations ({'converged' if m.converged else 'NOT converged'}) in {m.seconds:.2f} s",
             "fitted phantom (mean +/- sd):",
             self.segmentation.summary(),
         ])

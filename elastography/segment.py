@@ -8,11 +8,10 @@ of thickness ``t``, a disk of centre ``(depth, x)`` and diameter ``d``, ratios t
 ``scipy.optimize.least_squares`` fits them to the measured strain (the residual is ``log(eps_model /
 eps_data)``, so relative noise weighs alike everywhere). The fit is well-posed where the free-form map
 is not (the map's update has no unique fixed point for one strain component), which is why the numbers
-come from it. Their standard deviations add, in quadrature, the fit's statistical one (from the
-covariance ``s^2 (J^T J)^-1``) and a systematic one that the statistics cannot see (the inverse model's
-free sides and interpolated data): the element size's quantisation ``h / sqrt(12)`` for the lengths and
-``SYSTEMATIC_RATIO_REL`` of the ratios, the size of the errors measured on synthetic phantoms
-(``scripts/verify_elastography.py``: up to 6.1 % at contrast 50, so 7 %).
+come from it. Their standard deviations add, in quadrature, a statistical one (a sandwich covariance
+that counts the residuals' correlation between neighbouring elements) and the inverse model's own error
+(``MODEL_ERROR``, measured on noise-free images). Their coverage is measured in
+``scripts/elastography_bias.py``.
 """
 
 from __future__ import annotations
@@ -35,7 +34,17 @@ PARAMETERS = ("skin_thickness_mm", "target_depth_mm", "target_x_mm", "target_dia
 FRAME_ELEMENTS = 2
 """Elements next to the mesh's sides and bottom left out of the fit: the inverse model's boundary
 conditions there (free sides, data-driven bottom) are the least like the tissue's."""
-SYSTEMATIC_RATIO_REL = 0.07
+MODEL_ERROR = {"skin_thickness_mm": 0.033, "target_depth_mm": 0.0018, "target_x_mm": 0.0021,
+               "target_diameter_mm": 0.0047, "skin_modulus_ratio": 0.024, "target_modulus_ratio": 0.018}
+"""The inverse model's own error, added in quadrature to the statistical standard deviations (mm; for the
+ratios relative), which no amount of data removes: per parameter the smallest value that makes 68 % of
+the 1-sd intervals cover the error on noisy images over Table I from the quadratic-triangle truth
+(``scripts/elastography_bias.py``, which checks the coverage on other phantoms). It covers the inverse
+model against a plane-stress forward model only; a scanner's own errors (out-of-plane motion, the strain
+estimator's bias, an unknown support) come on top."""
+CORRELATION_LAG = 2
+"""Lags (elements) over which the residuals' autocovariance enters the sandwich covariance: the pixels
+one element's data come from reach into the next element but one."""
 MAX_EVALUATIONS = 200
 NOISE_FLOOR_REL = 0.05
 """The residual is ``log(eps_model + f) - log(eps_data + f)`` with ``f`` this fraction of the median strain:
@@ -54,6 +63,8 @@ class Segmentation:
     sd: dict[str, float]
     initial: dict[str, float]
     """The values read off the modulus map (the fit's start)."""
+    sd_statistical: dict[str, float]
+    """The part of ``sd`` that the data's noise explains (``sd`` adds the model error)."""
     skin_mask: np.ndarray
     target_mask: np.ndarray
     """Masks on the modulus map's grid, from the fitted geometry."""
@@ -66,7 +77,8 @@ class Segmentation:
         lines = []
         for p in PARAMETERS:
             unit = " mm" if p.endswith("_mm") else ""
-            lines.append(f"  {p:<22} {self.values[p]:8.3f} +/- {self.sd[p]:.3f}{unit}   (map: {self.initial[p]:.3f})")
+            lines.append(f"  {p:<22} {self.values[p]:8.3f} +/- {self.sd[p]:.3f}{unit}   (noise alone {self.sd_statistical[p]:.3f}; "
+                         f"map: {self.initial[p]:.3f})")
         return "\n".join(lines)
 
 
@@ -131,15 +143,69 @@ def _masks(values: dict[str, float], z: np.ndarray, x: np.ndarray, h: float, top
     return skin, target * (1.0 - skin)
 
 
-def _as_sampled(grid: np.ndarray) -> np.ndarray:
-    """The model's centre strains smoothed as the data were: onto the nodes, then averaged per element.
+def _standard_deviations(fit, keep: np.ndarray, values: dict[str, float]) -> tuple[dict[str, float], dict[str, float]]:  # noqa: ANN001
+    """The fit's statistical standard deviations (a sandwich covariance for residuals correlated in
+    space) and the totals with the inverse model's own error (``MODEL_ERROR``) added in quadrature.
 
-    The data reached the elements through linear interpolation onto the nodes and the mean of each
-    element's four nodes; doing the same to the model (a [1, 2, 1] / 4 filter along each axis) keeps an
-    interface's blur from biasing the fitted edges.
+    The data reach the elements through an interpolation over neighbouring pixels, so the residuals of
+    adjacent elements share noise; ``s^2 (J^T J)^-1`` would count each as independent and come out too
+    small. The middle of the sandwich sums the residuals' autocovariance over lags up to
+    ``CORRELATION_LAG`` elements (``J^T C J`` with ``C`` the empirical, stationary covariance).
     """
-    return ndimage.correlate1d(ndimage.correlate1d(grid, [0.25, 0.5, 0.25], axis=0, mode="nearest"),
-                               [0.25, 0.5, 0.25], axis=1, mode="nearest")
+    J = fit.jac  # with a robust loss, scaled so that J^T J is the Gauss-Newton Hessian of the cost
+    k = J.shape[1]
+    r = fit.fun * np.sqrt(np.maximum(2.0 * float(fit.cost), 1e-300) / max(float(fit.fun @ fit.fun), 1e-300))
+    grid_r = np.zeros(keep.shape)
+    grid_r[keep] = r
+    grid_J = np.zeros((k,) + keep.shape)
+    grid_J[:, keep] = J.T
+    mask = keep.astype(float)
+    meat = np.zeros((k, k))
+    L = CORRELATION_LAG
+    for a in range(-L, L + 1):
+        for b in range(-L, L + 1):
+            sa, sb = _shifted(a, b)
+            pairs = float((mask[sa] * mask[sb]).sum())
+            if pairs == 0:
+                continue
+            c = float((grid_r[sa] * grid_r[sb]).sum()) / pairs
+            meat += c * np.einsum("iyx,jyx->ij", grid_J[(slice(None),) + sa], grid_J[(slice(None),) + sb])
+    try:
+        bread = np.linalg.inv(J.T @ J)
+        cov = bread @ meat @ bread
+    except np.linalg.LinAlgError:
+        cov = np.full((k, k), np.inf)
+    sd_theta = np.sqrt(np.maximum(np.diag(cov), 0.0)) * math.sqrt(keep.sum() / max(keep.sum() - k, 1))
+    stat = dict(zip(PARAMETERS, (float(v) for v in sd_theta)))
+    for p in PARAMETERS[4:]:  # fitted in log: a relative sd
+        stat[p] *= values[p]
+    return stat, {p: combine_sd(p, stat[p], values[p]) for p in PARAMETERS}
+
+
+def combine_sd(parameter: str, statistical: float, value: float) -> float:
+    """A parameter's standard deviation: its statistical one and the model error in quadrature."""
+    model = MODEL_ERROR[parameter] * (value if parameter in PARAMETERS[4:] else 1.0)
+    return math.hypot(statistical, model)
+
+
+def _shifted(a: int, b: int) -> tuple[tuple[slice, slice], tuple[slice, slice]]:
+    """Index pairs ``(i, i + (a, b))`` of a 2D grid as two slices."""
+    def one(d: int) -> tuple[slice, slice]:
+        return (slice(0, -d), slice(d, None)) if d > 0 else (slice(-d, None), slice(0, d or None))
+    (a0, a1), (b0, b1) = one(a), one(b)
+    return (a0, b0), (a1, b1)
+
+
+def phantom_moduli(skin: np.ndarray, target: np.ndarray, values: dict[str, float]) -> np.ndarray:
+    """Element moduli of the parametric phantom: the area-weighted harmonic mean of gel, skin and target.
+
+    A bilinear element cut by an interface cannot kink there, so it is stiffer than the mean of its
+    materials' moduli says; the harmonic mean (the series bound) compensates. Measured on noise-free
+    images over Table I (``scripts/elastography_bias.py``): target diameters read 0.17 mm small on average
+    with the arithmetic mean, 0.10 mm with the geometric, and within 0.02 mm with the harmonic.
+    """
+    gel = np.clip(1.0 - skin - target, 0.0, 1.0)
+    return 1.0 / (gel + skin / values["skin_modulus_ratio"] + target / values["target_modulus_ratio"])
 
 
 def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | None = None,
@@ -147,14 +213,15 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     """Refine the map's geometry and ratios by fitting the parametric phantom to the strain data."""
     cfg = config or InverseConfig()
     problem = problem or strain_problem(image, cfg)
-    z, x = mmap.axes_mm()
+    z, x = problem.axes_mm()  # the whole mesh: the parametric phantom continues beside the image
     h = cfg.element_mm
     top = problem.top_mm
     start = initial or initial_geometry(mmap)
     keep = np.zeros(mmap.modulus.shape, bool)
     keep[: -FRAME_ELEMENTS, FRAME_ELEMENTS:-FRAME_ELEMENTS] = True
-    floor = NOISE_FLOOR_REL * float(np.median(problem.strain_data_grid))
-    log_data = np.log(np.maximum(problem.strain_data_grid[keep], 0.0) + floor)
+    data = problem.strain_data_grid
+    floor = NOISE_FLOOR_REL * float(np.median(data))
+    log_data = np.log(np.maximum(data[keep], 0.0) + floor)
     history: list[float] = []
 
     def unpack(theta: np.ndarray) -> dict[str, float]:
@@ -165,8 +232,7 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
     def residual(theta: np.ndarray) -> np.ndarray:
         v = unpack(theta)
         skin, target = _masks(v, z, x, h, top)
-        E = 1.0 + skin * (v["skin_modulus_ratio"] - 1.0) + target * (v["target_modulus_ratio"] - 1.0)
-        eps = _as_sampled(problem.model_strain_grid(E))
+        eps = problem.imaged_strain_grid(phantom_moduli(skin, target, v))[problem.view]
         r = np.log(np.maximum(eps[keep], 0.0) + floor) - log_data
         history.append(float(np.sqrt(np.mean(r ** 2))))
         return r
@@ -191,20 +257,8 @@ def fit_geometry(image: StrainImage, mmap: ModulusMap, config: InverseConfig | N
         raise ReconstructionError(f"the elastography fit ended on the bound of {', '.join(stuck)} "
                                   f"({', '.join(f'{p} = {values[p]:.3g}' for p in stuck)}): the skin or the target "
                                   "does not fit inside the reconstructed region; check the image's origin and extent")
-    n, k = fit.fun.size, fit.x.size
-    # With a robust loss, least_squares returns the Jacobian scaled by the loss; 2 cost is the matching
-    # sum of squares, so s^2 (J^T J)^-1 is the robust fit's covariance.
-    s2 = 2.0 * float(fit.cost) / max(n - k, 1)
-    try:
-        cov = s2 * np.linalg.inv(fit.jac.T @ fit.jac)
-    except np.linalg.LinAlgError:
-        cov = np.full((k, k), np.inf)
-    sd_theta = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    quant = h / math.sqrt(12.0)
-    sd = {p: math.hypot(s, quant) for p, s in zip(PARAMETERS[:4], sd_theta[:4])}
-    for p, s_log in (("skin_modulus_ratio", sd_theta[4]), ("target_modulus_ratio", sd_theta[5])):
-        sd[p] = values[p] * math.hypot(s_log, SYSTEMATIC_RATIO_REL)
-    skin, target = _masks(values, z, x, h, top)
+    sd_stat, sd = _standard_deviations(fit, keep, values)
+    skin, target = (m[problem.view] for m in _masks(values, z, x, h, top))
     logger.info("elastography fit: %d evaluations, residual RMS %.3g -> %.3g", fit.nfev, history[0], history[-1])
-    return Segmentation(values=values, sd=sd, initial=start, skin_mask=skin >= 0.5, target_mask=target >= 0.5,
+    return Segmentation(values=values, sd=sd, initial=start, sd_statistical=sd_stat, skin_mask=skin >= 0.5, target_mask=target >= 0.5,
                         residual_rms=float(np.sqrt(np.mean(fit.fun ** 2))), evaluations=int(fit.nfev), history=history)

@@ -40,7 +40,7 @@ SENSITIVITY_STEPS = {
     "offset_mm": ("plus", 0.5), "target_modulus_mpa": ("factor", 1.25), "target_diameter_mm": ("plus", 0.5),
 }
 """How far each parameter moves either way in ``POST /v1/sensitivity`` unless the request gives its own step:
-about one standard deviation of an elastography estimate of it (moduli as a factor)."""
+a tenth to a fifth of Table I's range (moduli as a factor), a step whose effect on the motion shows."""
 
 
 def space(planner: Planner) -> dict[str, Any]:

@@ -1,8 +1,10 @@
 """Speed of the elastography stages on the paper's set-up, with the inverse FE against a naive baseline.
 
-The 120 x 120 reconstruction (goal: <= 5 s on this machine) is timed beside a baseline run in the same
-process: the same iterations with scikit-fem's ``asm`` re-assembling the stiffness and SciPy's ``spsolve``
-each time (what one would write first). Also timed: the parametric fit, the whole image -> estimate
+The 120 x 120 reconstruction (goal: <= 5 s on this machine) is timed beside two baselines run in the same
+process: the mesh ending at the image's sides (``tissue_width_mm=0``, the paper's model and the default
+before the mesh reached the tissue's width; goal: the default within 1.5x of it), and the same iterations
+with scikit-fem's ``asm`` re-assembling the stiffness and SciPy's ``spsolve`` each time (what one would
+write first). Also timed: the parametric fit, the whole image -> estimate
 pipeline, RF displacement/strain and the DIC tracking of a 4 s recording. Writes
 ``runs/reports/bench_elastography.txt``.
 
@@ -66,6 +68,8 @@ def main() -> None:
     cfg = InverseConfig()
     reconstruct(image, cfg)  # warm-up: imports, MKL
     t_rec, mmap = best(lambda: reconstruct(image, cfg), args.repeats)
+    narrow = InverseConfig(tissue_width_mm=0.0)
+    t_narrow, narrow_map = best(lambda: reconstruct(image, narrow), args.repeats)
     t_naive = min(naive_iterations(image, cfg, mmap.iterations) for _ in range(args.repeats))
     t_fit, _ = best(lambda: fit_geometry(image, mmap, cfg), 1)
     t_all, _ = best(lambda: run_elastography(image), 1)
@@ -78,6 +82,9 @@ def main() -> None:
     lines = [
         f"elastography benchmark (best of {args.repeats}; same process)",
         f"inverse FE 120 x 120 ({mmap.iterations} iterations): {t_rec:.2f} s   (goal <= 5 s)",
+        f"  the mesh spans the tissue ({cfg.tissue_width_mm:g} mm, {cfg.elements_lateral + 2 * cfg.padding_elements} elements "
+        f"across) against ending at the image's sides ({narrow_map.iterations} iterations): {t_rec:.2f} s vs {t_narrow:.2f} s "
+        f"-> {t_rec / t_narrow:.2f}x   (goal <= 1.5x)",
         f"  naive baseline (skfem asm + spsolve per iteration, same iterations): {t_naive:.2f} s  -> speed-up {t_naive / t_rec:.1f}x",
         f"  per iteration: {t_rec / mmap.iterations * 1e3:.0f} ms vs {t_naive / mmap.iterations * 1e3:.0f} ms",
         f"parametric fit (6 parameters): {t_fit:.2f} s",

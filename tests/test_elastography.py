@@ -120,10 +120,47 @@ def test_dicom_strain_image_frames_and_errors(tmp_path):
 
 # --- forward and inverse model ------------------------------------------------------------------------
 
-def test_forward_homogeneous_strain_is_uniform_closed_form():
-    ph = Phantom2D(skin_modulus_ratio=1.0, target_modulus_ratio=1.0, compression_mm=0.8, mesh_size_mm=2.0)
+@pytest.mark.parametrize("element", ["P2", "Q2"])
+def test_forward_homogeneous_strain_is_uniform_closed_form(element):
+    ph = Phantom2D(skin_modulus_ratio=1.0, target_modulus_ratio=1.0, compression_mm=0.8, mesh_size_mm=2.0, element=element)
     img = simulate_strain_image(ph, noise=0.0)
     np.testing.assert_allclose(img.strain, -0.8 / 40.0, rtol=1e-8)
+
+
+def test_the_two_truths_agree():
+    """Quadratic triangles and biquadratic quadrilaterals on their own meshes: the strain images agree
+    away from the interfaces to a small fraction of a per cent, and each mesh is all of its kind."""
+    ph = Phantom2D(skin_modulus_ratio=12.0, target_modulus_ratio=20.0, target_x_mm=1.3, skin_thickness_mm=1.3)
+    p2, q2 = (solve_forward(ph.replaced(element=e)) for e in ("P2", "Q2"))
+    assert p2.basis.mesh.t.shape[0] == 3 and q2.basis.mesh.t.shape[0] == 4
+    a, b = (simulate_strain_image(s.phantom, noise=0.0, solution=s).strain for s in (p2, q2))
+    rel = np.abs(b / a - 1.0)
+    assert np.median(rel) < 1e-3 and np.sqrt(np.mean(rel ** 2)) < 0.02
+    with pytest.raises(ValueError, match=r"Phantom2D.element: got 'P3'"):
+        Phantom2D(element="P3")
+
+
+def test_a_pixel_holds_its_areas_mean_strain():
+    """The inverse model images its strain as the data were made: each pixel the mean over its area. Checked
+    against brute force (a 48 x 48 midpoint rule per pixel, which cuts an element edge to 1/96 of a pixel)
+    for a random displacement, with pixels not aligned with the elements."""
+    from elastography.forward import locate, probe_matrix
+    from elastography.inverse import _pixel_strain_operator
+
+    cfg = InverseConfig(elements_axial=8, elements_lateral=6, element_mm=0.5, tissue_width_mm=5.0)
+    image = StrainImage(np.full((13, 9), -0.01), (0.33, 0.37))
+    prob = strain_problem(image, cfg)
+    u = np.random.default_rng(3).normal(size=prob.op.basis.N)
+    fast = (_pixel_strain_operator(prob) @ u).reshape(image.shape)
+    zs, xs = image.axes_mm()
+    sub = (np.arange(48) + 0.5) / 48 - 0.5
+    Z = zs[:, None, None, None] + 0.33 * sub[None, :, None, None]
+    X = xs[None, None, :, None] + 0.37 * sub[None, None, None, :]
+    Z, X = (np.minimum(v, 4.0 - 1e-9) for v in np.broadcast_arrays(Z, X))  # the mesh is 4 mm deep
+    pts = np.vstack([X.ravel() - prob.left_mm, Z.ravel() - prob.top_mm])
+    slow = -(probe_matrix(prob.op.basis, pts, locate(prob.mesh, pts), gradient=(1, 1)) @ u).reshape(Z.shape).mean(axis=(1, 3))
+    inside = zs + 0.165 <= 4.0  # pixels wholly within the mesh's depth
+    np.testing.assert_allclose(fast[inside], slow[inside], atol=0.02 * np.abs(slow).max())
 
 
 def test_inverse_assembly_matches_scikit_fem():
@@ -140,8 +177,11 @@ def test_inverse_assembly_matches_scikit_fem():
     np.testing.assert_allclose(K_fd.toarray(), K[prob.op.free][:, prob.op.fixed].toarray(), rtol=1e-12, atol=1e-12)
 
 
-def test_inverse_homogeneous_image_gives_unit_modulus_in_one_iteration():
-    m = reconstruct(StrainImage(np.full((150, 150), -0.03), (0.2, 0.2)))
+@pytest.mark.parametrize("width", [0.0, 40.0])
+def test_inverse_homogeneous_image_gives_unit_modulus_in_one_iteration(width):
+    cfg = InverseConfig(tissue_width_mm=width)
+    assert cfg.padding_elements == (20 if width else 0)
+    m = reconstruct(StrainImage(np.full((150, 150), -0.03), (0.2, 0.2)), cfg)
     np.testing.assert_allclose(m.modulus, 1.0, rtol=1e-9)
     assert m.converged and m.iterations == 1 and m.modulus.shape == (120, 120)
 
@@ -165,6 +205,34 @@ def test_inverse_errors_name_what_is_wrong():
         InverseConfig(relaxation=0.0)
 
 
+@pytest.mark.parametrize("element", ["P2", "Q2"])
+def test_noise_free_images_from_both_truths_read_right(element):
+    """The inverse model's own error, on a stiff skin and a large, off-centre target: every length within
+    0.1 mm and every ratio within 5 % (scripts/elastography_bias.py holds it over 20 phantoms), and the
+    reported sd covers each error within 2 sd."""
+    truth = {"skin_thickness_mm": 1.28, "skin_modulus_ratio": 24.4, "target_modulus_ratio": 3.3,
+             "target_diameter_mm": 9.6, "target_depth_mm": 19.5, "target_x_mm": 3.6}
+    seg = run_elastography(simulate_strain_image(Phantom2D(element=element, **truth), noise=0.0)).segmentation
+    for field, value in truth.items():
+        fitted = seg.values[field]
+        if field.endswith("_mm"):
+            assert abs(fitted - value) <= 0.1, (field, fitted)
+        else:
+            assert abs(fitted / value - 1) <= 0.05, (field, fitted)
+        assert abs(fitted - value) <= 2 * seg.sd[field], (field, fitted, seg.sd[field])
+
+
+def test_the_uncertainty_follows_the_noise():
+    """No floor: the statistical sd grows with the noise (sandwich covariance), and the total is never below
+    the model error."""
+    ph = Phantom2D(skin_modulus_ratio=8.0, target_modulus_ratio=8.0)
+    sol = solve_forward(ph)
+    low, high = (run_elastography(simulate_strain_image(ph, noise=n, seed=1, solution=sol)).segmentation for n in (0.02, 0.10))
+    for field in low.sd:
+        assert high.sd_statistical[field] > 2.0 * low.sd_statistical[field] > 0, field
+        assert high.sd[field] >= low.sd[field] >= min(low.sd.values()) > 0, field
+
+
 @pytest.fixture(scope="module")
 def phantoms():
     """Strain images (5 % noise) of phantoms whose skin and target are 5, 17.6 and 50 times the gel."""
@@ -185,20 +253,19 @@ def test_non_converging_reconstruction_reports_history(phantoms):
 
 
 @pytest.mark.parametrize("ratio", [5.0, 17.6, 50.0])
-def test_recovers_ratios_within_10_percent_and_geometry_within_half_mm(phantoms, ratio):
+def test_recovers_ratios_within_5_percent_and_geometry_within_a_tenth_mm(phantoms, ratio):
+    """With 5 % noise: the bounds the issue set for noise-free images hold, and the sd covers each error."""
     ph, image = phantoms[ratio]
     result = run_elastography(image)
     v, sd = result.segmentation.values, result.segmentation.sd
     assert result.modulus_map.converged
     for field in ("skin_modulus_ratio", "target_modulus_ratio"):
-        assert v[field] == pytest.approx(ratio, rel=0.10), field
+        assert v[field] == pytest.approx(ratio, rel=0.05), field
         assert abs(v[field] - ratio) <= 2.0 * sd[field], field  # the stated uncertainty covers the error
-    assert v["skin_thickness_mm"] == pytest.approx(ph.skin_thickness_mm, abs=0.5)
-    assert v["target_depth_mm"] == pytest.approx(ph.target_depth_mm, abs=0.5)
-    assert v["target_diameter_mm"] == pytest.approx(ph.target_diameter_mm, abs=0.5)
-    assert v["target_x_mm"] == pytest.approx(ph.target_x_mm, abs=0.5)
+    for field in ("skin_thickness_mm", "target_depth_mm", "target_diameter_mm", "target_x_mm"):
+        assert v[field] == pytest.approx(getattr(ph, field), abs=0.1), field
     est = result.estimate
-    assert est.target_depth_mm == v["target_depth_mm"] and est.offset_mm == pytest.approx(ph.target_x_mm, abs=0.5)
+    assert est.target_depth_mm == v["target_depth_mm"] and est.offset_mm == pytest.approx(ph.target_x_mm, abs=0.1)
     assert est.skin_modulus_ratio_sd == sd["skin_modulus_ratio"] and est.gel_modulus_kpa == 10.0
 
 
