@@ -133,10 +133,12 @@ def mesh_phantom_2d(ph: Phantom2D) -> tuple[MeshTri | MeshQuad, np.ndarray]:
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
         gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.Algorithm", 8 if quads else 6)
-        if quads:  # all quadrilaterals: recombine (Blossom), then subdivide each into four
-            gmsh.option.setNumber("Mesh.RecombineAll", 1)
+        # Quadrilaterals: recombine (Blossom), then subdivide each into four. Set either way, since a caller's
+        # own gmsh session keeps options between models.
+        gmsh.option.setNumber("Mesh.RecombineAll", 1 if quads else 0)
+        gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1 if quads else 0)
+        if quads:
             gmsh.option.setNumber("Mesh.RecombinationAlgorithm", 1)
-            gmsh.option.setNumber("Mesh.SubdivisionAlgorithm", 1)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()
         order = np.empty(int(tags.max()) + 1, dtype=np.int64)
@@ -267,7 +269,7 @@ def simulate_strain_image(ph: Phantom2D, pixel_spacing_mm: tuple[float, float] =
     """
     check_number("simulate_strain_image", "noise", noise, 0.0, 1.0)
     check_choice("simulate_strain_image", "noise_kind", noise_kind, ("relative", "additive"))
-    check_number("simulate_strain_image", "pixel_samples", pixel_samples, 1, 16, integer=True)
+    check_number("simulate_strain_image", "pixel_samples", pixel_samples, 1, 8, integer=True)
     dz, dx = pixel_spacing_mm
     depth, width = field_of_view_mm
     if depth > ph.height_mm or width > ph.width_mm:

@@ -67,8 +67,8 @@ class InverseConfig(Record):
     max_iterations: int = 50
     relaxation: float = 0.5
     """Exponent of the update in log space, ``E <- E (E_paper / E)^relaxation``. 1 is the paper's update
-    as printed; on noisy images it does not settle to a 1 % tolerance in 50 iterations and single elements
-    fall to the clip at 1e-3, where 0.5 (with ``smoothing_mm``) converges in 10-12
+    as printed; on noisy images it takes 21 iterations to a 1 % tolerance and single elements fall to the
+    clip at 1e-3, where 0.5 (with ``smoothing_mm``) converges in 10-11 and stays above 0.7
     (``scripts/verify_elastography.py``, contrasts 17.6 and 50)."""
     smoothing_mm: float = 0.5
     """Standard deviation of a Gaussian filter applied to each log update (0: none). It suppresses the
@@ -93,7 +93,11 @@ class InverseConfig(Record):
         check_number(name, "max_iterations", self.max_iterations, 1, 10_000, integer=True)
         check_number(name, "relaxation", self.relaxation, 0.0, 1.0, low_open=True)
         check_number(name, "smoothing_mm", self.smoothing_mm, 0.0, 10.0)
-        check_number(name, "tissue_width_mm", self.tissue_width_mm, 0.0, 1000.0)
+        image = self.elements_lateral * self.element_mm
+        check_number(name, "tissue_width_mm", self.tissue_width_mm, 0.0, 200.0)  # a breast is narrower
+        if 0.0 < self.tissue_width_mm < image:
+            raise ValueError(f"{name}.tissue_width_mm: got {self.tissue_width_mm:g}; expected 0 (the mesh ends at "
+                             f"the image's sides) or at least the image's width, {image:g} mm")
 
     @property
     def extent_mm(self) -> tuple[float, float]:
@@ -310,7 +314,7 @@ class StrainProblem:
         Each pixel of the image gets the model's mean strain over its area (exact: the bilinear element's
         axial strain is linear across each element), and those pixels go to the elements as the data did.
         Comparing the centre strains with data that went through the pixels instead biased the fitted
-        target diameter and skin ratio (``scripts/elastography_bias.py``).
+        skin thickness and target diameter (up to 0.05 mm, ``scripts/elastography_bias.py --ablation``).
         """
         if self._imaging is None:
             self._imaging = (self._to_elements @ _pixel_strain_operator(self)).tocsr()

@@ -201,8 +201,8 @@ def phantom_moduli(skin: np.ndarray, target: np.ndarray, values: dict[str, float
 
     A bilinear element cut by an interface cannot kink there, so it is stiffer than the mean of its
     materials' moduli says; the harmonic mean (the series bound) compensates. Measured on noise-free
-    images over Table I (``scripts/elastography_bias.py``): target diameters read 0.17 mm small on average
-    with the arithmetic mean, 0.10 mm with the geometric, and within 0.02 mm with the harmonic.
+    images over Table I (``scripts/elastography_bias.py --ablation``): target diameters read 0.19 mm small on
+    average with the arithmetic mean, 0.09 mm with the geometric, and within 0.01 mm with the harmonic.
     """
     gel = np.clip(1.0 - skin - target, 0.0, 1.0)
     return 1.0 / (gel + skin / values["skin_modulus_ratio"] + target / values["target_modulus_ratio"])

@@ -6,8 +6,9 @@ targets end 2.5 mm above the 30 mm image's bottom). Each is imaged by both forwa
 ``elastography.forward`` (quadratic triangles ``P2`` and biquadratic quadrilaterals ``Q2``): noise-free,
 and with 2, 3.5 and 5 % relative noise (seeds 0, 1, 2). Reported: every fitted parameter's error, the
 share of errors inside the reported 1-sd and 2-sd intervals per parameter and truth, and the model error
-that ``elastography.segment.MODEL_ERROR`` holds: per parameter the 68th percentile of the absolute
-noise-free errors from the P2 truth, the half-width that covers two thirds of them.
+that ``elastography.segment.MODEL_ERROR`` holds, calibrated on the P2 truth's noisy fits (``calibrate``), with
+its coverage on 10 phantoms the calibration did not see. Cached fits carry no code version: after a change
+to the inverse model, delete ``bias_runs.json``.
 
 ``--agreement`` checks the two truths against each other and their own refinement (mesh 0.8 and 0.4 mm);
 ``--ablation`` undoes one choice of the inverse model at a time on the first 8 phantoms (P2, noise-free)

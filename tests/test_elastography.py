@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pandas as pd
@@ -13,6 +14,7 @@ from elastography.forward import Phantom2D, plane_stress_lame, plane_stress_stif
 from elastography.images import FrameStack, ImageError, StrainImage, read_frames, read_strain_image
 from elastography.inverse import InverseConfig, ReconstructionError, reconstruct, strain_problem
 from elastography.pipeline import CompressionSetup, run_elastography, save_figure
+from elastography.segment import combine_sd
 from elastography.rf import RFConfig, estimate_displacement, simulate_rf, strain_image_from_rf
 from elastography.tracking import TrackingConfig, simulate_bmode, track_target
 from planner.cli import main
@@ -135,7 +137,7 @@ def test_the_two_truths_agree():
     assert p2.basis.mesh.t.shape[0] == 3 and q2.basis.mesh.t.shape[0] == 4
     a, b = (simulate_strain_image(s.phantom, noise=0.0, solution=s).strain for s in (p2, q2))
     rel = np.abs(b / a - 1.0)
-    assert np.median(rel) < 1e-3 and np.sqrt(np.mean(rel ** 2)) < 0.02
+    assert np.median(rel) < 1e-4 and np.sqrt(np.mean(rel ** 2)) < 0.005
     with pytest.raises(ValueError, match=r"Phantom2D.element: got 'P3'"):
         Phantom2D(element="P3")
 
@@ -203,6 +205,10 @@ def test_inverse_errors_name_what_is_wrong():
         reconstruct(StrainImage(np.zeros((150, 150)), (0.2, 0.2)))
     with pytest.raises(ValueError, match=r"InverseConfig.relaxation: got 0.0"):
         InverseConfig(relaxation=0.0)
+    with pytest.raises(ValueError, match=r"InverseConfig.tissue_width_mm: got 10; expected 0 .* or at least the image's width, 30 mm"):
+        InverseConfig(tissue_width_mm=10.0)
+    with pytest.raises(ValueError, match=r"InverseConfig.tissue_width_mm: got 1000"):
+        InverseConfig(tissue_width_mm=1000.0)
 
 
 @pytest.mark.parametrize("element", ["P2", "Q2"])
@@ -230,7 +236,10 @@ def test_the_uncertainty_follows_the_noise():
     low, high = (run_elastography(simulate_strain_image(ph, noise=n, seed=1, solution=sol)).segmentation for n in (0.02, 0.10))
     for field in low.sd:
         assert high.sd_statistical[field] > 2.0 * low.sd_statistical[field] > 0, field
-        assert high.sd[field] >= low.sd[field] >= min(low.sd.values()) > 0, field
+        for seg in (low, high):
+            model_only = combine_sd(field, 0.0, seg.values[field])
+            assert seg.sd[field] == pytest.approx(math.hypot(seg.sd_statistical[field], model_only), rel=1e-12), field
+            assert seg.sd[field] > model_only > 0, field
 
 
 @pytest.fixture(scope="module")
