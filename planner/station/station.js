@@ -152,8 +152,10 @@ function loadEstimate(estimate, values) {
                 ["target depth", estimate.target_depth_mm, estimate.target_depth_sd_mm, "mm"],
                 ["target diameter", estimate.target_diameter_mm, estimate.target_diameter_sd_mm, "mm"],
                 ["target offset", estimate.offset_mm, estimate.offset_sd_mm, "mm"]];
+  // Two significant digits of the sd, and the mean to the same place: an sd of 0.002 mm must not read 0.00.
+  const places = (sd) => (sd > 0 && isFinite(sd) ? Math.min(4, Math.max(2, 1 - Math.floor(Math.log10(sd)))) : 2);
   $("estimate-values").innerHTML = rows.map(([l, m, sd, u]) =>
-    `<tr><td>${l}</td><td class="num" data-name="${l}">${fmt(m, 2)} ± ${fmt(sd, 2)} ${u}</td></tr>`).join("") +
+    `<tr><td>${l}</td><td class="num" data-name="${l}">${fmt(m, places(sd))} ± ${fmt(sd, places(sd))} ${u}</td></tr>`).join("") +
     (values && values.residual_rms !== undefined ? `<tr><td>fit residual (RMS)</td><td class="num">${fmt(100 * values.residual_rms, 1)} %</td></tr>` : "");
   $("estimate").hidden = false;
   changed();
