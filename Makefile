@@ -8,10 +8,11 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# Re-installs whenever pyproject.toml changes; a deleted .venv takes the stamp with it.
-$(STAMP): pyproject.toml
+# Re-installs whenever pyproject.toml or constraints.txt changes; a deleted .venv takes the stamp with it.
+# constraints.txt holds the versions the committed FE stores were filled with (see CONTRIBUTING.md).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(VENV)/bin/python || $(PY) -m venv $(VENV)
-	$(VENV)/bin/pip install -e '.[test]'
+	$(VENV)/bin/pip install -c constraints.txt -e '.[test]'
 	touch $@
 
 demo: venv
