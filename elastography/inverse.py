@@ -33,7 +33,7 @@ from scipy.integrate import cumulative_trapezoid
 from scipy.ndimage import gaussian_filter
 from skfem import Basis, ElementQuad1, ElementVector, MeshQuad
 
-from elastography.forward import plane_stress_lame, plane_stress_stiffness
+from elastography.forward import plane_stress_lame, plane_stress_stiffness, probe_matrix
 from elastography.images import StrainImage
 from fem.linsolve import solve_spd
 from fem.params import Record
@@ -294,11 +294,15 @@ class StrainProblem:
         """The data on the image's part of the mesh."""
         return self.to_grid(self.strain_data)[self.view]
 
-    def model_strain(self, E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Axial strain (compression positive), lateral and axial stress at the element centres."""
+    def displacement(self, E: np.ndarray) -> np.ndarray:
+        """The plane-stress displacement dofs for element moduli ``E`` (the boundary values imposed)."""
         K_ff, K_fd = self.op.blocks(E)
         self._u[self.op.free] = solve_spd(K_ff, -(K_fd @ self._u_fixed))
-        grad = self.op.centre.interpolate(self._u).grad[:, :, :, 0]  # (2, 2, n_elements)
+        return self._u
+
+    def model_strain(self, E: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Axial strain (compression positive), lateral and axial stress at the element centres."""
+        grad = self.op.centre.interpolate(self.displacement(E)).grad[:, :, :, 0]  # (2, 2, n_elements)
         eps_x, eps_z = grad[0, 0], grad[1, 1]
         lam, mu = plane_stress_lame(E, self.cfg.poisson_ratio)
         tr = eps_x + eps_z
@@ -318,13 +322,13 @@ class StrainProblem:
         """
         if self._imaging is None:
             self._imaging = (self._to_elements @ _pixel_strain_operator(self)).tocsr()
-        self.model_strain(self.from_grid(E_grid))
-        return self.to_grid(self._imaging @ self._u)
+        return self.to_grid(self._imaging @ self.displacement(self.from_grid(E_grid)))
 
 
 def _bilinear(zs: np.ndarray, xs: np.ndarray, z: np.ndarray, x: np.ndarray) -> sp.csr_matrix:
     """Weights of the bilinear interpolation from a regular grid (``zs``, ``xs``; C order) to points,
-    extrapolated linearly beyond the outermost grid points."""
+    extrapolated linearly beyond the outermost grid points: as a matrix, so that the data and the
+    model's imaged strain reach the elements through one and the same operator."""
     nz, nx = zs.size, xs.size
     fz, fx = (z - zs[0]) / (zs[1] - zs[0]), (x - xs[0]) / (xs[1] - xs[0])
     iz, ix = np.clip(np.floor(fz).astype(int), 0, nz - 2), np.clip(np.floor(fx).astype(int), 0, nx - 2)
@@ -366,14 +370,11 @@ def _pixel_strain_operator(prob: StrainProblem) -> sp.csr_matrix:
     cells = grid[ze[:, None], xe[None, :]].ravel()
     weight = (zw[:, None] * xw[None, :]).ravel()
     # The piece's midpoint, kept inside its element (a pixel beyond the mesh takes the nearest element's strain).
-    pz = np.clip(zm, ze * h, (ze + 1) * h)[:, None] + 0 * xm[None, :]
-    px = np.clip(xm - pad * h, (xe - pad) * h, (xe - pad + 1) * h)[None, :] + 0 * zm[:, None]
-    pts = np.vstack([px.ravel(), pz.ravel()])
-    local = basis.mapping.invF(pts[:, :, None], tind=cells)
-    dz_phi = np.array([basis.elem.gbasis(basis.mapping, local, k, tind=cells)[0].grad[1, 1].ravel()
-                       for k in range(basis.Nbfun)])
-    return sp.csr_matrix(((-dz_phi * weight).ravel(), (np.tile(pixel, basis.Nbfun), basis.element_dofs[:, cells].ravel())),
-                         shape=(zs.size * xs.size, basis.N))
+    pz, px = np.broadcast_arrays(np.clip(zm, ze * h, (ze + 1) * h)[:, None],
+                                 np.clip(xm - pad * h, (xe - pad) * h, (xe - pad + 1) * h)[None, :])
+    pieces = probe_matrix(basis, np.vstack([px.ravel(), pz.ravel()]), cells, gradient=(1, 1))
+    to_pixels = sp.csr_matrix((-weight, (pixel, np.arange(pixel.size))), shape=(zs.size * xs.size, pixel.size))
+    return (to_pixels @ pieces).tocsr()
 
 
 def strain_problem(image: StrainImage, config: InverseConfig | None = None) -> StrainProblem:

@@ -23,8 +23,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from contextlib import contextmanager
 from pathlib import Path
+from unittest.mock import patch
 
 import numpy as np
 from scipy.stats import qmc
@@ -175,16 +175,6 @@ def fmt(p: str, e: float) -> str:
     return f"{100 * e:+.1f} %" if p in RATIOS else f"{e:+.3f}"
 
 
-@contextmanager
-def patched(obj, name: str, value):  # noqa: ANN001
-    old = getattr(obj, name)
-    setattr(obj, name, value)
-    try:
-        yield
-    finally:
-        setattr(obj, name, old)
-
-
 def _centre_strains(self, E_grid):  # noqa: ANN001, ANN202
     """The comparison before: the model's element-centre strains, smoothed by [1, 2, 1] / 4 per axis."""
     from scipy import ndimage
@@ -223,9 +213,9 @@ def ablation_runs(store: Store, phantoms: list[dict[str, float]]) -> dict[str, d
             def compute(p=p, change=change):  # noqa: ANN202
                 ph = Phantom2D(**p)
                 image = simulate_strain_image(ph, noise=0.0, pixel_samples=1 if change.get("points") else 4)
-                with patched(segment, "phantom_moduli", _mixing(change["moduli"]) if "moduli" in change else segment.phantom_moduli), \
-                        patched(segment, "NOISE_FLOOR_REL", change.get("floor", segment.NOISE_FLOOR_REL)), \
-                        patched(StrainProblem, "imaged_strain_grid", _centre_strains if change.get("centres") else StrainProblem.imaged_strain_grid):
+                with patch.object(segment, "phantom_moduli", _mixing(change["moduli"]) if "moduli" in change else segment.phantom_moduli), \
+                        patch.object(segment, "NOISE_FLOOR_REL", change.get("floor", segment.NOISE_FLOOR_REL)), \
+                        patch.object(StrainProblem, "imaged_strain_grid", _centre_strains if change.get("centres") else StrainProblem.imaged_strain_grid):
                     return fit_record(image, change.get("config"))
             rows.append((p, store.get(f"ablation/{label}/{i}", compute)))
         out[label] = {q: np.array([error(q, r["values"][q], p[q]) for p, r in rows]) for q in PARAMETERS}
